@@ -1,0 +1,25 @@
+"""Exploration policies behind one interface (:class:`~agents.policies.base.Policy`).
+
+``make_policy(name)`` builds one by name; ``POLICIES`` lists the names.
+"""
+
+from __future__ import annotations
+
+from agents.policies.base import Decision, Observation, Policy
+from agents.policies.greedy import Greedy
+
+POLICIES: dict[str, type[Policy]] = {
+    Greedy.name: Greedy,
+}
+
+
+def make_policy(name: str, **kwargs) -> Policy:
+    """A policy by name, e.g. ``make_policy("greedy")``; unknown names list the known ones."""
+    try:
+        cls = POLICIES[name]
+    except KeyError:
+        raise ValueError(f"unknown policy {name!r}; choose from {', '.join(sorted(POLICIES))}") from None
+    return cls(**kwargs)
+
+
+__all__ = ["POLICIES", "Decision", "Observation", "Policy", "make_policy"]

@@ -1,0 +1,105 @@
+"""Run outputs: ``metrics.json``, ``trajectories.csv``, ``coverage.csv`` and ``map.png``.
+
+The PNG shows the final fused map with each robot's trajectory in its own colour,
+like the seed paper's Fig. 6.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from world.grid import FREE, OCCUPIED, Cell
+
+ROBOT_COLOURS = ["#1f5bd8", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+                 "#bcbd22", "#7f7f7f"]
+
+
+def colour(u: int) -> str:
+    return ROBOT_COLOURS[u % len(ROBOT_COLOURS)]
+
+
+def write_metrics(out: Path, metrics: dict) -> Path:
+    """``metrics.json``, written atomically (a crash never leaves half a file)."""
+    path = out / "metrics.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(_jsonable(metrics), indent=2) + "\n")
+    tmp.replace(path)
+    return path
+
+
+def write_trajectories(out: Path, trails: list[list[Cell]]) -> Path:
+    """One row per robot per step: ``robot, step, row, col``."""
+    path = out / "trajectories.csv"
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["robot", "step", "row", "col"])
+        for u, trail in enumerate(trails):
+            w.writerows((u, k, r, c) for k, (r, c) in enumerate(trail))
+    return path
+
+
+def read_trajectories(path: Path) -> list[list[Cell]]:
+    """Inverse of :func:`write_trajectories`."""
+    trails: dict[int, list[Cell]] = {}
+    with path.open() as f:
+        for row in csv.DictReader(f):
+            trails.setdefault(int(row["robot"]), []).append((int(row["row"]), int(row["col"])))
+    return [trails[u] for u in sorted(trails)]
+
+
+def write_curve(out: Path, curve: list[tuple[int, float, float]]) -> Path:
+    """The coverage-vs-distance curve: ``step, distance, coverage``."""
+    path = out / "coverage.csv"
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["step", "distance", "coverage"])
+        w.writerows((s, f"{d:.4f}", f"{c:.6f}") for s, d, c in curve)
+    return path
+
+
+def plot_map(path: Path, known: np.ndarray, trails: list[list[Cell]], title: str = "") -> Path:
+    """Final map (free white, occupied black, unknown grey) with every trajectory (Fig. 6 style)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    img = np.full(known.shape + (3,), 0.62)
+    img[known == FREE] = 1.0
+    img[known == OCCUPIED] = 0.0
+    h, w = known.shape
+    fig, ax = plt.subplots(figsize=(6, 6 * h / w + 0.4), dpi=120)
+    ax.imshow(img, interpolation="nearest")
+    for u, trail in enumerate(trails):
+        t = np.asarray(trail)
+        ax.plot(t[:, 1], t[:, 0], color=colour(u), lw=1.2, label=f"robot {u}")
+        ax.plot(t[0, 1], t[0, 0], "o", color=colour(u), ms=5)
+        ax.plot(t[-1, 1], t[-1, 0], "s", color=colour(u), ms=5)
+    ax.set_xticks([])
+    ax.set_yticks([])
+    if title:
+        ax.set_title(title, fontsize=9)
+    if trails:
+        ax.legend(loc="upper right", fontsize=7, ncol=max(1, math.ceil(len(trails) / 8)))
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _jsonable(x):
+    """Numpy scalars and tuples to plain JSON types; non-finite floats to None."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        x = x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x

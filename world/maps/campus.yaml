@@ -1,0 +1,9 @@
+image: campus.png
+resolution: 0.1
+origin:
+- -50.0
+- -50.0
+- 0.0
+negate: 0
+occupied_thresh: 0.65
+free_thresh: 0.196

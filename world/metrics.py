@@ -1,0 +1,106 @@
+"""Exploration metrics exactly as the seed paper defines them.
+
+- coverage = known explorable cells / explorable cells (explorable: ground truth free
+  or occupied); a cell is known once any robot's sensor saw it;
+- D = summed travel distance of all robots; D90 / D98 = D when coverage first
+  reaches 90% / 98%;
+- overlap S_o (Eq. 6) = (sum over robots of the cells each one observed itself
+  - cells observed by anyone) / cells observed by anyone;
+- Explore-Bench's figure: robot 0's move count when coverage reaches 90% / 98%.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+THRESHOLDS = (0.90, 0.98)
+
+
+class MetricsTracker:
+    """Accumulates per-robot observations and distances, and the coverage curve."""
+
+    def __init__(self, n_robots: int, n_explorable: int, n_cells: int, resolution: float = 0.1) -> None:
+        if n_explorable <= 0:
+            raise ValueError("a map needs at least one explorable cell")
+        self.n = n_robots
+        self.n_explorable = n_explorable
+        self.resolution = resolution
+        self._seen_self = np.zeros((n_robots, n_cells), dtype=bool)
+        self._seen_any = np.zeros(n_cells, dtype=bool)
+        self.cells_observed = np.zeros(n_robots, dtype=np.int64)
+        self.known = 0
+        self.distance = np.zeros(n_robots)
+        self.moves = np.zeros(n_robots, dtype=np.int64)
+        self.curve: list[tuple[int, float, float]] = []
+        self.reached: dict[float, dict[str, float]] = {}
+
+    def observe(self, u: int, flat: np.ndarray) -> None:
+        """Robot ``u``'s sensor saw the cells ``flat`` (flat indices, each once)."""
+        mine = self._seen_self[u]
+        new_self = flat[~mine[flat]]
+        mine[new_self] = True
+        self.cells_observed[u] += new_self.size
+        new_any = new_self[~self._seen_any[new_self]]
+        self._seen_any[new_any] = True
+        self.known += new_any.size
+
+    def add_distance(self, u: int, length: float) -> None:
+        self.distance[u] += length
+        self.moves[u] += 1
+
+    @property
+    def coverage(self) -> float:
+        return self.known / self.n_explorable
+
+    @property
+    def total_distance(self) -> float:
+        return float(self.distance.sum())
+
+    @property
+    def overlap(self) -> float:
+        """S_o of Eq. (6)."""
+        return float((self.cells_observed.sum() - self.known) / self.known) if self.known else 0.0
+
+    def record(self, step: int) -> None:
+        """Append the curve point of ``step`` and note the first time each threshold is reached."""
+        cov, d = self.coverage, self.total_distance
+        self.curve.append((step, d, cov))
+        for th in THRESHOLDS:
+            if th not in self.reached and cov >= th:
+                self.reached[th] = {"distance": d, "step": step, "robot0_moves": int(self.moves[0]),
+                                    "overlap": self.overlap}
+
+    def observed_mask(self, u: int) -> np.ndarray:
+        """Flat mask of the cells robot ``u`` observed itself."""
+        return self._seen_self[u]
+
+    def summary(self) -> dict:
+        """JSON-ready metrics; distances in cells, ``*_m`` in metres."""
+        res = self.resolution
+
+        def at(th: float, key: str) -> float | None:
+            return self.reached[th][key] if th in self.reached else None
+
+        d90, d98 = at(0.90, "distance"), at(0.98, "distance")
+        return {
+            "coverage": self.coverage,
+            "d90": d90,
+            "d98": d98,
+            "d90_m": None if d90 is None else d90 * res,
+            "d98_m": None if d98 is None else d98 * res,
+            "distance": self.total_distance,
+            "distance_m": self.total_distance * res,
+            "overlap": self.overlap,
+            "overlap_at_98": at(0.98, "overlap"),
+            "steps_to_90": at(0.90, "step"),
+            "steps_to_98": at(0.98, "step"),
+            "explore_bench_robot0_moves_90": at(0.90, "robot0_moves"),
+            "explore_bench_robot0_moves_98": at(0.98, "robot0_moves"),
+            "explorable_cells": self.n_explorable,
+            "known_cells": self.known,
+            "robots": [
+                {"id": u, "path_length": float(self.distance[u]), "path_length_m": float(self.distance[u]) * res,
+                 "moves": int(self.moves[u]), "cells_observed": int(self.cells_observed[u])}
+                for u in range(self.n)
+            ],
+        }

@@ -1,0 +1,113 @@
+"""The world simulator: ground truth, robot poses, sensing, local and fused maps.
+
+The world moves robots one 8-connected cell at a time (it refuses any other move),
+senses at every cell a robot enters, keeps each robot's local map, and fuses the
+maps every ``fusion_period`` steps (1 = every step, as in the paper). It decides
+nothing: choosing goals and paths is the job of ``agents``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from world.grid import UNKNOWN, Cell, is_valid_move, step_length
+from world.maps import GroundTruth, check_starts
+from world.metrics import MetricsTracker
+from world.sensor import DEFAULT_RANGE, Sensor
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Physical settings of a run."""
+
+    sensor_range: int = DEFAULT_RANGE
+    fusion_period: int = 1  # steps between map fusions; 0 never fuses
+
+
+class InvalidMove(ValueError):
+    """A robot was asked to move somewhere it cannot go in one step."""
+
+
+class World:
+    """Ground truth plus the state of every robot; advance it with :meth:`move` and :meth:`end_step`."""
+
+    def __init__(self, truth: GroundTruth, starts: list[Cell], config: WorldConfig | None = None) -> None:
+        self.config = config or WorldConfig()
+        if self.config.fusion_period < 0:
+            raise ValueError("fusion_period must be >= 0")
+        check_starts(truth, starts)
+        self.truth = truth
+        self.n = len(starts)
+        self.shape = truth.shape
+        self._truth_flat = truth.cells.ravel()
+        self._free = truth.free
+        self.scanner = Sensor(self.config.sensor_range).bind(truth.cells)
+        self.local = np.full((self.n, *self.shape), UNKNOWN, dtype=np.uint8)
+        self.fused = np.full(self.shape, UNKNOWN, dtype=np.uint8)
+        self.poses: list[Cell] = [(int(r), int(c)) for r, c in starts]
+        self.trails: list[list[Cell]] = [[p] for p in self.poses]
+        self.alive = np.ones(self.n, dtype=bool)
+        self.map_version = np.zeros(self.n, dtype=np.int64)  # bumped whenever a local map changes
+        self.steps = 0
+        self.metrics = MetricsTracker(self.n, truth.n_explorable, truth.cells.size, truth.resolution)
+        self._pending: list[list[np.ndarray]] = [[] for _ in range(self.n)]
+        for u in range(self.n):
+            self._sense(u)
+        self._fuse()
+        self.metrics.record(self.steps)
+
+    @property
+    def coverage(self) -> float:
+        return self.metrics.coverage
+
+    def local_map(self, u: int) -> np.ndarray:
+        """Robot ``u``'s own map (a view; do not modify)."""
+        return self.local[u]
+
+    def move(self, u: int, cell: Cell) -> int:
+        """Move robot ``u`` one cell, sense there, and return how many cells its map gained."""
+        cell = (int(cell[0]), int(cell[1]))
+        if not self.alive[u]:
+            raise InvalidMove(f"robot {u} is not alive")
+        if not is_valid_move(self._free, self.poses[u], cell):
+            raise InvalidMove(f"robot {u} cannot move from {self.poses[u]} to {cell} in one step")
+        self.metrics.add_distance(u, step_length(self.poses[u], cell))
+        self.poses[u] = cell
+        self.trails[u].append(cell)
+        return self._sense(u)
+
+    def end_step(self) -> None:
+        """Close a step: fuse maps when due, record metrics."""
+        self.steps += 1
+        period = self.config.fusion_period
+        if period and self.steps % period == 0:
+            self._fuse()
+        self.metrics.record(self.steps)
+
+    def remove(self, u: int) -> None:
+        """Take robot ``u`` out of the run; its contributions to the maps stay."""
+        self.alive[u] = False
+
+    def _sense(self, u: int) -> int:
+        flat, states = self.scanner.scan(self.poses[u])
+        local = self.local[u].reshape(-1)
+        new = flat[local[flat] == UNKNOWN]
+        local[new] = self._truth_flat[new]
+        self._pending[u].append(new)
+        self.map_version[u] += bool(new.size)
+        self.metrics.observe(u, flat)
+        return int(new.size)
+
+    def _fuse(self) -> None:
+        """Share every robot's new cells with the fused map and with every local map."""
+        batches = [b for pending in self._pending for b in pending]
+        self._pending = [[] for _ in range(self.n)]
+        if not batches:
+            return
+        new = np.concatenate(batches)
+        values = self._truth_flat[new]
+        self.fused.reshape(-1)[new] = values
+        self.local.reshape(self.n, -1)[:, new] = values
+        self.map_version += 1
