@@ -6,7 +6,7 @@ cell and senses, then the world fuses maps and records metrics. A robot re-decid
 when it reaches its goal, when its goal stops being a frontier in its own map, or
 after ``redecide_distance`` cells of travel. A robot with no reachable frontier idles
 until its map changes. The run ends at the target coverage (98%), when no robot can
-reach a frontier, or at the step limit; the result says which.
+reach a frontier, at the step limit, or on Ctrl-C; the result says which.
 """
 
 from __future__ import annotations
@@ -135,18 +135,21 @@ class Explorer:
         t0 = time.perf_counter()
         w = self.world
         reason = "step_limit"
-        while w.steps < self.max_steps:
-            if w.coverage >= self.config.target_coverage:
-                reason = "coverage"
-                break
-            if not w.alive.any():
-                reason = "no_robots"
-                break
-            if not self.step():
-                reason = "no_reachable_frontier"
-                break
-            if progress is not None:
-                progress(w.coverage, w.steps)
+        try:
+            while w.steps < self.max_steps:
+                if w.coverage >= self.config.target_coverage:
+                    reason = "coverage"
+                    break
+                if not w.alive.any():
+                    reason = "no_robots"
+                    break
+                if not self.step():
+                    reason = "no_reachable_frontier"
+                    break
+                if progress is not None:
+                    progress(w.coverage, w.steps)
+        except KeyboardInterrupt:
+            reason = "interrupted"  # Ctrl-C: stop cleanly and report what was explored so far
         if reason == "step_limit" and w.coverage >= self.config.target_coverage:
             reason = "coverage"
         return ExplorationResult(

@@ -6,10 +6,10 @@ cutting), the same rule as ``world.grid.is_valid_move``. One distance field from
 robot gives the path cost to every frontier at once; a path to any cell follows the
 field downhill, so it is exactly as short as A*'s.
 
-The kernels are compiled with numba: on the 250x250 ``room`` map a full field takes
-about 3.5 ms here, against 9 ms for ``tcod.path.dijkstra2d``, 10 ms for
-``scipy.sparse.csgraph.dijkstra`` (graph building included) and 7 ms for scikit-fmm,
-which solves a different (Eikonal) problem; ``scripts/bench_decision.py`` measures it.
+With only two edge lengths, Dijkstra needs no heap: two FIFO queues (one per
+length) stay sorted by themselves, so every queue operation is O(1). The kernels
+are compiled with numba; ``scripts/bench_search.py`` compares them with
+``tcod.path.dijkstra2d``, ``scipy.sparse.csgraph.dijkstra`` and scikit-fmm.
 """
 
 from __future__ import annotations
@@ -26,43 +26,6 @@ _DR = np.array([-1, -1, -1, 0, 0, 1, 1, 1])
 _DC = np.array([-1, 0, 1, -1, 1, -1, 0, 1])
 _COST = np.array([_SQRT2, 1.0, _SQRT2, 1.0, 1.0, _SQRT2, 1.0, _SQRT2])
 _DIAGONAL = np.array([True, False, True, False, False, True, False, True])
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _push(heap_d: np.ndarray, heap_i: np.ndarray, size: int, d: float, i: int) -> int:
-    k = size
-    while k > 0:
-        p = (k - 1) // 2
-        if heap_d[p] <= d:
-            break
-        heap_d[k] = heap_d[p]
-        heap_i[k] = heap_i[p]
-        k = p
-    heap_d[k] = d
-    heap_i[k] = i
-    return size + 1
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _pop(heap_d: np.ndarray, heap_i: np.ndarray, size: int) -> tuple[float, int, int]:
-    d, i = heap_d[0], heap_i[0]
-    size -= 1
-    last_d, last_i = heap_d[size], heap_i[size]
-    k = 0
-    while True:
-        c = 2 * k + 1
-        if c >= size:
-            break
-        if c + 1 < size and heap_d[c + 1] < heap_d[c]:
-            c += 1
-        if heap_d[c] >= last_d:
-            break
-        heap_d[k] = heap_d[c]
-        heap_i[k] = heap_i[c]
-        k = c
-    heap_d[k] = last_d
-    heap_i[k] = last_i
-    return d, i, size
 
 
 @numba.njit(cache=True, nogil=True)
@@ -107,7 +70,7 @@ def _frontier_cluster(known: np.ndarray, seed: int, limit: int, dropped: np.ndar
 @numba.njit(cache=True, nogil=True)
 def _dijkstra(known: np.ndarray, sr: int, sc: int, min_cluster: int, dist: np.ndarray, done: np.ndarray,
               dropped: np.ndarray, mark: np.ndarray, visited: np.ndarray, touched: np.ndarray,
-              heap_d: np.ndarray, heap_i: np.ndarray) -> tuple[int, int, int]:
+              queue_d: np.ndarray, queue_i: np.ndarray) -> tuple[int, int, int]:
     """Distances from (sr, sc) over the free cells of ``known``, written into ``dist`` (flat).
 
     With ``min_cluster`` > 0 the search stops at the nearest frontier cell (other than
@@ -125,10 +88,20 @@ def _dijkstra(known: np.ndarray, sr: int, sc: int, min_cluster: int, dist: np.nd
     touched[0] = start
     n_touched = 1
     n_dropped = 0
-    size = _push(heap_d, heap_i, 0, 0.0, start)
+    # Two FIFO queues, one per edge length: cells leave in order of distance, and
+    # d(u) + length is non-decreasing within each queue, so no heap is needed.
+    straight_d, straight_i = queue_d[0], queue_i[0]
+    diag_d, diag_i = queue_d[1], queue_i[1]
+    straight_d[0], straight_i[0] = 0.0, start
+    s_head, s_tail, g_head, g_tail = 0, 1, 0, 0
     fallback = -1
-    while size > 0:
-        d, u, size = _pop(heap_d, heap_i, size)
+    while s_head < s_tail or g_head < g_tail:
+        if g_head == g_tail or (s_head < s_tail and straight_d[s_head] <= diag_d[g_head]):
+            d, u = straight_d[s_head], straight_i[s_head]
+            s_head += 1
+        else:
+            d, u = diag_d[g_head], diag_i[g_head]
+            g_head += 1
         if done[u]:
             continue  # a stale entry: u was settled at a shorter distance
         done[u] = True
@@ -152,7 +125,12 @@ def _dijkstra(known: np.ndarray, sr: int, sc: int, min_cluster: int, dist: np.nd
                     touched[n_touched] = v
                     n_touched += 1
                 dist[v] = nd
-                size = _push(heap_d, heap_i, size, nd, v)
+                if _DIAGONAL[j]:
+                    diag_d[g_tail], diag_i[g_tail] = nd, v
+                    g_tail += 1
+                else:
+                    straight_d[s_tail], straight_i[s_tail] = nd, v
+                    s_tail += 1
         if near_unknown and min_cluster > 0 and u != start and not dropped[u]:
             m = _frontier_cluster(known, u, min_cluster, dropped, mark, visited[n_dropped:])
             for i in range(m):
@@ -191,13 +169,13 @@ class _Workspace:
         self.mark = np.zeros(n, dtype=np.bool_)
         self.visited = np.empty(n, dtype=np.int64)
         self.touched = np.empty(n, dtype=np.int64)
-        # Every push follows a strict improvement, at most one per neighbour: 8 per cell.
-        self.heap_d = np.empty(8 * n + 1)
-        self.heap_i = np.empty(8 * n + 1, dtype=np.int64)
+        # Each settled cell pushes at most 4 neighbours into each of the two queues.
+        self.queue_d = np.empty((2, 4 * n + 1))
+        self.queue_i = np.empty((2, 4 * n + 1), dtype=np.int64)
 
     def run(self, known: np.ndarray, start: Cell, min_cluster: int) -> tuple[int, int, int]:
         return _dijkstra(known, int(start[0]), int(start[1]), min_cluster, self.dist, self.done,
-                         self.dropped, self.mark, self.visited, self.touched, self.heap_d, self.heap_i)
+                         self.dropped, self.mark, self.visited, self.touched, self.queue_d, self.queue_i)
 
     def reset(self, n_touched: int, n_dropped: int) -> None:
         _reset(self.dist, self.done, self.dropped, self.touched, n_touched, self.visited, n_dropped)

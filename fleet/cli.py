@@ -113,6 +113,8 @@ def cmd_explore(args: argparse.Namespace) -> int:
     _summary(metrics, out, to=sys.stderr if args.json else sys.stdout)
     if args.json:
         print(json.dumps(report._jsonable(metrics)))
+    if result.reason == "interrupted":
+        return 130
     return 0 if result.reason in ("coverage", "no_reachable_frontier") else 1
 
 

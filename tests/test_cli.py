@@ -1,0 +1,76 @@
+"""`fleet explore` end to end, as a user runs it: a real subprocess, real files."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from fleet import report
+
+
+def run_fleet(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "fleet.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_explore_paper_setting_writes_outputs(tmp_path: Path, room_yaml: Path) -> None:
+    out = tmp_path / "run"
+    p = run_fleet("explore", "--map", str(room_yaml), "--robots", "2", "--starts", "60,60", "150,150",
+                  "--policy", "greedy", "--seed", "1", "--out", str(out), "--json")
+    assert p.returncode == 0, p.stderr
+    m = json.loads(p.stdout.strip().splitlines()[-1])
+    for key in ("coverage", "d90", "d98", "overlap", "steps", "wall_s", "robots"):
+        assert key in m
+    assert m["coverage"] >= 0.98 and m["reason"] == "coverage"
+    assert m["d90"] < m["d98"] <= m["distance"] + 1e-9
+    assert [r["id"] for r in m["robots"]] == [0, 1]
+    assert all(r["path_length"] > 0 and r["cells_observed"] > 0 for r in m["robots"])
+    assert json.loads((out / "metrics.json").read_text())["d98"] == m["d98"]
+    trails = report.read_trajectories(out / "trajectories.csv")
+    assert trails[0][0] == (60, 60) and trails[1][0] == (150, 150)
+    assert len(trails[0]) == m["robots"][0]["moves"] + 1
+    with (out / "coverage.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert float(rows[-1]["coverage"]) >= 0.98
+    assert (out / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_defaults_just_work(tmp_path: Path) -> None:
+    p = run_fleet("explore", "--out", str(tmp_path / "d"), "--json", "--no-plot")
+    assert p.returncode == 0, p.stderr
+    m = json.loads(p.stdout.strip().splitlines()[-1])
+    assert m["map_name"] == "office" and m["policy"] == "greedy" and len(m["robots"]) == 2
+    assert m["coverage"] >= 0.98
+
+
+def test_same_seed_same_result(tmp_path: Path) -> None:
+    def once(tag: str, seed: int) -> tuple[dict, str]:
+        out = tmp_path / tag
+        p = run_fleet("explore", "--map", "office_cluttered", "--seed", str(seed), "--out", str(out), "--json",
+                      "--no-plot")
+        assert p.returncode == 0, p.stderr
+        m = json.loads(p.stdout.strip().splitlines()[-1])
+        for volatile in ("wall_s", "decision_s"):
+            m.pop(volatile)
+        return m, (out / "trajectories.csv").read_text()
+
+    a, b, c = once("a", 3), once("b", 3), once("c", 4)
+    assert a == b
+    assert a[0]["starts"] != c[0]["starts"]
+
+
+def test_bad_inputs_give_clear_errors(tmp_path: Path, room_yaml: Path) -> None:
+    p = run_fleet("explore", "--map", str(tmp_path / "missing.yaml"))
+    assert p.returncode == 2 and "no such file" in p.stderr and "Traceback" not in p.stderr
+    broken = tmp_path / "broken.pgm"
+    broken.write_bytes(b"P5\n250 250\n255\n\x00\x01")
+    p = run_fleet("explore", "--map", str(broken))
+    assert p.returncode == 2 and "broken.pgm" in p.stderr and "Traceback" not in p.stderr
+    p = run_fleet("explore", "--map", str(room_yaml), "--starts", "0,0", "150,150")
+    assert p.returncode == 2 and "robot 0" in p.stderr and "not free" in p.stderr
+    p = run_fleet("explore", "--map", str(room_yaml), "--starts", "60,60")
+    assert p.returncode == 2 and "--starts" in p.stderr
+    p = run_fleet("explore", "--map", str(room_yaml), "--starts", "600,60", "1,1")
+    assert p.returncode == 2 and "outside" in p.stderr
