@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--max-steps", type=int, default=0, help="step limit (0: derived from the map size)")
     e.add_argument("--keep-largest", action="store_true",
                    help="if free space is not connected, keep its largest component")
-    e.add_argument("--no-plot", action="store_true", help="skip map.png")
+    e.add_argument("--no-plot", action="store_true", help="skip map.png and coverage.png")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=cmd_explore)
 
@@ -110,6 +110,7 @@ def cmd_explore(args: argparse.Namespace) -> int:
         title = (f"{truth.name}, {args.policy}, {len(starts)} robots: coverage {metrics['coverage']:.1%}, "
                  f"D={metrics['distance']:.0f}, S_o={metrics['overlap']:.1%}")
         report.plot_map(out / "map.png", world.fused, result.trails, title)
+        report.plot_curves(out / "coverage.png", {args.policy: result.curve}, title)
     _summary(metrics, out, to=sys.stderr if args.json else sys.stdout)
     if args.json:
         print(json.dumps(report._jsonable(metrics)))

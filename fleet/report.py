@@ -1,7 +1,7 @@
-"""Run outputs: ``metrics.json``, ``trajectories.csv``, ``coverage.csv`` and ``map.png``.
+"""Run outputs: ``metrics.json``, ``trajectories.csv``, ``coverage.csv``, ``map.png``, ``coverage.png``.
 
-The PNG shows the final fused map with each robot's trajectory in its own colour,
-like the seed paper's Fig. 6.
+``map.png`` shows the final fused map with each robot's trajectory in its own
+colour, like the seed paper's Fig. 6; ``coverage.png`` the coverage-vs-distance curve.
 """
 
 from __future__ import annotations
@@ -86,6 +86,32 @@ def plot_map(path: Path, known: np.ndarray, trails: list[list[Cell]], title: str
         ax.set_title(title, fontsize=9)
     if trails:
         ax.legend(loc="upper right", fontsize=7, ncol=max(1, math.ceil(len(trails) / 8)))
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_curves(path: Path, curves: dict[str, list[tuple[int, float, float]]], title: str = "") -> Path:
+    """Coverage against summed travel distance, one line per run (label -> curve)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    for i, (label, curve) in enumerate(curves.items()):
+        c = np.asarray(curve, dtype=float).reshape(-1, 3)
+        ax.plot(c[:, 1], 100 * c[:, 2], color=colour(i), lw=1.5, label=label)
+    for th in (90, 98):
+        ax.axhline(th, color="0.6", lw=0.8, ls="--")
+    ax.set_xlabel("summed travel distance D (cells)")
+    ax.set_ylabel("coverage (%)")
+    ax.set_ylim(0, 101)
+    ax.grid(alpha=0.3)
+    if title:
+        ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
