@@ -54,8 +54,7 @@ def time_decisions(explorer: Explorer, policy: str) -> float:
         else:
             obs = type(obs)(obs.robot, obs.pose, obs.known,
                             {v: explorer.world.poses[v] for v in range(explorer.world.n) if v != u},
-                            {v: r.decision.goal for v, r in enumerate(explorer.robots)
-                             if v != u and r.decision is not None})
+                            {v: b.goal for v, b in enumerate(explorer.brains) if v != u and b.goal is not None})
             t0 = time.perf_counter()
             pol.decide(obs)
         times.append(time.perf_counter() - t0)

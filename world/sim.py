@@ -109,5 +109,6 @@ class World:
         new = np.concatenate(batches)
         values = self._truth_flat[new]
         self.fused.reshape(-1)[new] = values
-        self.local.reshape(self.n, -1)[:, new] = values
-        self.map_version += 1
+        local = self.local.reshape(self.n, -1)
+        self.map_version += (local[:, new] == UNKNOWN).any(axis=1)
+        local[:, new] = values
