@@ -109,7 +109,7 @@ def cmd_explore(args: argparse.Namespace) -> int:
     if not args.no_plot:
         title = (f"{truth.name}, {args.policy}, {len(starts)} robots: coverage {metrics['coverage']:.1%}, "
                  f"D={metrics['distance']:.0f}, S_o={metrics['overlap']:.1%}")
-        report.plot_map(out / "map.png", world.fused, result.trails, title)
+        report.plot_map(out / "map.png", world.known_map(), result.trails, title)
         report.plot_curves(out / "coverage.png", {args.policy: result.curve}, title)
     _summary(metrics, out, to=sys.stderr if args.json else sys.stdout)
     if args.json:

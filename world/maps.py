@@ -132,7 +132,7 @@ def _load_ros_yaml(path: Path) -> GroundTruth:
         free = float(meta.get("free_thresh", 0.196))
         negate = bool(int(meta.get("negate", 0)))
     except (TypeError, ValueError) as exc:
-        raise MapError(f"{path}: bad numeric field ({exc})") from None
+        raise MapError(f"{path}: resolution, occupied_thresh, free_thresh and negate must be numbers ({exc})") from None
     if not resolution > 0:
         raise MapError(f"{path}: resolution must be positive, got {resolution}")
     if not 0 <= free < occ <= 1:
@@ -150,8 +150,12 @@ def _load_ros_yaml(path: Path) -> GroundTruth:
 
 
 def free_components(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """8-connected labels of free cells and the size of each component (largest first)."""
-    labels, n = ndimage.label(cells == FREE, structure=np.ones((3, 3), dtype=bool))
+    """Labels of free components and their sizes (largest first).
+
+    4-connected: robots move diagonally only when both orthogonal neighbours are
+    free, so two free regions touching at a corner are not connected for them.
+    """
+    labels, n = ndimage.label(cells == FREE)
     sizes = np.bincount(labels.ravel(), minlength=n + 1)[1:]
     return labels, np.sort(sizes)[::-1]
 
@@ -174,7 +178,11 @@ def check_connected(cells: np.ndarray, *, keep_largest: bool = False, source: st
 
 def check_starts(truth: GroundTruth, starts: list[Cell]) -> None:
     """Raise :class:`MapError` unless every start is a distinct free cell inside the map."""
+    seen: dict[Cell, int] = {}
     for i, s in enumerate(starts):
+        if tuple(s) in seen:
+            raise MapError(f"robot {i} starts on the same cell {tuple(s)} as robot {seen[tuple(s)]}")
+        seen[tuple(s)] = i
         if not in_bounds(truth.shape, s):
             raise MapError(f"start of robot {i} at {s} lies outside the {truth.shape[0]}x{truth.shape[1]} map")
         state = int(truth.cells[s])

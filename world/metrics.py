@@ -44,6 +44,14 @@ class MetricsTracker:
         self._seen_any[new_any] = True
         self.known += new_any.size
 
+    def add_robot(self) -> None:
+        """Room for one more robot (a robot joining a running fleet)."""
+        self.n += 1
+        self._seen_self = np.concatenate([self._seen_self, np.zeros((1, self._seen_any.size), dtype=bool)])
+        self.cells_observed = np.append(self.cells_observed, 0)
+        self.distance = np.append(self.distance, 0.0)
+        self.moves = np.append(self.moves, 0)
+
     def add_distance(self, u: int, length: float) -> None:
         self.distance[u] += length
         self.moves[u] += 1

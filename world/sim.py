@@ -33,7 +33,8 @@ class InvalidMove(ValueError):
 class World:
     """Ground truth plus the state of every robot; advance it with :meth:`move` and :meth:`end_step`."""
 
-    def __init__(self, truth: GroundTruth, starts: list[Cell], config: WorldConfig | None = None) -> None:
+    def __init__(self, truth: GroundTruth, starts: list[Cell], config: WorldConfig | None = None,
+                 track_changes: bool = False) -> None:
         self.config = config or WorldConfig()
         if self.config.fusion_period < 0:
             raise ValueError("fusion_period must be >= 0")
@@ -53,9 +54,15 @@ class World:
         self.steps = 0
         self.metrics = MetricsTracker(self.n, truth.n_explorable, truth.cells.size, truth.resolution)
         self._pending: list[list[np.ndarray]] = [[] for _ in range(self.n)]
+        # With track_changes, what each local map gained (own sensing, fusion) waits here
+        # until drain_changes(): the fleet's world process sends it to the robot.
+        self.track_changes = track_changes
+        self._sensed_out: list[list[np.ndarray]] = [[] for _ in range(self.n)]
+        self._fused_out: list[list[np.ndarray]] = [[] for _ in range(self.n)]
         for u in range(self.n):
             self._sense(u)
-        self._fuse()
+        if self.config.fusion_period:
+            self._fuse()
         self.metrics.record(self.steps)
 
     @property
@@ -65,6 +72,13 @@ class World:
     def local_map(self, u: int) -> np.ndarray:
         """Robot ``u``'s own map (a view; do not modify)."""
         return self.local[u]
+
+    def known_map(self) -> np.ndarray:
+        """Everything any robot knows (the fused map when fusing every step)."""
+        out = self.local[0].copy()
+        for local in self.local[1:]:
+            np.copyto(out, local, where=out == UNKNOWN)
+        return out
 
     def move(self, u: int, cell: Cell) -> int:
         """Move robot ``u`` one cell, sense there, and return how many cells its map gained."""
@@ -90,12 +104,40 @@ class World:
         """Take robot ``u`` out of the run; its contributions to the maps stay."""
         self.alive[u] = False
 
+    def add_robot(self, start: Cell) -> int:
+        """A robot joining the run at ``start``: it starts from the fused map, senses, and gets the next id."""
+        check_starts(self.truth, [start])
+        u = self.n
+        self.n += 1
+        self.local = np.concatenate([self.local, self.fused[None]], axis=0)
+        self.poses.append((int(start[0]), int(start[1])))
+        self.trails.append([self.poses[u]])
+        self.alive = np.append(self.alive, True)
+        self.map_version = np.append(self.map_version, 0)
+        self.metrics.add_robot()
+        for lst in (self._pending, self._sensed_out, self._fused_out):
+            lst.append([])
+        # The newcomer starts from the fused map: that is what it has learned so far.
+        self._fused_out[u].append(np.flatnonzero(self.fused.ravel() != UNKNOWN))
+        self._sense(u)
+        return u
+
+    def drain_changes(self, u: int) -> tuple[np.ndarray, np.ndarray]:
+        """Cells robot ``u``'s map gained since the last call: (own sensing, fusion), flat indices."""
+        out = []
+        for lst in (self._sensed_out, self._fused_out):
+            out.append(np.concatenate(lst[u]) if lst[u] else np.zeros(0, dtype=np.int64))
+            lst[u] = []
+        return out[0], out[1]
+
     def _sense(self, u: int) -> int:
         flat, states = self.scanner.scan(self.poses[u])
         local = self.local[u].reshape(-1)
         new = flat[local[flat] == UNKNOWN]
         local[new] = self._truth_flat[new]
         self._pending[u].append(new)
+        if self.track_changes:
+            self._sensed_out[u].append(new)
         self.map_version[u] += bool(new.size)
         self.metrics.observe(u, flat)
         return int(new.size)
@@ -110,5 +152,9 @@ class World:
         values = self._truth_flat[new]
         self.fused.reshape(-1)[new] = values
         local = self.local.reshape(self.n, -1)
-        self.map_version += (local[:, new] == UNKNOWN).any(axis=1)
+        gained = local[:, new] == UNKNOWN
+        self.map_version += gained.any(axis=1)
+        if self.track_changes:
+            for u in range(self.n):
+                self._fused_out[u].append(new[gained[u]])
         local[:, new] = values
