@@ -40,37 +40,246 @@ def positive_int(text: str) -> int:
     return v
 
 
+def add_run_arguments(p: argparse.ArgumentParser) -> None:
+    """Options shared by every command that runs an exploration."""
+    p.add_argument("--map", default=DEFAULT_MAP,
+                   help="a map file (.yaml map_server, .pgm, .png) or a bundled map name (see 'fleet maps')")
+    p.add_argument("--robots", type=positive_int, default=2, help="number of robots")
+    p.add_argument("--starts", type=parse_cell, nargs="+", metavar="R,C",
+                   help="start cells (row,col), one per robot; default: drawn from the free cells by the seed")
+    p.add_argument("--seed", type=int, default=0, help="seed for the start cells")
+    p.add_argument("--out", type=Path, help="output folder (default runs/<map>-<policy>-s<seed>)")
+    p.add_argument("--sensor-range", type=positive_int, default=DEFAULT_RANGE, help="sensor range in cells")
+    p.add_argument("--fusion-period", type=int, default=1, help="steps between map fusions (0: never)")
+    p.add_argument("--target-coverage", type=float, default=0.98, help="coverage that ends the run")
+    p.add_argument("--max-steps", type=int, default=0, help="step limit (0: derived from the map size)")
+    p.add_argument("--keep-largest", action="store_true",
+                   help="if free space is not connected, keep its largest component")
+    p.add_argument("--no-plot", action="store_true", help="skip map.png and coverage.png")
+
+
+def add_policy_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--policy", default="greedy", choices=sorted(POLICIES), help="exploration policy")
+    p.add_argument("--min-frontier", type=positive_int, default=5, help="minimum frontier cluster size")
+    p.add_argument("--redecide-distance", type=float, default=0.0,
+                   help="also re-decide after this many cells of travel (0: off)")
+
+
+def add_world_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of the world-simulator process (``fleet world``)."""
+    add_run_arguments(p)
+    p.add_argument("--run", required=True, help="run name (the key-expression prefix fleet/<run>/)")
+    p.add_argument("--connect", nargs="+", default=[], help="Zenoh endpoints, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--listen", nargs="+", default=[], help="Zenoh endpoints to listen on (peer mode)")
+    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
+    p.add_argument("--tick", type=float, default=0.02, help="realtime: seconds per world step")
+    p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds to wait for the robots")
+    p.add_argument("--policy-name", default="", help="policy name for the results (informational)")
+
+
+def world_settings(args: argparse.Namespace):
+    from fleet.world_node import WorldSettings
+
+    msg_run = args.run
+    out = args.out or Path("runs") / f"{msg_run}"
+    return WorldSettings(run=msg_run, map=args.map, robots=args.robots, out=out, starts=args.starts, seed=args.seed,
+                         clock=args.clock, sensor_range=args.sensor_range, fusion_period=args.fusion_period,
+                         target_coverage=args.target_coverage, max_steps=args.max_steps, tick_s=args.tick,
+                         startup_timeout_s=args.startup_timeout, keep_largest=args.keep_largest,
+                         plot=not args.no_plot, policy=args.policy_name)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fleet", description="Decentralized multi-robot exploration.")
     sub = p.add_subparsers(dest="command", required=True)
+    fmt = argparse.ArgumentDefaultsHelpFormatter
 
-    e = sub.add_parser("explore", help="run one exploration in this process",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    e.add_argument("--map", default=DEFAULT_MAP,
-                   help="a map file (.yaml map_server, .pgm, .png) or a bundled map name (see 'fleet maps')")
-    e.add_argument("--robots", type=positive_int, default=2, help="number of robots")
-    e.add_argument("--starts", type=parse_cell, nargs="+", metavar="R,C",
-                   help="start cells (row,col), one per robot; default: drawn from the free cells by the seed")
-    e.add_argument("--policy", default="greedy", choices=sorted(POLICIES), help="exploration policy")
-    e.add_argument("--seed", type=int, default=0, help="seed for the start cells")
-    e.add_argument("--out", type=Path, help="output folder (default runs/<map>-<policy>-s<seed>)")
+    e = sub.add_parser("explore", help="run one exploration in this process", formatter_class=fmt)
+    add_run_arguments(e)
+    add_policy_arguments(e)
     e.add_argument("--json", action="store_true", help="print the metrics JSON as the last line of stdout")
-    e.add_argument("--sensor-range", type=positive_int, default=DEFAULT_RANGE, help="sensor range in cells")
-    e.add_argument("--fusion-period", type=int, default=1, help="steps between map fusions (0: never)")
-    e.add_argument("--min-frontier", type=positive_int, default=5, help="minimum frontier cluster size")
-    e.add_argument("--redecide-distance", type=float, default=0.0,
-                   help="also re-decide after this many cells of travel (0: off)")
-    e.add_argument("--target-coverage", type=float, default=0.98, help="coverage that ends the run")
-    e.add_argument("--max-steps", type=int, default=0, help="step limit (0: derived from the map size)")
-    e.add_argument("--keep-largest", action="store_true",
-                   help="if free space is not connected, keep its largest component")
-    e.add_argument("--no-plot", action="store_true", help="skip map.png and coverage.png")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=cmd_explore)
+
+    u = sub.add_parser("up", help="start a world process and one process per robot on this host",
+                       formatter_class=fmt)
+    add_run_arguments(u)
+    add_policy_arguments(u)
+    u.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
+                   help="lockstep: deterministic, same result as 'fleet explore'; realtime: robots run free")
+    u.add_argument("--speeds", type=float, nargs="+", default=[],
+                   help="realtime: cells per second of each robot (cycled); default as fast as possible")
+    u.add_argument("--tick", type=float, default=0.02, help="realtime: seconds per world step")
+    u.add_argument("--kill", action="append", default=[], metavar="ID@WHEN",
+                   help="SIGKILL robot ID when coverage reaches WHEN (0.4) or after WHEN seconds (20s); repeatable")
+    u.add_argument("--run", default="", help="run name (default: a fresh unique one)")
+    u.add_argument("--listen", nargs="+", default=[],
+                   help="endpoints for the embedded router (default tcp/127.0.0.1:<free port>)")
+    u.add_argument("--connect", nargs="+", default=[], help="use an existing Zenoh router instead")
+    u.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")
+    u.add_argument("--json", action="store_true", help="print the metrics JSON as the last line of stdout")
+    u.add_argument("--quiet", action="store_true", help="no progress bar or messages")
+    u.set_defaults(func=cmd_up)
+
+    w = sub.add_parser("world", help="run the world-simulator process (multi-host fleets)", formatter_class=fmt)
+    add_world_arguments(w)
+    w.set_defaults(func=lambda a: _module_main("fleet.world_node", a))
+
+    r = sub.add_parser("robot", help="run one robot process (multi-host fleets)", formatter_class=fmt)
+    from fleet.robot_node import add_robot_arguments
+
+    add_robot_arguments(r)
+    r.set_defaults(func=lambda a: _module_main("fleet.robot_node", a))
+
+    z = sub.add_parser("router", help="run a Zenoh router for a multi-host fleet", formatter_class=fmt)
+    z.add_argument("--listen", nargs="+", default=["tcp/0.0.0.0:7447"])
+    z.set_defaults(func=cmd_router)
+
+    k = sub.add_parser("kill", help="SIGKILL one robot of a running fleet", formatter_class=fmt)
+    add_fleet_locator(k)
+    k.add_argument("robot", type=int)
+    k.set_defaults(func=cmd_kill)
+
+    j = sub.add_parser("join", help="start an extra robot into a running fleet", formatter_class=fmt)
+    add_fleet_locator(j)
+    add_policy_arguments(j)
+    j.add_argument("--robot", type=int, help="robot id (default: the next free one)")
+    j.add_argument("--start", type=parse_cell, help="start cell R,C (default: a known free cell)")
+    j.add_argument("--speed", type=float, default=0.0)
+    j.add_argument("--seed", type=int, default=0)
+    j.set_defaults(func=cmd_join)
 
     m = sub.add_parser("maps", help="list the bundled maps")
     m.set_defaults(func=cmd_maps)
     return p
+
+
+def add_fleet_locator(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fleet", type=Path, help="the output folder of a running 'fleet up' (reads fleet.json)")
+    p.add_argument("--run", default="", help="run name (instead of --fleet)")
+    p.add_argument("--connect", nargs="+", default=[], help="Zenoh endpoints (instead of --fleet)")
+
+
+def locate(args: argparse.Namespace) -> tuple[str, list[str]]:
+    if args.fleet is not None:
+        info_path = args.fleet / "fleet.json"
+        try:
+            info = json.loads(info_path.read_text())
+            return info["run"], info["connect"]
+        except (OSError, ValueError, KeyError) as exc:
+            raise MapError(f"{info_path}: not the folder of a running fleet ({exc})") from None
+    if not (args.run and args.connect):
+        raise MapError("say which fleet: --fleet DIR, or --run NAME --connect ENDPOINT")
+    return args.run, args.connect
+
+
+def _module_main(module: str, args: argparse.Namespace) -> int:
+    import importlib
+
+    argv = sys.argv[2:]
+    return importlib.import_module(module).main(argv)
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    import time
+
+    from fleet.transport import Node, make_config
+
+    with Node(make_config("router", listen=args.listen)):
+        print(f"fleet: Zenoh router on {', '.join(args.listen)} (Ctrl-C to stop)", file=sys.stderr)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            return 0
+
+
+def cmd_kill(args: argparse.Namespace) -> int:
+    import time
+
+    from fleet import messages as msg
+    from fleet.transport import Node, make_config
+
+    run, connect = locate(args)
+    with Node(make_config("client", connect=connect)) as node:
+        key = msg.key(run, "alive", "robot", args.robot)
+        if not node.alive_tokens(key):
+            print(f"fleet: robot {args.robot} is not alive in run {run}", file=sys.stderr)
+            return 1
+        node.put(msg.key(run, "control"), msg.Control("kill", args.robot))
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            if not node.alive_tokens(key, timeout=0.5):
+                print(f"fleet: robot {args.robot} killed", file=sys.stderr)
+                return 0
+            time.sleep(0.05)
+    print(f"fleet: robot {args.robot} still alive after 5 s", file=sys.stderr)
+    return 1
+
+
+def cmd_join(args: argparse.Namespace) -> int:
+    from fleet import messages as msg
+    from fleet.robot_node import main as robot_main
+    from fleet.transport import Node, make_config
+
+    run, connect = locate(args)
+    rid = args.robot
+    if rid is None:
+        with Node(make_config("client", connect=connect)) as node:
+            alive = node.alive_tokens(msg.key(run, "alive", "robot", "*"))
+            raw = node.query(msg.key(run, "world", "members"), timeout=2.0)
+        used = {int(k.rsplit("/", 1)[-1]) for k in alive}
+        if raw is not None:
+            used |= set(msg.decode(raw, msg.Status).alive)
+        rid = max(used, default=-1) + 1
+    argv = ["--run", run, "--connect", *connect, "--robot", str(rid), "--policy", args.policy, "--join",
+            "--min-frontier", str(args.min_frontier), "--redecide-distance", str(args.redecide_distance),
+            "--speed", str(args.speed), "--seed", str(args.seed)]
+    if args.start is not None:
+        argv += ["--start", f"{args.start[0]},{args.start[1]}"]
+    print(f"fleet: robot {rid} joining run {run}", file=sys.stderr)
+    return robot_main(argv)
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from fleet.launcher import KillRule, Launch, up
+
+    try:
+        kills = [KillRule.parse(k) for k in args.kill]
+    except ValueError as exc:
+        raise MapError(str(exc)) from None
+    truth = load_map(args.map, keep_largest=args.keep_largest)  # fail here, clearly, before spawning anything
+    if args.starts:
+        if len(args.starts) != args.robots:
+            raise MapError(f"--starts gives {len(args.starts)} cells for {args.robots} robots")
+        check_starts(truth, list(args.starts))
+    out = args.out or Path("runs") / f"{truth.name}-{args.policy}-s{args.seed}-up"
+    world_args = ["--map", str(args.map), "--seed", str(args.seed), "--clock", args.clock,
+                  "--sensor-range", str(args.sensor_range), "--fusion-period", str(args.fusion_period),
+                  "--target-coverage", str(args.target_coverage), "--max-steps", str(args.max_steps),
+                  "--tick", str(args.tick)]
+    if args.starts:
+        world_args += ["--starts", *(f"{r},{c}" for r, c in args.starts)]
+    if args.keep_largest:
+        world_args.append("--keep-largest")
+    if args.no_plot:
+        world_args.append("--no-plot")
+    robot_args = ["--min-frontier", str(args.min_frontier), "--redecide-distance", str(args.redecide_distance)]
+    launch = Launch(robots=args.robots, policy=args.policy, out=out, world_args=world_args, robot_args=robot_args,
+                    speeds=args.speeds, run=args.run, listen=args.listen, connect=args.connect, kills=kills,
+                    quiet=args.quiet, timeout_s=args.timeout)
+    try:
+        code, metrics = up(launch)
+    except RuntimeError as exc:
+        print(f"fleet: error: {exc}", file=sys.stderr)
+        return 1
+    _summary(metrics, out, to=sys.stderr if args.json else sys.stdout)
+    for p in metrics["processes"]:
+        status = p["signal"] or f"exit {p['exit_code']}"
+        print(f"  {p['name']}: pid {p['pid']}, {status}", file=sys.stderr if args.json else sys.stdout)
+    if args.json:
+        print(json.dumps(report._jsonable(metrics)))
+    return code
 
 
 def cmd_maps(args: argparse.Namespace) -> int:
@@ -155,7 +364,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except MapError as exc:
+    except (MapError, ValueError) as exc:
         print(f"fleet: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -1,0 +1,291 @@
+"""``fleet up``: start a world-simulator process and N robot processes on this host.
+
+The launcher opens an embedded Zenoh router on loopback (no server to install or
+start), spawns every process with its own PID (``subprocess``, never fork), shows
+coverage progress, carries out ``--kill ID@WHEN`` fault injections with real
+SIGKILLs, and on exit (or Ctrl-C) stops the fleet, reaps every child and adds each
+process's PID and exit status to the run's ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fleet import messages as msg
+from fleet import report
+from fleet.transport import Node, free_port, make_config
+
+
+@dataclass
+class KillRule:
+    """SIGKILL robot ``robot`` when coverage reaches ``coverage`` or after ``seconds``."""
+
+    robot: int
+    coverage: float | None = None
+    seconds: float | None = None
+    done: bool = False
+
+    @staticmethod
+    def parse(text: str) -> KillRule:
+        """``"1@0.4"`` (coverage fraction) or ``"1@20s"`` (seconds after the start)."""
+        try:
+            rid, when = text.split("@")
+            if when.endswith("s"):
+                rule = KillRule(int(rid), seconds=float(when[:-1]))
+            else:
+                rule = KillRule(int(rid), coverage=float(when))
+        except ValueError:
+            raise ValueError(f"--kill expects ID@FRACTION or ID@SECONDSs (e.g. 1@0.4, 0@20s), got {text!r}") from None
+        if rule.coverage is not None and not 0 <= rule.coverage <= 1:
+            raise ValueError(f"--kill coverage must be within 0..1, got {rule.coverage}")
+        return rule
+
+    def due(self, coverage: float, elapsed: float) -> bool:
+        if self.coverage is not None:
+            return coverage >= self.coverage
+        return elapsed >= (self.seconds or 0.0)
+
+
+@dataclass
+class Child:
+    """A spawned process."""
+
+    name: str
+    robot: int | None
+    proc: subprocess.Popen
+    log: Path
+    killed_by_launcher: bool = False
+
+    def record(self) -> dict:
+        rc = self.proc.returncode
+        out = {"name": self.name, "pid": self.proc.pid, "exit_code": rc,
+               "signal": signal.Signals(-rc).name if rc is not None and rc < 0 else None,
+               "killed_by_launcher": self.killed_by_launcher, "log": str(self.log)}
+        if self.robot is not None:
+            out["robot"] = self.robot
+        return out
+
+
+@dataclass
+class Launch:
+    """What ``fleet up`` needs; built from the command line by :mod:`fleet.cli`."""
+
+    robots: int
+    policy: str
+    out: Path
+    world_args: list[str]
+    robot_args: list[str] = field(default_factory=list)
+    speeds: list[float] = field(default_factory=list)
+    run: str = ""
+    listen: list[str] = field(default_factory=list)
+    connect: list[str] = field(default_factory=list)
+    kills: list[KillRule] = field(default_factory=list)
+    quiet: bool = False
+    timeout_s: float = 0.0
+
+
+def python_module(module: str, *args: str) -> list[str]:
+    return [sys.executable, "-m", module, *args]
+
+
+class Fleet:
+    """One run's processes on this host and the Zenoh session the launcher watches them with."""
+
+    def __init__(self, launch: Launch) -> None:
+        self.launch = launch
+        self.run = msg.check_run_name(launch.run or f"up-{uuid.uuid4().hex[:8]}")
+        if launch.connect:
+            self.endpoints = list(launch.connect)
+            self.node = Node(make_config("client", connect=self.endpoints))
+        else:
+            listen = launch.listen or [f"tcp/127.0.0.1:{free_port()}"]
+            self.node = Node(make_config("router", listen=listen))
+            self.endpoints = [ep.replace("0.0.0.0", "127.0.0.1") for ep in listen]
+        self.children: list[Child] = []
+        self.logs = launch.out / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.kills: list[dict] = []
+        self.node.subscribe(msg.key(self.run, "world", "status"), "status")
+        self.node.subscribe(msg.key(self.run, "world", "result"), "result")
+        self.node.subscribe(msg.key(self.run, "control"), "control")
+        self.node.watch_liveliness(msg.key(self.run, "alive", "robot", "*"), "alive")
+
+    def spawn(self, name: str, cmd: list[str], robot: int | None = None) -> Child:
+        log = self.logs / f"{name}.log"
+        with log.open("w") as f:
+            # A new session: Ctrl-C in the terminal reaches the launcher only, which then
+            # stops the fleet in order instead of every process dying at once.
+            proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    start_new_session=True)
+        child = Child(name, robot, proc, log)
+        self.children.append(child)
+        return child
+
+    def start(self) -> None:
+        la = self.launch
+        # The world listens on a port of its own and the robots connect to it directly: one
+        # hop per message instead of two through the router. The world also joins the
+        # launcher's router, through which the launcher and 'fleet kill/join' reach the run.
+        world_ep = f"tcp/127.0.0.1:{free_port()}"
+        self.spawn("world", python_module("fleet.world_node", "--run", self.run, "--listen", world_ep,
+                                          "--connect", *self.endpoints, "--robots", str(la.robots),
+                                          "--out", str(la.out), "--policy-name", la.policy, *la.world_args))
+        for u in range(la.robots):
+            speed = la.speeds[u % len(la.speeds)] if la.speeds else 0.0
+            self.spawn(f"robot-{u}", python_module("fleet.robot_node", "--run", self.run, "--connect", world_ep,
+                                                   "--robot", str(u),
+                                                   "--policy", la.policy, "--speed", str(speed), *la.robot_args),
+                       robot=u)
+        (la.out / "fleet.json").write_text(json.dumps({"run": self.run, "connect": self.endpoints,
+                                                       "pids": {c.name: c.proc.pid for c in self.children}},
+                                                      indent=2))
+
+    def robot_child(self, robot: int) -> Child | None:
+        return next((c for c in self.children if c.robot == robot and c.proc.poll() is None), None)
+
+    def sigkill(self, robot: int, why: str, coverage: float, elapsed: float) -> None:
+        child = self.robot_child(robot)
+        if child is None:
+            return
+        os.kill(child.proc.pid, signal.SIGKILL)
+        child.killed_by_launcher = True
+        self.kills.append({"robot": robot, "pid": child.proc.pid, "why": why, "coverage": coverage,
+                           "elapsed_s": elapsed})
+        self.say(f"SIGKILL robot {robot} (pid {child.proc.pid}): {why}")
+
+    def say(self, text: str) -> None:
+        if not self.launch.quiet:
+            print(f"fleet: {text}", file=sys.stderr, flush=True)
+
+    def watch(self) -> dict | None:
+        """Follow the run until the world process ends; the world's result, if it sent one."""
+        world = self.children[0]
+        result = None
+        bar = _Progress(self.launch.quiet)
+        t0 = time.monotonic()
+        coverage = 0.0
+        while world.proc.poll() is None:
+            item = self.node.inbox.get(timeout=0.05)
+            elapsed = time.monotonic() - t0
+            if self.launch.timeout_s and elapsed > self.launch.timeout_s:
+                self.say(f"time limit of {self.launch.timeout_s:.0f} s reached, stopping")
+                self.node.put(msg.key(self.run, "control"), msg.Control("stop"))
+                self.launch.timeout_s = 0.0
+            for rule in self.launch.kills:
+                if not rule.done and rule.due(coverage, elapsed):
+                    rule.done = True
+                    self.sigkill(rule.robot, f"--kill at coverage {coverage:.1%}, {elapsed:.1f} s", coverage, elapsed)
+            if item is None:
+                continue
+            try:
+                if item.tag == "status":
+                    st = msg.decode(item.payload, msg.Status)
+                    coverage = st.coverage
+                    bar.update(st)
+                elif item.tag == "result":
+                    result = msg.decode(item.payload, msg.Result).metrics
+                elif item.tag == "control":
+                    c = msg.decode(item.payload, msg.Control)
+                    if c.command == "kill":
+                        self.sigkill(c.robot, "fleet kill", coverage, elapsed)
+                elif item.tag == "alive":
+                    rid = item.key.rsplit("/", 1)[-1]
+                    self.say(f"robot {rid} {'up' if item.alive else 'gone'}")
+            except msg.MessageError:
+                continue
+        bar.close()
+        deadline = time.monotonic() + 1.0
+        while result is None and time.monotonic() < deadline:
+            item = self.node.inbox.get(timeout=0.05)
+            if item is not None and item.tag == "result":
+                result = msg.decode(item.payload, msg.Result).metrics
+        return result
+
+    def stop(self) -> None:
+        """Ask the world to end the run (it still writes its results)."""
+        self.node.put(msg.key(self.run, "control"), msg.Control("stop"))
+
+    def reap(self, grace_s: float = 10.0) -> None:
+        """Wait for every child; SIGTERM, then SIGKILL, whatever is still running."""
+        deadline = time.monotonic() + grace_s
+        for sig in (None, signal.SIGTERM, signal.SIGKILL):
+            for c in self.children:
+                if c.proc.poll() is None and sig is not None:
+                    c.proc.send_signal(sig)
+            for c in self.children:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            if all(c.proc.poll() is not None for c in self.children):
+                return
+            deadline = time.monotonic() + 3.0
+
+    def close(self) -> None:
+        self.node.close()
+
+
+class _Progress:
+    """A tqdm coverage bar fed by the world's status messages (terminal only)."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.bar = None
+        if not quiet and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=100, unit="%", desc="coverage", file=sys.stderr, leave=False)
+
+    def update(self, st: msg.Status) -> None:
+        if self.bar is not None:
+            self.bar.n = min(round(100 * st.coverage), 100)
+            self.bar.set_postfix_str(f"step {st.step}, robots {len(st.alive)}", refresh=False)
+            self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def up(launch: Launch) -> tuple[int, dict]:
+    """Run a whole fleet; (exit code, metrics with every process's PID and exit status)."""
+    launch.out.mkdir(parents=True, exist_ok=True)
+    fleet = Fleet(launch)
+    result = None
+    interrupted = False
+    try:
+        fleet.say(f"run {fleet.run} on {', '.join(fleet.endpoints)}; logs in {fleet.logs}/")
+        fleet.start()
+        try:
+            result = fleet.watch()
+        except KeyboardInterrupt:
+            interrupted = True
+            fleet.say("interrupted: stopping the fleet")
+            fleet.stop()
+            result = fleet.watch()
+    finally:
+        fleet.reap()
+        fleet.close()
+    metrics_path = launch.out / "metrics.json"
+    if result is None and metrics_path.exists():
+        result = json.loads(metrics_path.read_text())
+    if result is None:
+        world = fleet.children[0] if fleet.children else None
+        rc = world.proc.returncode if world else None
+        raise RuntimeError(f"the world process ended (exit {rc}) without results; see {fleet.logs}/world.log")
+    result["run"] = fleet.run
+    result["processes"] = [c.record() for c in fleet.children]
+    result["kills"] = fleet.kills
+    report.write_metrics(launch.out, result)
+    if interrupted:
+        return 130, result
+    if result.get("reason") == "no_robots":
+        fleet.say("every robot died before the exploration was complete")
+        return 1, result
+    return (0 if result.get("reason") in ("coverage", "no_reachable_frontier") else 1), result

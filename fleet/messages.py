@@ -1,0 +1,375 @@
+"""Every message the fleet exchanges over Zenoh, and their key expressions.
+
+Messages are msgpack maps ``{"v": SCHEMA_VERSION, "t": type, ...}``. Cell changes
+travel compactly as two byte strings: little-endian uint32 flat indices and uint8
+states (never whole maps, except the fused-map snapshot a joining robot fetches).
+:func:`decode` enforces size limits and validates every field, raising
+:class:`MessageError` on anything malformed, so a receiver can count and drop it;
+nothing is ever unpickled.
+
+Key expressions, all under ``fleet/<run>/``:
+
+- ``robot/<id>/tick``    world -> robot: step, sensed and fused cells, teammates
+- ``robot/<id>/action``  robot -> world: the move it makes and its map delta
+- ``world/map``          queryable: the fused map, for a joining robot
+- ``world/status``       world -> anyone: coverage, step, live robots
+- ``world/result``       world -> launcher: final metrics
+- ``control``            anyone -> world/robots: stop, kill
+- ``alive/robot/<id>``, ``alive/world``  liveliness tokens
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import msgpack
+import numpy as np
+
+from world.grid import Cell
+
+SCHEMA_VERSION = 1
+MAX_MESSAGE_BYTES = 64 * 1024 * 1024
+MAX_CELLS = 16_000_000  # 4000 x 4000
+MAX_ROBOTS = 1024
+MAX_SIDE = 4000
+
+
+class MessageError(ValueError):
+    """A message that cannot be accepted; the text says why."""
+
+
+# ----------------------------------------------------------------------------- keys
+
+def key(run: str, *parts: object) -> str:
+    """``fleet/<run>/<parts...>``."""
+    return "/".join(["fleet", run, *map(str, parts)])
+
+
+def check_run_name(run: str) -> str:
+    """Run names become key-expression chunks: letters, digits, ``-`` and ``_`` only."""
+    if not run or len(run) > 64 or not all(ch.isalnum() or ch in "-_" for ch in run):
+        raise ValueError(f"run name must be 1-64 letters, digits, '-' or '_', got {run!r}")
+    return run
+
+
+# ----------------------------------------------------------------------------- cells
+
+@dataclass(frozen=True)
+class Cells:
+    """Cell changes: flat indices (uint32) and their states (uint8)."""
+
+    index: np.ndarray
+    state: np.ndarray
+
+    @staticmethod
+    def empty() -> Cells:
+        return Cells(np.zeros(0, np.uint32), np.zeros(0, np.uint8))
+
+    def __len__(self) -> int:
+        return int(self.index.size)
+
+    def pack(self) -> list:
+        return [self.index.astype("<u4").tobytes(), self.state.astype(np.uint8).tobytes()]
+
+    @staticmethod
+    def unpack(obj: object, n_cells: int | None) -> Cells:
+        if not (isinstance(obj, list) and len(obj) == 2 and all(isinstance(b, bytes) for b in obj)):
+            raise MessageError("cells must be [index bytes, state bytes]")
+        raw_i, raw_s = obj
+        if len(raw_i) % 4 or len(raw_i) // 4 != len(raw_s):
+            raise MessageError(f"cells: {len(raw_i)} index bytes do not match {len(raw_s)} state bytes")
+        if len(raw_s) > MAX_CELLS:
+            raise MessageError(f"cells: {len(raw_s)} cells exceed the limit of {MAX_CELLS}")
+        index = np.frombuffer(raw_i, dtype="<u4").astype(np.int64)
+        state = np.frombuffer(raw_s, dtype=np.uint8).copy()
+        if state.size and state.max() > 2:
+            raise MessageError("cells: a state is not 0, 1 or 2")
+        if n_cells is not None and index.size and index.max() >= n_cells:
+            raise MessageError(f"cells: index {int(index.max())} outside a map of {n_cells} cells")
+        return Cells(index, state)
+
+
+# ----------------------------------------------------------------------------- messages
+
+@dataclass(frozen=True)
+class Tick:
+    """World -> robot: what the robot learned since its last action, and its teammates.
+
+    ``sensed`` is what its sensor saw at its new pose, ``fused`` the cells others
+    found (since the last fusion that reached it); ``mates`` and ``claimed`` hold
+    teammates' poses and goals (sent only to policies that use them).
+    """
+
+    step: int
+    seq: int
+    robot: int
+    shape: tuple[int, int]
+    pose: Cell
+    sensed: Cells
+    fused: Cells
+    mates: dict[int, Cell] = field(default_factory=dict)
+    claimed: dict[int, Cell] = field(default_factory=dict)
+    done: bool = False
+
+
+@dataclass(frozen=True)
+class Action:
+    """Robot -> world: the cell the robot moves to (``None``: it stays) and its goal.
+
+    ``seq`` repeats the sequence number of the tick it answers (one action per tick).
+    ``delta`` lists the cells its local map gained from its own sensing in that tick:
+    the world checks them against what it served and counts any mismatch as rejected.
+    """
+
+    seq: int
+    robot: int
+    move: Cell | None
+    goal: Cell | None
+    delta: Cells
+    decisions: int = 0
+
+
+@dataclass(frozen=True)
+class Hello:
+    """Robot -> world, once: a robot process is up and wants a place in the run."""
+
+    robot: int
+    policy: str
+    uses_shared: bool
+    start: Cell | None
+    pid: int
+
+
+@dataclass(frozen=True)
+class Status:
+    """World -> anyone: progress of the run."""
+
+    step: int
+    coverage: float
+    distance: float
+    alive: list[int]
+    elapsed_s: float
+    done: bool = False
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Control:
+    """Anyone -> world and robots: ``stop`` the run, or ``kill`` one robot."""
+
+    command: str
+    robot: int = -1
+
+
+@dataclass(frozen=True)
+class MapSnapshot:
+    """World -> joining robot: the whole fused map (states as uint8 bytes)."""
+
+    shape: tuple[int, int]
+    cells: bytes
+    step: int
+
+
+@dataclass(frozen=True)
+class Result:
+    """World -> launcher: the final metrics (a JSON-like dict)."""
+
+    metrics: dict
+
+
+COMMANDS = ("stop", "kill")
+
+# ----------------------------------------------------------------------------- encode
+
+def _cell(c: Cell | None) -> list | None:
+    return None if c is None else [int(c[0]), int(c[1])]
+
+
+def _cells_dict(d: dict[int, Cell]) -> list:
+    return [[int(k), int(v[0]), int(v[1])] for k, v in sorted(d.items())]
+
+
+def encode(msg: object) -> bytes:
+    """A message as msgpack bytes."""
+    base = {"v": SCHEMA_VERSION}
+    if isinstance(msg, Tick):
+        body = {"t": "tick", "step": msg.step, "seq": msg.seq, "robot": msg.robot, "shape": list(msg.shape),
+                "pose": _cell(msg.pose),
+                "sensed": msg.sensed.pack(), "fused": msg.fused.pack(), "mates": _cells_dict(msg.mates),
+                "claimed": _cells_dict(msg.claimed), "done": msg.done}
+    elif isinstance(msg, Action):
+        body = {"t": "action", "seq": msg.seq, "robot": msg.robot, "move": _cell(msg.move),
+                "goal": _cell(msg.goal), "delta": msg.delta.pack(), "decisions": msg.decisions}
+    elif isinstance(msg, Hello):
+        body = {"t": "hello", "robot": msg.robot, "policy": msg.policy, "uses_shared": msg.uses_shared,
+                "start": _cell(msg.start), "pid": msg.pid}
+    elif isinstance(msg, Status):
+        body = {"t": "status", "step": msg.step, "coverage": msg.coverage, "distance": msg.distance,
+                "alive": list(msg.alive), "elapsed_s": msg.elapsed_s, "done": msg.done, "reason": msg.reason}
+    elif isinstance(msg, Control):
+        body = {"t": "control", "command": msg.command, "robot": msg.robot}
+    elif isinstance(msg, MapSnapshot):
+        body = {"t": "map", "shape": list(msg.shape), "cells": msg.cells, "step": msg.step}
+    elif isinstance(msg, Result):
+        body = {"t": "result", "metrics": msg.metrics}
+    else:
+        raise TypeError(f"not a fleet message: {type(msg).__name__}")
+    return msgpack.packb(base | body, use_bin_type=True)
+
+
+# ----------------------------------------------------------------------------- decode
+
+def decode(raw: bytes | bytearray | memoryview, expected: type, *, n_cells: int | None = None,
+           shape: tuple[int, int] | None = None):
+    """Decode and validate a message of type ``expected`` or raise :class:`MessageError`.
+
+    ``n_cells`` bounds cell indices; ``shape`` bounds poses. Both come from the
+    receiver's own map, never from the message.
+    """
+    raw = bytes(raw)
+    if len(raw) > MAX_MESSAGE_BYTES:
+        raise MessageError(f"message of {len(raw)} bytes exceeds {MAX_MESSAGE_BYTES}")
+    try:
+        obj = msgpack.unpackb(raw, raw=False, strict_map_key=True, max_bin_len=MAX_MESSAGE_BYTES,
+                              max_str_len=1 << 20, max_array_len=MAX_ROBOTS * 4, max_map_len=256,
+                              max_ext_len=0)
+    except Exception as exc:  # msgpack raises several unrelated types on garbage
+        raise MessageError(f"not valid msgpack: {type(exc).__name__}: {exc}") from None
+    if not isinstance(obj, dict):
+        raise MessageError("a message must be a msgpack map")
+    if obj.get("v") != SCHEMA_VERSION:
+        raise MessageError(f"schema version {obj.get('v')!r}, expected {SCHEMA_VERSION}")
+    t = obj.get("t")
+    want = _TYPES.get(expected)
+    if t != want:
+        raise MessageError(f"message type {t!r}, expected {want!r}")
+    try:
+        return _DECODERS[expected](_Fields(obj), n_cells, shape)
+    except (KeyError, TypeError) as exc:
+        raise MessageError(f"{want}: bad or missing field ({exc})") from None
+
+
+class _Fields:
+    """Typed access to a decoded map; every getter raises MessageError on a bad value."""
+
+    def __init__(self, obj: dict) -> None:
+        self.obj = obj
+
+    def int(self, name: str, lo: int = 0, hi: int = 2**62) -> int:
+        v = self.obj[name]
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise MessageError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
+        return v
+
+    def float(self, name: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+        v = self.obj[name]
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or not lo <= v <= hi:
+            raise MessageError(f"{name} must be a finite number in [{lo}, {hi}], got {v!r}")
+        return float(v)
+
+    def bool(self, name: str) -> bool:
+        v = self.obj[name]
+        if not isinstance(v, bool):
+            raise MessageError(f"{name} must be a boolean, got {v!r}")
+        return v
+
+    def str(self, name: str, max_len: int = 64) -> str:
+        v = self.obj[name]
+        if not isinstance(v, str) or len(v) > max_len:
+            raise MessageError(f"{name} must be a string of at most {max_len} characters")
+        return v
+
+    def cell(self, name: str, shape: tuple[int, int] | None, optional: bool = False) -> Cell | None:
+        return _as_cell(self.obj[name], name, shape, optional)
+
+    def cell_map(self, name: str, shape: tuple[int, int] | None) -> dict[int, Cell]:
+        v = self.obj[name]
+        if not isinstance(v, list) or len(v) > MAX_ROBOTS:
+            raise MessageError(f"{name} must be a list of [id, row, col]")
+        out: dict[int, Cell] = {}
+        for item in v:
+            if not (isinstance(item, list) and len(item) == 3):
+                raise MessageError(f"{name} must be a list of [id, row, col]")
+            rid = item[0]
+            if isinstance(rid, bool) or not isinstance(rid, int) or not 0 <= rid < MAX_ROBOTS:
+                raise MessageError(f"{name}: bad robot id {rid!r}")
+            out[rid] = _as_cell(item[1:], name, shape, False)
+        return out
+
+
+def _as_cell(v: object, name: str, shape: tuple[int, int] | None, optional: bool) -> Cell | None:
+    if v is None and optional:
+        return None
+    if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in v)):
+        raise MessageError(f"{name} must be [row, col] integers, got {v!r}")
+    r, c = v
+    hi = shape or (MAX_SIDE, MAX_SIDE)
+    if not (0 <= r < hi[0] and 0 <= c < hi[1]):
+        raise MessageError(f"{name} {v} lies outside the map")
+    return r, c
+
+
+def _shape(f: _Fields, expected: tuple[int, int] | None) -> tuple[int, int]:
+    s = f.obj["shape"]
+    if not (isinstance(s, list) and len(s) == 2 and all(isinstance(x, int) and 1 <= x <= MAX_SIDE for x in s)):
+        raise MessageError(f"shape must be [rows, cols] within {MAX_SIDE}, got {s!r}")
+    if expected is not None and tuple(s) != tuple(expected):
+        raise MessageError(f"map shape {s} differs from the expected {list(expected)}")
+    return s[0], s[1]
+
+
+def _tick(f: _Fields, n_cells, shape) -> Tick:
+    shape = _shape(f, shape)
+    n_cells = shape[0] * shape[1]
+    return Tick(f.int("step"), f.int("seq"), f.int("robot", 0, MAX_ROBOTS - 1), shape, f.cell("pose", shape),
+                Cells.unpack(f.obj["sensed"], n_cells), Cells.unpack(f.obj["fused"], n_cells),
+                f.cell_map("mates", shape), f.cell_map("claimed", shape), f.bool("done"))
+
+
+def _action(f: _Fields, n_cells, shape) -> Action:
+    return Action(f.int("seq"), f.int("robot", 0, MAX_ROBOTS - 1), f.cell("move", shape, True),
+                  f.cell("goal", shape, True), Cells.unpack(f.obj["delta"], n_cells), f.int("decisions"))
+
+
+def _hello(f: _Fields, n_cells, shape) -> Hello:
+    return Hello(f.int("robot", 0, MAX_ROBOTS - 1), f.str("policy"), f.bool("uses_shared"),
+                 f.cell("start", shape, True), f.int("pid", 0, 2**31))
+
+
+def _status(f: _Fields, n_cells, shape) -> Status:
+    alive = f.obj["alive"]
+    if not (isinstance(alive, list) and all(isinstance(a, int) and not isinstance(a, bool) for a in alive)):
+        raise MessageError("alive must be a list of robot ids")
+    return Status(f.int("step"), f.float("coverage", 0.0, 1.0), f.float("distance", 0.0), alive,
+                  f.float("elapsed_s", 0.0), f.bool("done"), f.str("reason"))
+
+
+def _control(f: _Fields, n_cells, shape) -> Control:
+    command = f.str("command")
+    if command not in COMMANDS:
+        raise MessageError(f"unknown command {command!r}")
+    return Control(command, f.int("robot", -1, MAX_ROBOTS - 1))
+
+
+def _map(f: _Fields, n_cells, shape) -> MapSnapshot:
+    s = _shape(f, shape)
+    cells = f.obj["cells"]
+    if not isinstance(cells, bytes) or len(cells) != s[0] * s[1]:
+        raise MessageError("map cells must be rows*cols bytes")
+    if cells and max(cells) > 2:
+        raise MessageError("map: a state is not 0, 1 or 2")
+    return MapSnapshot(s, cells, f.int("step"))
+
+
+def _result(f: _Fields, n_cells, shape) -> Result:
+    m = f.obj["metrics"]
+    if not isinstance(m, dict):
+        raise MessageError("metrics must be a map")
+    return Result(m)
+
+
+_TYPES = {Tick: "tick", Action: "action", Hello: "hello", Status: "status", Control: "control",
+          MapSnapshot: "map", Result: "result"}
+_DECODERS = {Tick: _tick, Action: _action, Hello: _hello, Status: _status, Control: _control, MapSnapshot: _map,
+             Result: _result}

@@ -1,0 +1,200 @@
+"""A robot process: its own policy and local map, nothing else.
+
+Loop: receive a tick from the world (what its map gained: its own sensing and the
+fused cells of the others) -> merge it into the local map -> decide a goal if needed
+(the same :class:`~agents.brain.Brain` as the in-process explorer) -> send the next
+move and its map delta. The robot reads nothing of another process except Zenoh
+messages, and imports no torch: a learned actor runs from exported numpy weights.
+
+While the world's liveliness token is gone the robot waits; it gives up after
+``--world-timeout`` seconds. A ``kill`` control message for this robot makes it
+SIGKILL itself, exactly as ``kill -9`` would.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import time
+
+import numpy as np
+
+from agents.brain import Brain
+from agents.policies import POLICIES, Observation, make_policy
+from fleet import messages as msg
+from fleet.transport import Node, make_config
+from world.grid import UNKNOWN, Cell
+
+
+class RobotNode:
+    """One robot: a Zenoh node, a brain, and a local map built only from messages."""
+
+    def __init__(self, node: Node, run: str, robot: int, policy: str, *, start: Cell | None = None,
+                 speed: float = 0.0, min_frontier: int = 5, redecide_distance: float = 0.0,
+                 world_timeout_s: float = 60.0, join: bool = False, seed: int = 0) -> None:
+        self.node, self.run, self.robot = node, run, robot
+        self.brain = Brain(make_policy(policy, min_frontier_size=min_frontier), redecide_distance)
+        self.speed = speed
+        self.start = start
+        self.join = join
+        self.seed = seed
+        self.world_timeout_s = world_timeout_s
+        self.local: np.ndarray | None = None
+        self.version = 0
+        self.pose: Cell | None = None
+        self.requested: Cell | None = None
+        self.rejected = 0
+        node.subscribe(msg.key(run, "robot", robot, "tick"), "tick")
+        node.subscribe(msg.key(run, "control"), "control")
+        node.watch_liveliness(msg.key(run, "alive", "world"), "world")
+        node.token(msg.key(run, "alive", "robot", robot))
+
+    def fetch_map(self) -> None:
+        """A joining robot first fetches the fused map (the world's queryable) and picks a start on it."""
+        deadline = time.monotonic() + self.world_timeout_s
+        while True:
+            raw = self.node.query(msg.key(self.run, "world", "map"), timeout=2.0)
+            if raw is not None:
+                snap = msg.decode(raw, msg.MapSnapshot)
+                break
+            if time.monotonic() > deadline:
+                raise TimeoutError("no world answered the map query")
+        self.local = np.frombuffer(snap.cells, dtype=np.uint8).reshape(snap.shape).copy()
+        if self.start is None:
+            free = np.flatnonzero(self.local.ravel() == 0)
+            if free.size:
+                pick = int(np.random.default_rng(self.seed).choice(free))
+                self.start = divmod(pick, snap.shape[1])
+
+    def warm_up(self) -> None:
+        """Decide once on a tiny map so numba's kernels are loaded before the run starts."""
+        tiny = np.full((8, 8), UNKNOWN, dtype=np.uint8)
+        tiny[2:6, 2:6] = 0
+        Brain(self.brain.policy).plan(Observation(self.robot, (3, 3), tiny, {}, {}), 0)
+
+    def hello(self) -> None:
+        p = self.brain.policy
+        self.node.put(msg.key(self.run, "robot", self.robot, "hello"),
+                      msg.Hello(self.robot, p.name, p.uses_shared, self.start, os.getpid()))
+
+    def merge(self, cells: msg.Cells) -> np.ndarray:
+        """Write cells into the local map; the indices that were unknown before."""
+        flat = self.local.reshape(-1)
+        new = cells.index[flat[cells.index] == UNKNOWN]
+        flat[cells.index] = cells.state
+        return new
+
+    def on_tick(self, t: msg.Tick) -> None:
+        if self.local is None or self.local.shape != t.shape:
+            self.local = np.full(t.shape, UNKNOWN, dtype=np.uint8)
+        sensed_new = self.merge(t.sensed)
+        fused_new = self.merge(t.fused)
+        self.version += bool(sensed_new.size or fused_new.size)
+        if self.requested is not None:
+            if t.pose == self.requested:
+                self.brain.moved(self.pose, t.pose)
+            else:
+                self.brain.reset()  # the world refused the move: plan afresh
+        self.pose = t.pose
+        obs = Observation(self.robot, t.pose, self.local, t.mates, t.claimed)
+        move = self.brain.plan(obs, self.version)
+        self.requested = move
+        delta = msg.Cells(sensed_new, self.local.reshape(-1)[sensed_new])
+        action = msg.Action(t.seq, self.robot, move, self.brain.goal, delta, self.brain.decisions)
+        self.node.put(msg.key(self.run, "robot", self.robot, "action"), action)
+
+    def loop(self) -> int:
+        """Run until the world says done or stop; the exit code."""
+        self.warm_up()
+        if self.join:
+            self.fetch_map()
+        next_hello = 0.0
+        got_tick = False
+        world_seen_at = time.monotonic()
+        world_alive = True
+        next_move = time.monotonic()
+        while True:
+            now = time.monotonic()
+            if not got_tick and now >= next_hello:
+                self.hello()
+                next_hello = now + 0.5
+            if not world_alive and now - world_seen_at > self.world_timeout_s:
+                print(f"robot {self.robot}: world gone for {self.world_timeout_s:.0f} s, stopping",
+                      file=sys.stderr)
+                return 3
+            item = self.node.inbox.get(timeout=0.1)
+            if item is None:
+                continue
+            try:
+                if item.tag == "world":
+                    world_alive = bool(item.alive)
+                    world_seen_at = time.monotonic()
+                elif item.tag == "control":
+                    c = msg.decode(item.payload, msg.Control)
+                    if c.command == "stop":
+                        return 0
+                    if c.command == "kill" and c.robot == self.robot:
+                        os.kill(os.getpid(), signal.SIGKILL)
+                elif item.tag == "tick":
+                    t = msg.decode(item.payload, msg.Tick, shape=None if self.local is None else self.local.shape)
+                    if t.robot != self.robot:
+                        raise msg.MessageError("tick for another robot")
+                    if t.done:
+                        return 0
+                    got_tick = True
+                    if self.speed > 0:  # real time: one move every 1/speed seconds
+                        time.sleep(max(0.0, next_move - time.monotonic()))
+                        next_move = max(next_move + 1.0 / self.speed, time.monotonic())
+                    self.on_tick(t)
+            except msg.MessageError:
+                self.rejected += 1
+
+
+def add_robot_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run", required=True, help="run name (the key-expression prefix fleet/<run>/)")
+    p.add_argument("--robot", type=int, required=True, help="this robot's id")
+    p.add_argument("--policy", default="greedy", choices=sorted(POLICIES))
+    p.add_argument("--connect", nargs="+", default=[], help="Zenoh endpoints, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--listen", nargs="+", default=[], help="Zenoh endpoints to listen on (peer mode)")
+    p.add_argument("--start", type=lambda s: tuple(int(v) for v in s.split(",")), help="start cell R,C")
+    p.add_argument("--speed", type=float, default=0.0, help="cells per second (0: as fast as the world allows)")
+    p.add_argument("--min-frontier", type=int, default=5)
+    p.add_argument("--redecide-distance", type=float, default=0.0)
+    p.add_argument("--world-timeout", type=float, default=60.0, help="seconds to wait for a vanished world")
+    p.add_argument("--join", action="store_true", help="join a running fleet: fetch the fused map first")
+    p.add_argument("--seed", type=int, default=0, help="seed for a joining robot's start cell")
+
+
+def _interrupt(*_: object) -> None:
+    raise KeyboardInterrupt  # SIGTERM: leave through the same clean path as Ctrl-C
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="fleet-robot", description="One robot process of a fleet.")
+    add_robot_arguments(p)
+    a = p.parse_args(argv)
+    msg.check_run_name(a.run)
+    try:
+        node = Node(make_config("client" if a.connect else "peer", a.listen, a.connect))
+    except ConnectionError as exc:
+        print(f"robot {a.robot}: {exc}", file=sys.stderr)
+        return 3
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        robot = RobotNode(node, a.run, a.robot, a.policy, start=a.start, speed=a.speed,
+                          min_frontier=a.min_frontier, redecide_distance=a.redecide_distance,
+                          world_timeout_s=a.world_timeout, join=a.join, seed=a.seed)
+        return robot.loop()
+    except KeyboardInterrupt:
+        return 130
+    except TimeoutError as exc:
+        print(f"robot {a.robot}: {exc}", file=sys.stderr)
+        return 3
+    finally:
+        node.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

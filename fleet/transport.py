@@ -1,0 +1,178 @@
+"""Zenoh session set-up and a small inbox, the only Zenoh plumbing the fleet needs.
+
+Sessions are opened explicitly, with multicast scouting off and explicit
+endpoints, so a fleet on one host talks over loopback only and a multi-host fleet
+only where it is told to. Subscriptions feed one thread-safe :class:`Inbox` per
+process: Zenoh's callback only enqueues raw bytes, and the process decodes and
+validates them in its own loop, so a bad message can never break the session.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import queue
+import socket
+import threading
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+
+import zenoh
+
+from fleet import messages
+
+DEFAULT_PORT = 7447
+
+
+def make_config(mode: str = "client", listen: Iterable[str] = (), connect: Iterable[str] = (),
+                connect_timeout_s: float = 30.0) -> zenoh.Config:
+    """A Zenoh config: ``mode`` router/peer/client, explicit endpoints, no multicast scouting.
+
+    Connecting retries for ``connect_timeout_s`` seconds, so processes may start in any order.
+    """
+    if mode not in ("router", "peer", "client"):
+        raise ValueError(f"zenoh mode must be router, peer or client, got {mode!r}")
+    listen, connect = list(listen), list(connect)
+    for ep in listen + connect:
+        if "/" not in ep:
+            raise ValueError(f"a Zenoh endpoint looks like tcp/HOST:PORT, got {ep!r}")
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false" if mode == "client" else "true")
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    elif mode != "router":
+        conf.insert_json5("listen/endpoints", "[]")
+    if connect:
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+        conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
+        conf.insert_json5("connect/retry", '{"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 1.5}')
+    return conf
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that is free on ``host`` right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+@dataclass(frozen=True)
+class Item:
+    """One received thing: a sample (``payload`` bytes) or a liveliness change (``alive``)."""
+
+    tag: str
+    key: str
+    payload: bytes = b""
+    alive: bool | None = None
+
+
+class Inbox:
+    """A bounded queue fed by Zenoh callbacks; overflow is counted, never blocks Zenoh."""
+
+    def __init__(self, capacity: int = 100_000) -> None:
+        self._q: queue.Queue[Item] = queue.Queue(maxsize=capacity)
+        self.dropped = 0
+        self._lock = threading.Lock()
+
+    def push(self, item: Item) -> None:
+        try:
+            self._q.put_nowait(item)
+        except queue.Full:
+            with self._lock:
+                self.dropped += 1
+
+    def get(self, timeout: float | None = None) -> Item | None:
+        """The next item, or ``None`` after ``timeout`` seconds."""
+        try:
+            return self._q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+
+class Node:
+    """One process's Zenoh session: subscriptions into an :class:`Inbox`, puts, tokens, queries."""
+
+    def __init__(self, config: zenoh.Config) -> None:
+        try:
+            self.session = zenoh.open(config)
+        except zenoh.ZError as exc:
+            raise ConnectionError(f"cannot open a Zenoh session: {str(exc).split(' at ')[0]}") from None
+        self.inbox = Inbox()
+        self._entities: list = []
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._closed = False
+
+    def subscribe(self, key_expr: str, tag: str) -> None:
+        inbox = self.inbox
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            inbox.push(Item(tag, str(sample.key_expr), sample.payload.to_bytes()))
+
+        self._entities.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def watch_liveliness(self, key_expr: str, tag: str) -> None:
+        """Liveliness tokens under ``key_expr``: current ones first (history), then changes."""
+        inbox = self.inbox
+
+        def on_change(sample: zenoh.Sample) -> None:
+            inbox.push(Item(tag, str(sample.key_expr), alive=sample.kind == zenoh.SampleKind.PUT))
+
+        self._entities.append(self.session.liveliness().declare_subscriber(key_expr, on_change, history=True))
+
+    def token(self, key_expr: str) -> None:
+        """Declare a liveliness token; it vanishes when this process dies or closes."""
+        self._entities.append(self.session.liveliness().declare_token(key_expr))
+
+    def alive_tokens(self, key_expr: str, timeout: float = 2.0) -> list[str]:
+        """Keys of the liveliness tokens alive under ``key_expr`` now."""
+        replies = self.session.liveliness().get(key_expr, timeout=timeout)
+        return [str(r.ok.key_expr) for r in replies if r.ok is not None]
+
+    def put(self, key_expr: str, msg: object) -> None:
+        self.put_raw(key_expr, messages.encode(msg))
+
+    def put_raw(self, key_expr: str, payload: bytes) -> None:
+        """Publish on ``key_expr`` through a publisher declared once per key (much cheaper per put)."""
+        pub = self._publishers.get(key_expr)
+        if pub is None:
+            pub = self._publishers[key_expr] = self.session.declare_publisher(key_expr, express=True)
+            self._entities.append(pub)
+        pub.put(payload)
+
+    def serve(self, key_expr: str, answer: Callable[[], bytes]) -> None:
+        """A queryable that replies with ``answer()``; failures become query errors, never crashes."""
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                query.reply(key_expr, answer())
+            except Exception as exc:  # never let a query take the process down
+                query.reply_err(f"{type(exc).__name__}: {exc}")
+
+        self._entities.append(self.session.declare_queryable(key_expr, on_query))
+
+    def query(self, key_expr: str, timeout: float = 5.0) -> bytes | None:
+        """The payload of the first good reply to a query, or ``None``."""
+        for reply in self.session.get(key_expr, timeout=timeout):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+        return None
+
+    def close(self) -> None:
+        """Undeclare everything and close the session (callbacks would otherwise keep it alive)."""
+        if self._closed:
+            return
+        self._closed = True
+        for e in reversed(self._entities):
+            with contextlib.suppress(Exception):  # already gone with a dead peer: nothing to undeclare
+                e.undeclare()
+        self._entities.clear()
+        self._publishers.clear()
+        self.session.close()
+
+    def __enter__(self) -> Node:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

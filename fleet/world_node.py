@@ -1,0 +1,451 @@
+"""The world-simulator process: owns the ground truth, serves sensing, fuses maps, keeps score.
+
+Robots talk to it only through Zenoh messages (:mod:`fleet.messages`). Each robot
+sends an :class:`~fleet.messages.Action` (one move and its goal); the world checks
+that the move is one legal 8-connected step (no driving through walls), moves the
+robot, senses at its new pose, and answers with a :class:`~fleet.messages.Tick`
+holding what the robot's map gained: its own sensing and the fused cells of the others.
+
+Two clocks:
+
+- ``lockstep``: one world step when every live robot has acted, exactly as the
+  in-process explorer (same map, seed and policy give the same trajectories and
+  metrics). Robots whose policy reads teammates' goals act one after another in id
+  order, each seeing the goals claimed before it; others act in parallel.
+- ``realtime``: every robot moves at its own pace; the world answers each action at
+  once and fuses maps every ``fusion_period`` world ticks of ``tick_s`` seconds.
+
+Robot processes are tracked with liveliness tokens: a robot that dies is removed
+at once (its map contributions stay, its goal is released) and the event is
+recorded. Malformed, forged, replayed or illegal messages are counted and dropped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from agents.explore import default_max_steps
+from fleet import messages as msg
+from fleet import report
+from fleet.transport import Item, Node, make_config
+from world.grid import Cell
+from world.maps import MapError, load_map, random_starts
+from world.sensor import DEFAULT_RANGE
+from world.sim import InvalidMove, World, WorldConfig
+
+
+@dataclass
+class WorldSettings:
+    """Everything the world process needs to know about a run."""
+
+    run: str
+    map: str
+    robots: int
+    out: Path
+    starts: list[Cell] | None = None
+    seed: int = 0
+    clock: str = "lockstep"
+    sensor_range: int = DEFAULT_RANGE
+    fusion_period: int = 1
+    target_coverage: float = 0.98
+    max_steps: int = 0
+    tick_s: float = 0.02
+    startup_timeout_s: float = 60.0
+    action_timeout_s: float = 30.0
+    keep_largest: bool = False
+    plot: bool = True
+    policy: str = ""
+
+
+@dataclass
+class Member:
+    """A robot process as the world sees it."""
+
+    robot: int
+    index: int
+    policy: str
+    uses_shared: bool
+    pid: int
+    served: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    seq: int = -1  # sequence number of the last tick sent; the robot answers it once
+    acted: bool = True
+    last_action: msg.Action | None = None
+
+
+class WorldNode:
+    """Runs one exploration for the robot processes that connect to it."""
+
+    def __init__(self, settings: WorldSettings, node: Node) -> None:
+        if settings.clock not in ("lockstep", "realtime"):
+            raise ValueError(f"clock must be lockstep or realtime, got {settings.clock!r}")
+        self.s = settings
+        self.node = node
+        self.truth = load_map(settings.map, keep_largest=settings.keep_largest)
+        self.n_cells = self.truth.cells.size
+        self.rng = np.random.default_rng(settings.seed)
+        self.starts = settings.starts or random_starts(self.truth, settings.robots, self.rng)
+        if len(self.starts) != settings.robots:
+            raise MapError(f"{len(self.starts)} start cells for {settings.robots} robots")
+        self.members: dict[int, Member] = {}
+        self.by_index: dict[int, Member] = {}
+        self.pending_joins: list[msg.Hello] = []
+        self.actions: dict[int, msg.Action] = {}
+        self.rejected: Counter[str] = Counter()
+        self.events: list[dict] = []
+        self.world: World | None = None
+        self.t0 = time.monotonic()
+        self.last_status = 0.0
+        self.stop_reason = ""
+        self.t_start = self.t0
+        run = settings.run
+        node.subscribe(msg.key(run, "robot", "*", "action"), "action")
+        node.subscribe(msg.key(run, "robot", "*", "hello"), "hello")
+        node.subscribe(msg.key(run, "control"), "control")
+        node.watch_liveliness(msg.key(run, "alive", "robot", "*"), "alive")
+        node.serve(msg.key(run, "world", "map"), self._snapshot)
+        node.serve(msg.key(run, "world", "members"), self._members)
+        node.token(msg.key(run, "alive", "world"))
+
+    # ------------------------------------------------------------------ messages
+
+    def _snapshot(self) -> bytes:
+        w = self.world
+        if w is None:
+            raise RuntimeError("the run has not started yet")
+        return msg.encode(msg.MapSnapshot(w.shape, w.fused.tobytes(), w.steps))
+
+    def _members(self) -> bytes:
+        """Every robot id ever in the run (for ``fleet join`` to pick a new one)."""
+        ids = sorted(set(self.members) | {h.robot for h in self.pending_joins})
+        w = self.world
+        return msg.encode(msg.Status(w.steps if w else 0, w.coverage if w else 0.0,
+                                     w.metrics.total_distance if w else 0.0, ids, time.monotonic() - self.t0))
+
+    def pump(self, timeout: float) -> None:
+        """Wait up to ``timeout`` seconds for a message, then handle everything queued."""
+        item = self.node.inbox.get(timeout=max(timeout, 0.0))
+        while item is not None:
+            self._handle(item)
+            item = self.node.inbox.get(timeout=0)
+
+    def _handle(self, item: Item) -> None:
+        try:
+            if item.tag == "alive":
+                self._on_liveliness(item)
+            elif item.tag == "hello":
+                self._on_hello(msg.decode(item.payload, msg.Hello, shape=self.truth.shape), item.key)
+            elif item.tag == "action":
+                self._on_action(item)
+            elif item.tag == "control":
+                c = msg.decode(item.payload, msg.Control)
+                if c.command == "stop":
+                    self.stop_reason = "stopped"
+        except msg.MessageError as exc:
+            self.rejected[f"{item.tag}: {str(exc).split(':')[0]}"] += 1
+
+    def _robot_of_key(self, key: str) -> int:
+        try:
+            return int(key.split("/")[-2])
+        except (ValueError, IndexError):
+            raise msg.MessageError("bad robot key") from None
+
+    def _on_hello(self, hello: msg.Hello, key: str) -> None:
+        if hello.robot != self._robot_of_key(key):
+            raise msg.MessageError("forged robot id")
+        if hello.robot in self.members or any(h.robot == hello.robot for h in self.pending_joins):
+            return  # robots repeat their hello until the first tick
+        self.pending_joins.append(hello)
+
+    def _on_action(self, item: Item) -> None:
+        a = msg.decode(item.payload, msg.Action, n_cells=self.n_cells, shape=self.truth.shape)
+        if a.robot != self._robot_of_key(item.key):
+            raise msg.MessageError("forged robot id")
+        m = self.members.get(a.robot)
+        if m is None or self.world is None or not self.world.alive[m.index]:
+            raise msg.MessageError("action from a robot that is not in the run")
+        if a.seq != m.seq or m.acted:
+            raise msg.MessageError("stale or replayed action")
+        m.acted = True
+        if len(a.delta) and not np.isin(a.delta.index, m.served).all():
+            self.rejected["action: delta holds cells the world never served"] += 1
+        m.last_action = a
+        self.actions[a.robot] = a
+
+    def _on_liveliness(self, item: Item) -> None:
+        rid = int(item.key.split("/")[-1]) if item.key.split("/")[-1].isdigit() else -1
+        m = self.members.get(rid)
+        if item.alive or m is None or self.world is None or not self.world.alive[m.index]:
+            return
+        self.world.remove(m.index)
+        self.actions.pop(rid, None)
+        self._event("died", rid)
+
+    def _event(self, kind: str, rid: int) -> None:
+        w = self.world
+        self.events.append({"event": kind, "robot": rid, "time_s": round(time.monotonic() - self.t0, 4),
+                            "step": w.steps if w else 0, "coverage": w.coverage if w else 0.0})
+        print(f"world: robot {rid} {kind} at step {w.steps if w else 0}, "
+              f"coverage {100 * (w.coverage if w else 0):.1f}%", file=sys.stderr, flush=True)
+
+    # ------------------------------------------------------------------ membership
+
+    def wait_for_robots(self) -> None:
+        """Block until the first ``robots`` robot processes said hello, then create the world."""
+        deadline = time.monotonic() + self.s.startup_timeout_s
+        wanted = set(range(self.s.robots))
+        while not wanted <= {h.robot for h in self.pending_joins}:
+            if time.monotonic() > deadline:
+                have = sorted(h.robot for h in self.pending_joins)
+                raise TimeoutError(f"only robots {have} of {sorted(wanted)} came up within "
+                                   f"{self.s.startup_timeout_s:.0f} s")
+            if self.stop_reason:
+                raise KeyboardInterrupt
+            self.pump(0.1)
+        hellos = sorted((h for h in self.pending_joins if h.robot in wanted), key=lambda h: h.robot)
+        self.pending_joins = [h for h in self.pending_joins if h.robot not in wanted]
+        starts = [h.start or self.starts[h.robot] for h in hellos]
+        config = WorldConfig(self.s.sensor_range, self.s.fusion_period)
+        self.world = World(self.truth, starts, config, track_changes=True)
+        for i, h in enumerate(hellos):
+            self._admit(h, i)
+        self.max_steps = self.s.max_steps or default_max_steps(self.world)
+
+    def _admit(self, h: msg.Hello, index: int) -> None:
+        m = Member(h.robot, index, h.policy, h.uses_shared, h.pid)
+        self.members[h.robot] = m
+        self.by_index[index] = m
+
+    def admit_joiners(self) -> None:
+        """Robots that said hello after the start join here, between steps."""
+        w = self.world
+        for h in self.pending_joins:
+            start = h.start
+            if start is None or w.truth.cells[start] != 0:
+                free = np.flatnonzero(w.truth.free.ravel())
+                start = divmod(int(self.rng.choice(free)), w.shape[1])
+            self._admit(h, w.add_robot(start))
+            self._event("joined", h.robot)
+            self.send_tick(self.members[h.robot])
+        self.pending_joins = []
+
+    def live(self) -> list[Member]:
+        return [self.by_index[i] for i in np.flatnonzero(self.world.alive)]
+
+    # ------------------------------------------------------------------ ticks
+
+    def send_tick(self, m: Member, done: bool = False) -> None:
+        w = self.world
+        sensed, fused = w.drain_changes(m.index)
+        truth = w.truth.cells.ravel()
+        mates: dict[int, Cell] = {}
+        claimed: dict[int, Cell] = {}
+        if m.uses_shared:
+            for o in self.live():
+                if o.robot != m.robot:
+                    mates[o.robot] = w.poses[o.index]
+                    if o.last_action is not None and o.last_action.goal is not None:
+                        claimed[o.robot] = o.last_action.goal
+        m.served = sensed
+        m.seq += 1
+        m.acted = False
+        tick = msg.Tick(w.steps, m.seq, m.robot, w.shape, w.poses[m.index], msg.Cells(sensed, truth[sensed]),
+                        msg.Cells(fused, truth[fused]), mates, claimed, done)
+        self.node.put(msg.key(self.s.run, "robot", m.robot, "tick"), tick)
+
+    def apply(self, m: Member, move: Cell | None) -> bool:
+        """Move a robot if the move is legal; ``False`` (and counted) if not."""
+        if move is None:
+            return False
+        try:
+            self.world.move(m.index, move)
+            return True
+        except InvalidMove:
+            self.rejected["action: illegal move"] += 1
+            return False
+
+    def status(self, force: bool = False, done: bool = False, reason: str = "") -> None:
+        now = time.monotonic()
+        if not force and now - self.last_status < 0.2:
+            return
+        self.last_status = now
+        w = self.world
+        st = msg.Status(w.steps, w.coverage, w.metrics.total_distance, [m.robot for m in self.live()],
+                        now - self.t0, done, reason)
+        self.node.put(msg.key(self.s.run, "world", "status"), st)
+
+    def finished(self) -> str:
+        """Why the run should end now, or ``""``."""
+        w = self.world
+        if self.stop_reason:
+            return self.stop_reason
+        if w.coverage >= self.s.target_coverage:
+            return "coverage"
+        if not w.alive.any():
+            return "no_robots"
+        if w.steps >= self.max_steps:
+            return "step_limit"
+        return ""
+
+    # ------------------------------------------------------------------ clocks
+
+    def run_lockstep(self) -> str:
+        w = self.world
+        while not (reason := self.finished()):
+            self.admit_joiners()
+            live = self.live()
+            self.actions = {}
+            if any(m.uses_shared for m in live):
+                for m in live:  # one after another: each sees the goals claimed before it
+                    self.send_tick(m)
+                    self._await({m.robot})
+            else:
+                for m in live:
+                    self.send_tick(m)
+                self._await({m.robot for m in live})
+            moved = False
+            for m in sorted(self.live(), key=lambda m: m.index):
+                a = self.actions.get(m.robot)
+                moved |= self.apply(m, a.move if a else None)
+            if not moved:
+                if self.pending_joins:
+                    continue
+                return self.finished() or "no_reachable_frontier"
+            w.end_step()
+            self.status()
+        return reason
+
+    def _await(self, robots: set[int]) -> None:
+        """Pump messages until every robot in ``robots`` acted this step or died."""
+        deadline = time.monotonic() + self.s.action_timeout_s
+        while True:
+            waiting = [r for r in robots if r not in self.actions and self.world.alive[self.members[r].index]]
+            if not waiting or self.stop_reason:
+                return
+            if time.monotonic() > deadline:
+                self.rejected["timeout: no action within the limit"] += len(waiting)
+                return
+            self.pump(0.05)
+
+    def run_realtime(self) -> str:
+        w = self.world
+        for m in self.live():
+            self.send_tick(m)
+        next_step = time.monotonic() + self.s.tick_s
+        last_move = time.monotonic()
+        while not (reason := self.finished()):
+            self.pump(max(0.0, next_step - time.monotonic()))
+            for rid, a in list(self.actions.items()):
+                m = self.members[rid]
+                del self.actions[rid]
+                if not w.alive[m.index]:
+                    continue
+                if self.apply(m, a.move):
+                    last_move = time.monotonic()
+                self.send_tick(m)
+            if time.monotonic() >= next_step:
+                next_step += self.s.tick_s
+                w.end_step()
+                self.admit_joiners()
+                self.status()
+                idle = all(m.last_action is not None and m.last_action.move is None for m in self.live())
+                if idle and time.monotonic() - last_move > max(1.0, 20 * self.s.tick_s) and not self.pending_joins:
+                    return "no_reachable_frontier"
+        return reason
+
+    # ------------------------------------------------------------------ results
+
+    def results(self, reason: str) -> dict:
+        w = self.world
+        metrics = w.metrics.summary()
+        now = time.monotonic()
+        metrics.update({"reason": reason, "completed": reason == "coverage", "steps": w.steps,
+                        "wall_s": now - self.t_start, "startup_s": self.t_start - self.t0, "clock": self.s.clock, "map": self.s.map,
+                        "map_name": self.truth.name, "map_shape": list(self.truth.shape), "seed": self.s.seed,
+                        "policy": self.s.policy or ",".join(sorted({m.policy for m in self.members.values()})),
+                        "starts": [list(t[0]) for t in w.trails], "sensor_range": self.s.sensor_range,
+                        "fusion_period": self.s.fusion_period, "resolution": self.truth.resolution,
+                        "events": self.events, "rejected": dict(self.rejected),
+                        "rejected_total": sum(self.rejected.values()), "inbox_dropped": self.node.inbox.dropped})
+        decisions = 0
+        for r in metrics["robots"]:
+            m = self.by_index[r["id"]]
+            r.update({"robot": m.robot, "pid": m.pid, "policy": m.policy, "alive": bool(w.alive[m.index]),
+                      "decisions": m.last_action.decisions if m.last_action else 0})
+            decisions += r["decisions"]
+        metrics["decisions"] = decisions
+        return metrics
+
+    def write(self, metrics: dict) -> None:
+        out = self.s.out
+        out.mkdir(parents=True, exist_ok=True)
+        report.write_metrics(out, metrics)
+        report.write_trajectories(out, self.world.trails)
+        report.write_curve(out, list(self.world.metrics.curve))
+        if self.s.plot:
+            title = (f"{self.truth.name}, {metrics['policy']}, {self.world.n} robots ({self.s.clock}): coverage "
+                     f"{metrics['coverage']:.1%}, D={metrics['distance']:.0f}, S_o={metrics['overlap']:.1%}")
+            report.plot_map(out / "map.png", self.world.known_map(), self.world.trails, title)
+            report.plot_curves(out / "coverage.png", {metrics["policy"]: list(self.world.metrics.curve)}, title)
+
+    def run(self) -> dict:
+        """The whole run: wait for robots, explore, tell everyone, write and publish results."""
+        try:
+            self.wait_for_robots()
+        except KeyboardInterrupt:
+            return {"reason": "stopped", "completed": False}
+        self.t_start = time.monotonic()
+        try:
+            reason = self.run_lockstep() if self.s.clock == "lockstep" else self.run_realtime()
+        except KeyboardInterrupt:
+            reason = "interrupted"
+        w = self.world
+        if not w.metrics.curve or w.metrics.curve[-1][1:] != (w.metrics.total_distance, w.coverage):
+            w.metrics.record(w.steps)  # realtime: moves since the last world step count too
+        self.status(force=True, done=True, reason=reason)
+        for m in self.live():
+            self.send_tick(m, done=True)
+        self.node.put(msg.key(self.s.run, "control"), msg.Control("stop"))
+        metrics = self.results(reason)
+        self.write(metrics)
+        self.node.put(msg.key(self.s.run, "world", "result"), msg.Result(report._jsonable(metrics)))
+        return metrics
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    from fleet.cli import add_world_arguments
+
+    p = argparse.ArgumentParser(prog="fleet-world", description="The world-simulator process of a fleet.")
+    add_world_arguments(p)
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from fleet.cli import world_settings
+
+    args = parse_args(argv)
+    # Listening, the world is a peer that robots connect to directly (one hop per message).
+    try:
+        node = Node(make_config("peer" if args.listen else "client", args.listen, args.connect))
+    except ConnectionError as exc:
+        print(f"fleet world: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        metrics = WorldNode(world_settings(args), node).run()
+    except (MapError, TimeoutError, ValueError) as exc:
+        print(f"fleet world: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        time.sleep(0.2)  # let the last puts leave before the session closes
+        node.close()
+    return 0 if metrics.get("reason") in ("coverage", "no_reachable_frontier") else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
