@@ -47,7 +47,8 @@ def make_config(mode: str = "client", listen: Iterable[str] = (), connect: Itera
     if connect:
         conf.insert_json5("connect/endpoints", json.dumps(connect))
         conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
-        conf.insert_json5("connect/retry", '{"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 1.5}')
+        retry = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 1.5}
+        conf.insert_json5("connect/retry", json.dumps(retry))
     return conf
 
 

@@ -355,7 +355,8 @@ class WorldNode:
                 self.admit_joiners()
                 self.status()
                 idle = all(m.last_action is not None and m.last_action.move is None for m in self.live())
-                if idle and time.monotonic() - last_move > max(1.0, 20 * self.s.tick_s) and not self.pending_joins:
+                quiet_s = time.monotonic() - last_move
+                if idle and quiet_s > max(1.0, 20 * self.s.tick_s) and not self.pending_joins:
                     return "no_reachable_frontier"
         return reason
 

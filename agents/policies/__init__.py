@@ -6,10 +6,17 @@
 from __future__ import annotations
 
 from agents.policies.base import Decision, Observation, Policy
+from agents.policies.coordinated import Coordinated, CoordinatedAssignment
+from agents.policies.cost_function import CostFunction
 from agents.policies.greedy import Greedy
+from agents.policies.mmpf import MMPF
 
 POLICIES: dict[str, type[Policy]] = {
     Greedy.name: Greedy,
+    CostFunction.name: CostFunction,
+    Coordinated.name: Coordinated,
+    CoordinatedAssignment.name: CoordinatedAssignment,
+    MMPF.name: MMPF,
 }
 
 
