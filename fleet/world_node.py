@@ -367,7 +367,8 @@ class WorldNode:
         metrics = w.metrics.summary()
         now = time.monotonic()
         metrics.update({"reason": reason, "completed": reason == "coverage", "steps": w.steps,
-                        "wall_s": now - self.t_start, "startup_s": self.t_start - self.t0, "clock": self.s.clock, "map": self.s.map,
+                        "wall_s": now - self.t_start, "startup_s": self.t_start - self.t0, "clock": self.s.clock,
+                        "map": self.s.map,
                         "map_name": self.truth.name, "map_shape": list(self.truth.shape), "seed": self.s.seed,
                         "policy": self.s.policy or ",".join(sorted({m.policy for m in self.members.values()})),
                         "starts": [list(t[0]) for t in w.trails], "sensor_range": self.s.sensor_range,
