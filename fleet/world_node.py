@@ -23,6 +23,7 @@ recorded. Malformed, forged, replayed or illegal messages are counted and droppe
 from __future__ import annotations
 
 import argparse
+import secrets
 import sys
 import time
 from collections import Counter
@@ -74,7 +75,9 @@ class Member:
     uses_shared: bool
     pid: int
     served: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    seq: int = -1  # sequence number of the last tick sent; the robot answers it once
+    # Sequence number of the last tick sent; the robot answers it once. It starts at a random
+    # value so that a third party cannot blindly inject an action that would be accepted.
+    seq: int = field(default_factory=lambda: secrets.randbits(48))
     acted: bool = True
     last_action: msg.Action | None = None
 

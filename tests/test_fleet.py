@@ -1,0 +1,277 @@
+"""The fleet end to end: real processes, real Zenoh sessions on loopback, real signals."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleet import messages as m
+from fleet.transport import Node, free_port, make_config
+
+from .conftest import PAPER_STARTS
+
+FLEET = [sys.executable, "-m", "fleet.cli"]
+STARTS = [f"{r},{c}" for r, c in PAPER_STARTS]
+
+
+def fleet(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run([*FLEET, *args], capture_output=True, text=True, timeout=timeout)
+
+
+def last_json(p: subprocess.CompletedProcess) -> dict:
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def assert_no_orphans(metrics: dict) -> None:
+    for proc in metrics["processes"]:
+        with pytest.raises(ProcessLookupError):
+            os.kill(proc["pid"], 0)
+
+
+def trajectories(path: Path) -> list[tuple[str, ...]]:
+    with (path / "trajectories.csv").open() as f:
+        return [tuple(row) for row in csv.reader(f)]
+
+
+COMPARED = ("coverage", "d90", "d98", "overlap", "steps", "distance", "explore_bench_robot0_moves_98", "decisions")
+
+
+@pytest.mark.parametrize("policy", ["greedy", "cost_function"])
+def test_lockstep_equals_in_process(tmp_path: Path, room_yaml: Path, policy: str) -> None:
+    common = ["--map", str(room_yaml), "--starts", *STARTS, "--policy", policy, "--json", "--no-plot"]
+    ex = fleet("explore", *common, "--out", str(tmp_path / "explore"))
+    up = fleet("up", *common, "--out", str(tmp_path / "up"), "--quiet")
+    assert ex.returncode == 0, ex.stderr
+    assert up.returncode == 0, up.stderr
+    a, b = last_json(ex), last_json(up)
+    for k in COMPARED:
+        assert a[k] == b[k], k
+    for ra, rb in zip(a["robots"], b["robots"], strict=True):
+        assert (ra["path_length"], ra["cells_observed"], ra["moves"]) == (rb["path_length"], rb["cells_observed"],
+                                                                           rb["moves"])
+    assert trajectories(tmp_path / "explore") == trajectories(tmp_path / "up")
+    assert b["clock"] == "lockstep" and b["rejected_total"] == 0
+    pids = {p["pid"] for p in b["processes"]}
+    assert len(pids) == 3 and os.getpid() not in pids  # a world and two robots, each its own process
+    assert all(p["exit_code"] == 0 for p in b["processes"])
+    assert_no_orphans(b)
+
+
+def test_killed_robot_others_finish(tmp_path: Path, room_yaml: Path) -> None:
+    p = fleet("up", "--map", str(room_yaml), "--robots", "3", "--kill", "1@0.3", "--out", str(tmp_path / "k"),
+              "--json", "--no-plot", "--quiet")
+    assert p.returncode == 0, p.stderr
+    r = last_json(p)
+    assert r["reason"] == "coverage" and r["coverage"] >= 0.98
+    procs = {q["name"]: q for q in r["processes"]}
+    assert procs["robot-1"]["signal"] == "SIGKILL" and procs["robot-1"]["killed_by_launcher"]
+    assert procs["robot-0"]["exit_code"] == 0 and procs["robot-2"]["exit_code"] == 0
+    died = [e for e in r["events"] if e["event"] == "died"]
+    assert [e["robot"] for e in died] == [1] and 0.3 <= died[0]["coverage"] < 0.98
+    assert r["kills"][0]["robot"] == 1
+    dead = next(x for x in r["robots"] if x["robot"] == 1)
+    assert not dead["alive"] and dead["cells_observed"] > 0  # its map contributions stay
+    assert_no_orphans(r)
+
+
+def test_all_robots_killed(tmp_path: Path, room_yaml: Path) -> None:
+    p = fleet("up", "--map", str(room_yaml), "--robots", "2", "--kill", "0@0.2", "--kill", "1@0.2",
+              "--out", str(tmp_path / "all"), "--json", "--no-plot")
+    assert p.returncode == 1
+    assert "every robot died" in p.stderr
+    r = last_json(p)
+    assert r["reason"] == "no_robots" and r["coverage"] < 0.98
+    assert json.loads((tmp_path / "all" / "metrics.json").read_text())["reason"] == "no_robots"
+    assert_no_orphans(r)
+
+
+def test_realtime_robots_at_different_speeds(tmp_path: Path, room_yaml: Path) -> None:
+    p = fleet("up", "--map", str(room_yaml), "--starts", *STARTS, "--clock", "realtime", "--speeds", "400", "150",
+              "--out", str(tmp_path / "rt"), "--json", "--no-plot", "--quiet")
+    assert p.returncode == 0, p.stderr
+    r = last_json(p)
+    assert r["clock"] == "realtime" and r["coverage"] >= 0.98 and r["d98"] is not None
+    fast, slow = r["robots"]
+    assert fast["moves"] > 1.5 * slow["moves"]
+    assert_no_orphans(r)
+
+
+def start_background_fleet(tmp_path: Path, room_yaml: Path, *extra: str) -> tuple[subprocess.Popen, Path]:
+    out = tmp_path / "bg"
+    proc = subprocess.Popen([*FLEET, "up", "--map", str(room_yaml), "--robots", "2", "--clock", "realtime",
+                             "--speeds", "40", "--out", str(out), "--json", "--no-plot", "--quiet", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not (out / "fleet.json").exists():
+        assert time.monotonic() < deadline and proc.poll() is None, "fleet did not start"
+        time.sleep(0.1)
+    return proc, out
+
+
+def wait_for_status(out: Path, predicate, timeout: float = 60) -> m.Status:
+    info = json.loads((out / "fleet.json").read_text())
+    with Node(make_config("client", connect=info["connect"])) as node:
+        node.subscribe(m.key(info["run"], "world", "status"), "status")
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            item = node.inbox.get(timeout=0.5)
+            if item is not None:
+                st = m.decode(item.payload, m.Status)
+                if predicate(st):
+                    return st
+    raise AssertionError("the fleet never reached the expected state")
+
+
+def test_join_and_kill_from_another_terminal(tmp_path: Path, room_yaml: Path) -> None:
+    proc, out = start_background_fleet(tmp_path, room_yaml)
+    try:
+        wait_for_status(out, lambda st: st.coverage > 0.1 and len(st.alive) == 2)
+        joiner = subprocess.Popen([*FLEET, "join", "--fleet", str(out), "--speed", "40"],
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        wait_for_status(out, lambda st: 2 in st.alive)
+        k = fleet("kill", "0", "--fleet", str(out), timeout=30)
+        assert k.returncode == 0, k.stderr
+        assert fleet("kill", "9", "--fleet", str(out), timeout=30).returncode == 1  # no such robot
+        stdout, stderr = proc.communicate(timeout=180)
+        assert joiner.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr
+    r = json.loads(stdout.strip().splitlines()[-1])
+    events = [(e["event"], e["robot"]) for e in r["events"]]
+    assert ("joined", 2) in events and ("died", 0) in events
+    assert r["coverage"] >= 0.98
+    joined = next(x for x in r["robots"] if x["robot"] == 2)
+    assert joined["path_length"] > 0 and joined["cells_observed"] > 0
+    assert_no_orphans(r)
+
+
+def test_ctrl_c_stops_the_fleet_and_writes_results(tmp_path: Path, room_yaml: Path) -> None:
+    proc, out = start_background_fleet(tmp_path, room_yaml)
+    try:
+        wait_for_status(out, lambda st: st.coverage > 0.05)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr
+    r = json.loads((out / "metrics.json").read_text())
+    assert r["reason"] == "stopped" and 0.05 <= r["coverage"] < 0.98
+    assert (out / "trajectories.csv").exists()
+    assert_no_orphans(r)
+
+
+def fuzz_payloads(rng: np.random.Generator) -> list[bytes]:
+    valid = [m.encode(m.Action(0, 0, (0, 0), None, m.Cells.empty(), 0)),
+             m.encode(m.Hello(0, "greedy", False, (0, 0), 1)),
+             m.encode(m.Status(0, 0.1, 1.0, [0], 1.0))]
+    out = [rng.bytes(int(rng.integers(0, 64))) for _ in range(20)]
+    out += [b"\x00" * (m.MAX_MESSAGE_BYTES + 10)]  # oversized
+    out += [v[:-3] for v in valid] + [b"\xdd\xff\xff\xff\xff"]
+    for v in valid:  # near-valid: a few bytes flipped
+        b = bytearray(v)
+        b[int(rng.integers(0, len(b)))] ^= 0xFF
+        out.append(bytes(b))
+    out.append(m.encode(m.Action(999, 0, (0, 0), None, m.Cells.empty(), 0)))  # wrong seq (replay/stale)
+    out.append(m.encode(m.Action(0, 5, (0, 0), None, m.Cells.empty(), 0)))  # forged robot id
+    return out
+
+
+def test_malformed_traffic_on_every_key_is_dropped(tmp_path: Path, room_yaml: Path) -> None:
+    run, port = "fuzzrun", free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    clean = fleet("explore", "--map", str(room_yaml), "--starts", *STARTS, "--json", "--no-plot",
+                  "--out", str(tmp_path / "clean"))
+    proc = subprocess.Popen([*FLEET, "up", "--map", str(room_yaml), "--starts", *STARTS, "--run", run,
+                             "--listen", ep, "--out", str(tmp_path / "fuzz"), "--json", "--no-plot", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    keys = [m.key(run, "robot", 0, "action"), m.key(run, "robot", 1, "action"), m.key(run, "robot", 0, "hello"),
+            m.key(run, "robot", 0, "tick"), m.key(run, "robot", 1, "tick"), m.key(run, "control"),
+            m.key(run, "world", "status"), m.key(run, "world", "result")]
+    rng = np.random.default_rng(1)
+    sent = 0
+    try:
+        with Node(make_config("client", connect=[ep])) as node:
+            while proc.poll() is None and sent < 3000:
+                for payload in fuzz_payloads(rng):
+                    for k in keys:
+                        node.put_raw(k, payload)
+                        sent += 1
+                time.sleep(0.01)
+        stdout, stderr = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr
+    r = json.loads(stdout.strip().splitlines()[-1])
+    assert sent > 100 and r["rejected_total"] > 0
+    a = last_json(clean)
+    for k in COMPARED:
+        assert a[k] == r[k], k
+    assert all(p["exit_code"] == 0 for p in r["processes"])  # every process stayed up
+    assert_no_orphans(r)
+
+
+def netns_available() -> str:
+    if sys.platform != "linux" or os.geteuid() != 0:
+        return "network namespaces need root on Linux"
+    probe = subprocess.run(["ip", "netns", "add", f"fleetprobe{os.getpid()}"], capture_output=True, text=True)
+    if probe.returncode != 0:
+        return f"'ip netns add' is not permitted here: {probe.stderr.strip()}"
+    subprocess.run(["ip", "netns", "del", f"fleetprobe{os.getpid()}"], capture_output=True)
+    return ""
+
+
+def sh(*cmd: str) -> None:
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+
+
+@pytest.mark.skipif(bool(netns_available()), reason=netns_available() or "ok")
+def test_multi_host_world_and_robots_in_two_namespaces(tmp_path: Path, room_yaml: Path) -> None:
+    a, b = f"fleetA{os.getpid()}", f"fleetB{os.getpid()}"
+    va, vb = f"vfa{os.getpid() % 100000}", f"vfb{os.getpid() % 100000}"
+    procs: list[subprocess.Popen] = []
+    try:
+        sh("ip", "netns", "add", a)
+        sh("ip", "netns", "add", b)
+        sh("ip", "link", "add", va, "type", "veth", "peer", "name", vb)
+        sh("ip", "link", "set", va, "netns", a)
+        sh("ip", "link", "set", vb, "netns", b)
+        for ns, dev, addr in ((a, va, "10.211.0.1/24"), (b, vb, "10.211.0.2/24")):
+            sh("ip", "-n", ns, "addr", "add", addr, "dev", dev)
+            sh("ip", "-n", ns, "link", "set", dev, "up")
+            sh("ip", "-n", ns, "link", "set", "lo", "up")
+        ep = "tcp/10.211.0.1:7447"
+        out = tmp_path / "mh"
+        world = subprocess.Popen(["ip", "netns", "exec", a, *FLEET, "world", "--run", "mh", "--listen", ep,
+                                  "--map", str(room_yaml), "--robots", "2", "--starts", *STARTS, "--out", str(out),
+                                  "--no-plot"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        procs.append(world)
+        for u in range(2):
+            procs.append(subprocess.Popen(["ip", "netns", "exec", b, *FLEET, "robot", "--run", "mh", "--connect", ep,
+                                           "--robot", str(u)], stdout=subprocess.PIPE, stderr=subprocess.PIPE))
+        _, err = world.communicate(timeout=180)
+        assert world.returncode == 0, err
+        for p in procs[1:]:
+            assert p.wait(timeout=30) == 0
+        r = json.loads((out / "metrics.json").read_text())
+        assert r["reason"] == "coverage" and r["coverage"] >= 0.98
+        assert len({x["pid"] for x in r["robots"]}) == 2
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        subprocess.run(["ip", "netns", "del", a], capture_output=True)
+        subprocess.run(["ip", "netns", "del", b], capture_output=True)

@@ -1,0 +1,149 @@
+"""Message schemas: round trips, and every kind of malformed input rejected as MessageError."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import numpy as np
+import pytest
+
+from fleet import messages as m
+
+SHAPE = (20, 30)
+N = SHAPE[0] * SHAPE[1]
+
+
+def cells(idx, states) -> m.Cells:
+    return m.Cells(np.asarray(idx, dtype=np.int64), np.asarray(states, dtype=np.uint8))
+
+
+SAMPLES = [
+    m.Tick(3, 7, 1, SHAPE, (2, 5), cells([1, 2, 599], [0, 1, 2]), cells([], []), {0: (1, 1)}, {0: (4, 4)}, False),
+    m.Action(7, 1, (2, 6), (10, 10), cells([5], [0]), 12),
+    m.Action(8, 1, None, None, m.Cells.empty(), 0),
+    m.Hello(3, "greedy", False, (1, 2), 4242),
+    m.Hello(4, "mmpf", True, None, 1),
+    m.Status(10, 0.5, 12.5, [0, 1], 3.25, False, ""),
+    m.Control("stop"),
+    m.Control("kill", 2),
+    m.MapSnapshot(SHAPE, bytes(N), 4),
+    m.Result({"coverage": 0.98, "robots": [{"id": 0}]}),
+]
+
+
+def same(a, b) -> bool:
+    if isinstance(a, m.Cells):
+        return np.array_equal(a.index, b.index) and np.array_equal(a.state, b.state)
+    if hasattr(a, "__dataclass_fields__"):
+        return all(same(getattr(a, f), getattr(b, f)) for f in a.__dataclass_fields__)
+    return a == b
+
+
+@pytest.mark.parametrize("sample", SAMPLES, ids=lambda s: type(s).__name__)
+def test_round_trip(sample) -> None:
+    raw = m.encode(sample)
+    back = m.decode(raw, type(sample), n_cells=N, shape=SHAPE)
+    assert same(sample, back)
+
+
+def test_cells_are_compact() -> None:
+    n = 1000
+    raw = m.encode(m.Action(1, 0, (1, 1), None, cells(np.arange(n), np.zeros(n)), 0))
+    assert len(raw) < 5 * n + 100  # 4 bytes of index + 1 byte of state per cell
+
+
+def packed(obj) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def good_action(**changes) -> dict:
+    d = {"v": m.SCHEMA_VERSION, "t": "action", "seq": 1, "robot": 0, "move": [1, 1], "goal": None,
+         "delta": [b"", b""], "decisions": 0}
+    d.update(changes)
+    return d
+
+
+BAD_ACTIONS = {
+    "wrong version": good_action(v=99),
+    "no version": {k: v for k, v in good_action().items() if k != "v"},
+    "wrong type": good_action(t="tick"),
+    "missing field": {k: v for k, v in good_action().items() if k != "move"},
+    "negative seq": good_action(seq=-1),
+    "bool as int": good_action(seq=True),
+    "float pose": good_action(move=[1.5, 2]),
+    "nan pose": good_action(move=[math.nan, 2]),
+    "pose outside": good_action(move=[20, 0]),
+    "negative pose": good_action(move=[-1, 0]),
+    "pose wrong length": good_action(move=[1, 2, 3]),
+    "robot id too large": good_action(robot=10**9),
+    "delta not bytes": good_action(delta=[[1, 2], [0, 0]]),
+    "delta lengths differ": good_action(delta=[b"\x00\x00\x00\x00", b""]),
+    "delta index out of range": good_action(delta=[np.array([N], "<u4").tobytes(), b"\x00"]),
+    "delta bad state": good_action(delta=[np.array([3], "<u4").tobytes(), b"\x07"]),
+    "delta ragged bytes": good_action(delta=[b"\x00\x00\x00", b"\x00"]),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_ACTIONS))
+def test_bad_action_rejected(name: str) -> None:
+    with pytest.raises(m.MessageError):
+        m.decode(packed(BAD_ACTIONS[name]), m.Action, n_cells=N, shape=SHAPE)
+
+
+def test_not_a_map_and_garbage_rejected() -> None:
+    for raw in (b"", b"\xc1", b"\xff" * 10, packed([1, 2, 3]), packed("hello"), packed(None), b"\x92\x01"):
+        with pytest.raises(m.MessageError):
+            m.decode(raw, m.Action, n_cells=N, shape=SHAPE)
+
+
+def test_oversized_rejected_before_parsing() -> None:
+    with pytest.raises(m.MessageError, match="exceeds"):
+        m.decode(b"\x00" * (m.MAX_MESSAGE_BYTES + 1), m.Tick)
+
+
+def test_huge_declared_lengths_rejected() -> None:
+    # A msgpack array header claiming four billion elements must not allocate them.
+    with pytest.raises(m.MessageError):
+        m.decode(b"\xdd\xff\xff\xff\xff", m.Action)
+
+
+def test_map_snapshot_validation() -> None:
+    bad = {"v": m.SCHEMA_VERSION, "t": "map", "shape": SHAPE, "cells": bytes(N - 1), "step": 0}
+    with pytest.raises(m.MessageError):
+        m.decode(packed(bad), m.MapSnapshot)
+    bad["cells"] = bytes([5]) * N
+    with pytest.raises(m.MessageError):
+        m.decode(packed(bad), m.MapSnapshot)
+    bad.update(cells=bytes(N), shape=[0, 30])
+    with pytest.raises(m.MessageError):
+        m.decode(packed(bad), m.MapSnapshot)
+
+
+def test_unknown_control_command() -> None:
+    with pytest.raises(m.MessageError):
+        m.decode(packed({"v": m.SCHEMA_VERSION, "t": "control", "command": "format_disk", "robot": -1}), m.Control)
+
+
+def test_random_bytes_never_raise_anything_but_message_error() -> None:
+    rng = np.random.default_rng(0)
+    valid = [m.encode(s) for s in SAMPLES]
+    for i in range(3000):
+        if i % 2:
+            raw = rng.bytes(int(rng.integers(0, 200)))
+        else:  # flip bytes of a valid message: near-valid msgpack is the nastiest input
+            raw = bytearray(valid[i % len(valid)])
+            for _ in range(int(rng.integers(1, 4))):
+                raw[int(rng.integers(0, len(raw)))] = int(rng.integers(0, 256))
+        for kind in (m.Tick, m.Action, m.Hello, m.Status, m.Control, m.MapSnapshot, m.Result):
+            try:
+                m.decode(bytes(raw), kind, n_cells=N, shape=SHAPE)
+            except m.MessageError:
+                pass
+
+
+def test_run_names_and_keys() -> None:
+    assert m.key("r1", "robot", 3, "tick") == "fleet/r1/robot/3/tick"
+    for bad in ("", "a/b", "a*", "x" * 65, "spa ce"):
+        with pytest.raises(ValueError):
+            m.check_run_name(bad)
