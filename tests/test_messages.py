@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import msgpack
@@ -136,10 +137,8 @@ def test_random_bytes_never_raise_anything_but_message_error() -> None:
             for _ in range(int(rng.integers(1, 4))):
                 raw[int(rng.integers(0, len(raw)))] = int(rng.integers(0, 256))
         for kind in (m.Tick, m.Action, m.Hello, m.Status, m.Control, m.MapSnapshot, m.Result):
-            try:
+            with contextlib.suppress(m.MessageError):  # anything else propagates and fails the test
                 m.decode(bytes(raw), kind, n_cells=N, shape=SHAPE)
-            except m.MessageError:
-                pass
 
 
 def test_run_names_and_keys() -> None:
