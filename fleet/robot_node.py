@@ -14,7 +14,9 @@ SIGKILL itself, exactly as ``kill -9`` would.
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import resource
 import signal
 import sys
 import time
@@ -46,6 +48,8 @@ class RobotNode:
         self.pose: Cell | None = None
         self.requested: Cell | None = None
         self.rejected = 0
+        self.sent_at: float | None = None
+        self.rtts: list[float] = []  # action sent -> next tick received, seconds
         node.subscribe(msg.key(run, "robot", robot, "tick"), "tick")
         node.subscribe(msg.key(run, "control"), "control")
         node.watch_liveliness(msg.key(run, "alive", "world"), "world")
@@ -104,6 +108,15 @@ class RobotNode:
         delta = msg.Cells(sensed_new, self.local.reshape(-1)[sensed_new])
         action = msg.Action(t.seq, self.robot, move, self.brain.goal, delta, self.brain.decisions)
         self.node.put(msg.key(self.run, "robot", self.robot, "action"), action)
+        self.sent_at = time.perf_counter()
+
+    def stats(self) -> dict:
+        """What this process did, for benchmarks: ticks, decisions, round trips, peak memory."""
+        rtt = np.asarray(self.rtts) * 1e3
+        return {"robot": self.robot, "pid": os.getpid(), "ticks": len(self.rtts), "decisions": self.brain.decisions,
+                "rejected": self.rejected, "rtt_ms_p50": float(np.percentile(rtt, 50)) if rtt.size else None,
+                "rtt_ms_p99": float(np.percentile(rtt, 99)) if rtt.size else None,
+                "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
     def loop(self) -> int:
         """Run until the world says done or stop; the exit code."""
@@ -138,6 +151,9 @@ class RobotNode:
                     if c.command == "kill" and c.robot == self.robot:
                         os.kill(os.getpid(), signal.SIGKILL)
                 elif item.tag == "tick":
+                    if self.sent_at is not None:
+                        self.rtts.append(time.perf_counter() - self.sent_at)
+                        self.sent_at = None
                     t = msg.decode(item.payload, msg.Tick, shape=None if self.local is None else self.local.shape)
                     if t.robot != self.robot:
                         raise msg.MessageError("tick for another robot")
@@ -186,7 +202,9 @@ def main(argv: list[str] | None = None) -> int:
         robot = RobotNode(node, a.run, a.robot, a.policy, start=a.start, speed=a.speed,
                           min_frontier=a.min_frontier, redecide_distance=a.redecide_distance,
                           world_timeout_s=a.world_timeout, join=a.join, seed=a.seed)
-        return robot.loop()
+        code = robot.loop()
+        print(json.dumps({"robot_stats": robot.stats()}), flush=True)
+        return code
     except KeyboardInterrupt:
         return 130
     except TimeoutError as exc:

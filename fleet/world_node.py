@@ -107,6 +107,8 @@ class WorldNode:
         self.last_status = 0.0
         self.stop_reason = ""
         self.t_start = self.t0
+        self.sent = 0
+        self.received = 0
         run = settings.run
         node.subscribe(msg.key(run, "robot", "*", "action"), "action")
         node.subscribe(msg.key(run, "robot", "*", "hello"), "hello")
@@ -139,6 +141,7 @@ class WorldNode:
             item = self.node.inbox.get(timeout=0)
 
     def _handle(self, item: Item) -> None:
+        self.received += 1
         try:
             if item.tag == "alive":
                 self._on_liveliness(item)
@@ -261,6 +264,7 @@ class WorldNode:
         tick = msg.Tick(w.steps, m.seq, m.robot, w.shape, w.poses[m.index], msg.Cells(sensed, truth[sensed]),
                         msg.Cells(fused, truth[fused]), mates, claimed, done)
         self.node.put(msg.key(self.s.run, "robot", m.robot, "tick"), tick)
+        self.sent += 1
 
     def apply(self, m: Member, move: Cell | None) -> bool:
         """Move a robot if the move is legal; ``False`` (and counted) if not."""
@@ -377,7 +381,8 @@ class WorldNode:
                         "starts": [list(t[0]) for t in w.trails], "sensor_range": self.s.sensor_range,
                         "fusion_period": self.s.fusion_period, "resolution": self.truth.resolution,
                         "events": self.events, "rejected": dict(self.rejected),
-                        "rejected_total": sum(self.rejected.values()), "inbox_dropped": self.node.inbox.dropped})
+                        "rejected_total": sum(self.rejected.values()), "inbox_dropped": self.node.inbox.dropped,
+                        "messages_sent": self.sent, "messages_received": self.received})
         decisions = 0
         for r in metrics["robots"]:
             m = self.by_index[r["id"]]
