@@ -7,7 +7,6 @@ keep robots from heading for the same part of the map.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from agents.gridsearch import distance_field
 from agents.navigation import Survey, cell_of, survey
@@ -89,18 +88,19 @@ class CoordinatedAssignment(Policy):
     with ``d_i(t)`` the path cost from robot i to the nearest cell of cluster t,
     ``g_t`` that cell as seen from the deciding robot, ``goal_j`` the goals claimed by
     the other robots and ``P`` Burgard's visibility probability (see
-    :class:`Coordinated`); ``w_claim`` (default 35 cells, one sensor range) keeps
-    the robot off clusters a teammate already drives to. Robots are ordered by id, so
-    every robot solving the same problem gets the same answer.
+    :class:`Coordinated`). ``w_claim`` (default 300 cells) keeps a robot off the
+    cluster a teammate already drives to: without it a robot that re-decides while
+    its teammate is on the way often gets the teammate's cluster, and both go there.
     ``scipy.optimize.linear_sum_assignment`` minimises the summed cost; the robot
     takes its own cluster, or its nearest one when there are fewer clusters than
-    robots and it was left unassigned.
+    robots and it was left unassigned. Robots are ordered by id, so every robot
+    solving the same problem gets the same answer.
     """
 
     name = "coordinated_assignment"
     uses_shared = True
 
-    def __init__(self, min_frontier_size: int = 5, w_claim: float = DEFAULT_RANGE,
+    def __init__(self, min_frontier_size: int = 5, w_claim: float = 300.0,
                  sensor_range: float = DEFAULT_RANGE) -> None:
         super().__init__(min_frontier_size)
         self.w_claim = w_claim
@@ -118,6 +118,9 @@ class CoordinatedAssignment(Policy):
             path = s.cluster_cost if v == obs.robot else self._cluster_costs(s, obs.teammates[v])
             others = [g for u, g in obs.claimed.items() if u != v]
             cost[i] = path + self.w_claim * visibility_loss(targets, others, self.sensor_range)
+        # Imported here: scipy.optimize adds ~50 MB to every robot process that never assigns.
+        from scipy.optimize import linear_sum_assignment
+
         rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, UNREACHABLE_COST))
         me = robots.index(obs.robot)
         mine = cols[rows == me]

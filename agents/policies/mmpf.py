@@ -9,7 +9,6 @@ from agents.gridsearch import distance_field
 from agents.navigation import Survey, cell_of, survey
 from agents.policies.base import Decision, Observation, Policy
 from world.grid import FREE, Cell
-from world.sensor import DEFAULT_RANGE
 
 _DR = np.array([-1, -1, -1, 0, 0, 1, 1, 1])
 _DC = np.array([-1, 0, 1, -1, 1, -1, 0, 1])
@@ -65,17 +64,21 @@ class MMPF(Policy):
     goal. A descent that stalls elsewhere (a local minimum, the horizon) falls back to
     the nearest cluster's nearest cell.
 
-    Defaults follow the SMMR-Explore code: ``k_att = 1``, ``k_rep = 1`` per cell,
-    ``r_rep = 35`` cells (one sensor range). To bound the cost only the
-    ``max_clusters = 8`` clusters nearest by path cost attract (one distance field
-    each, plus one per teammate); ``horizon = 300`` moves.
+    Defaults: ``k_att = 1`` and ``k_rep = 1`` per cell as in the SMMR-Explore code;
+    ``r_rep = 60`` cells (6 m; the code uses 2.5 m, and on the Explore-Bench maps
+    35 cells already left the robots' scans overlapping more). The code's
+    ``size_f / D_f`` skips the source cell itself; ``D_f + 1`` instead keeps every
+    cluster's pull strictly growing up to its source, so a descent cannot stall on
+    a plateau beside it. To bound the cost only the ``max_clusters = 8`` clusters
+    nearest by path cost attract (one distance field each, plus one per teammate);
+    ``horizon = 300`` moves.
     """
 
     name = "mmpf"
     uses_shared = True
 
     def __init__(self, min_frontier_size: int = 5, k_att: float = 1.0, k_rep: float = 1.0,
-                 r_rep: float = DEFAULT_RANGE, max_clusters: int = 8, horizon: int = 300) -> None:
+                 r_rep: float = 60.0, max_clusters: int = 8, horizon: int = 300) -> None:
         super().__init__(min_frontier_size)
         self.k_att = k_att
         self.k_rep = k_rep
