@@ -98,6 +98,32 @@ def explore_wall(extra: list[str]) -> float:
         return json.loads(p.stdout.strip().splitlines()[-1])["wall_s"]
 
 
+def death_detection(repeats: int = 10) -> list[float]:
+    """Seconds from SIGKILL of a robot process to its liveliness token vanishing at an observer."""
+    import os
+    import signal
+
+    from fleet import messages as msg
+    from fleet.transport import Node, free_port, make_config
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    out = []
+    with Node(make_config("router", listen=[ep])) as node:
+        node.watch_liveliness(msg.key("lat", "alive", "robot", "*"), "alive")
+        for i in range(repeats):
+            proc = subprocess.Popen([sys.executable, "-m", "fleet.robot_node", "--run", "lat", "--robot", str(i),
+                                     "--connect", ep], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            while (item := node.inbox.get(timeout=30)) is not None and not item.alive:
+                pass
+            t0 = time.perf_counter()
+            os.kill(proc.pid, signal.SIGKILL)
+            while (item := node.inbox.get(timeout=30)) is not None and item.alive:
+                pass
+            out.append(time.perf_counter() - t0)
+            proc.wait()
+    return out
+
+
 def warm_explore() -> float:
     """The same episode in this process after a warm-up run (kernels already loaded)."""
     from agents.explore import Explorer
@@ -139,6 +165,10 @@ def main() -> None:
             print(f"| {m['map_name']} | {n} | {m['startup_s']:.2f} | {m['wall_s']:.2f} | {m['coverage']:.3f} | "
                   f"{m['decisions'] / m['wall_s']:.0f} | {msgs:.0f} | {rss:.0f} | {uss:.0f} | {p50:.2f} | "
                   f"{p99:.2f} |", flush=True)
+
+    lat = sorted(death_detection())
+    print(f"\nrobot death seen through liveliness (SIGKILL -> token gone), {len(lat)} kills: "
+          f"median {1e3 * statistics.median(lat):.1f} ms, max {1e3 * lat[-1]:.1f} ms")
 
     starts = ["--starts", "60,60", "150,150"]
     up = statistics.median(run_fleet("room", 2, "lockstep", starts)["wall_s"] for _ in range(args.repeats))

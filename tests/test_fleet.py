@@ -275,3 +275,10 @@ def test_multi_host_world_and_robots_in_two_namespaces(tmp_path: Path, room_yaml
                 p.wait()
         subprocess.run(["ip", "netns", "del", a], capture_output=True)
         subprocess.run(["ip", "netns", "del", b], capture_output=True)
+
+
+def test_robot_process_imports_no_torch() -> None:
+    code = "import sys, fleet.robot_node, agents.policies; print('torch' in sys.modules)"
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.strip() == "False"
