@@ -63,6 +63,7 @@ def add_policy_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--min-frontier", type=positive_int, default=5, help="minimum frontier cluster size")
     p.add_argument("--redecide-distance", type=float, default=0.0,
                    help="also re-decide after this many cells of travel (0: off)")
+    p.add_argument("--weights", type=Path, help="learned policies: a folder of actor_<u>.npz files (or one file)")
 
 
 def add_world_arguments(p: argparse.ArgumentParser) -> None:
@@ -116,7 +117,8 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--listen", nargs="+", default=[],
                    help="endpoints for the embedded router (default tcp/127.0.0.1:<free port>)")
     u.add_argument("--connect", nargs="+", default=[], help="use an existing Zenoh router instead")
-    u.add_argument("--timeout", type=float, default=0.0, help="stop the run after this many seconds (0: none)")
+    u.add_argument("--timeout", type=float, default=0.0,
+                   help="stop the run after this many seconds of exploring (0: none)")
     u.add_argument("--json", action="store_true", help="print the metrics JSON as the last line of stdout")
     u.add_argument("--quiet", action="store_true", help="no progress bar or messages")
     u.set_defaults(func=cmd_up)
@@ -232,7 +234,8 @@ def cmd_join(args: argparse.Namespace) -> int:
         if raw is not None:
             used |= set(msg.decode(raw, msg.Status).alive)
         rid = max(used, default=-1) + 1
-    argv = ["--run", run, "--connect", *connect, "--robot", str(rid), "--policy", args.policy, "--join",
+    argv_weights = [] if args.weights is None else ["--weights", str(args.weights)]
+    argv = [*argv_weights, "--run", run, "--connect", *connect, "--robot", str(rid), "--policy", args.policy, "--join",
             "--min-frontier", str(args.min_frontier), "--redecide-distance", str(args.redecide_distance),
             "--speed", str(args.speed), "--seed", str(args.seed)]
     if args.start is not None:
@@ -265,6 +268,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     if args.no_plot:
         world_args.append("--no-plot")
     robot_args = ["--min-frontier", str(args.min_frontier), "--redecide-distance", str(args.redecide_distance)]
+    if args.weights is not None:
+        robot_args += ["--weights", str(args.weights)]
     launch = Launch(robots=args.robots, policy=args.policy, out=out, world_args=world_args, robot_args=robot_args,
                     speeds=args.speeds, run=args.run, listen=args.listen, connect=args.connect, kills=kills,
                     quiet=args.quiet, timeout_s=args.timeout)
@@ -302,7 +307,8 @@ def cmd_explore(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
 
     world = World(truth, starts, WorldConfig(args.sensor_range, args.fusion_period))
-    policies = [make_policy(args.policy, min_frontier_size=args.min_frontier) for _ in starts]
+    policies = [make_policy(args.policy, min_frontier_size=args.min_frontier, robot=u, weights=args.weights)
+                for u in range(len(starts))]
     config = ExploreConfig(args.target_coverage, args.max_steps, args.redecide_distance)
     explorer = Explorer(world, policies, config)
     result = explorer.run(progress=_progress_bar(args.quiet, args.target_coverage))

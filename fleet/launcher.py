@@ -36,7 +36,7 @@ class KillRule:
 
     @staticmethod
     def parse(text: str) -> KillRule:
-        """``"1@0.4"`` (coverage fraction) or ``"1@20s"`` (seconds after the start)."""
+        """``"1@0.4"`` (coverage fraction) or ``"1@20s"`` (seconds after the run started)."""
         try:
             rid, when = text.split("@")
             if when.endswith("s"):
@@ -171,32 +171,33 @@ class Fleet:
         world = self.children[0]
         result = None
         bar = _Progress(self.launch.quiet)
-        t0 = time.monotonic()
+        started: float | None = None  # when the world's first status arrived: the run is on
         coverage = 0.0
         while world.proc.poll() is None:
             item = self.node.inbox.get(timeout=0.05)
-            elapsed = time.monotonic() - t0
-            if self.launch.timeout_s and elapsed > self.launch.timeout_s:
+            running = 0.0 if started is None else time.monotonic() - started
+            if self.launch.timeout_s and running > self.launch.timeout_s:
                 self.say(f"time limit of {self.launch.timeout_s:.0f} s reached, stopping")
                 self.node.put(msg.key(self.run, "control"), msg.Control("stop"))
                 self.launch.timeout_s = 0.0
             for rule in self.launch.kills:
-                if not rule.done and rule.due(coverage, elapsed):
+                if started is not None and not rule.done and rule.due(coverage, running):
                     rule.done = True
-                    self.sigkill(rule.robot, f"--kill at coverage {coverage:.1%}, {elapsed:.1f} s", coverage, elapsed)
+                    self.sigkill(rule.robot, f"--kill at coverage {coverage:.1%}, {running:.1f} s", coverage, running)
             if item is None:
                 continue
             try:
                 if item.tag == "status":
                     st = msg.decode(item.payload, msg.Status)
                     coverage = st.coverage
+                    started = started or time.monotonic()
                     bar.update(st)
                 elif item.tag == "result":
                     result = msg.decode(item.payload, msg.Result).metrics
                 elif item.tag == "control":
                     c = msg.decode(item.payload, msg.Control)
                     if c.command == "kill":
-                        self.sigkill(c.robot, "fleet kill", coverage, elapsed)
+                        self.sigkill(c.robot, "fleet kill", coverage, running)
                 elif item.tag == "alive":
                     rid = item.key.rsplit("/", 1)[-1]
                     self.say(f"robot {rid} {'up' if item.alive else 'gone'}")

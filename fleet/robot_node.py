@@ -35,9 +35,10 @@ class RobotNode:
 
     def __init__(self, node: Node, run: str, robot: int, policy: str, *, start: Cell | None = None,
                  speed: float = 0.0, min_frontier: int = 5, redecide_distance: float = 0.0,
-                 world_timeout_s: float = 60.0, join: bool = False, seed: int = 0) -> None:
+                 world_timeout_s: float = 60.0, join: bool = False, seed: int = 0, weights: str | None = None) -> None:
         self.node, self.run, self.robot = node, run, robot
-        self.brain = Brain(make_policy(policy, min_frontier_size=min_frontier), redecide_distance)
+        self.brain = Brain(make_policy(policy, min_frontier_size=min_frontier, robot=robot, weights=weights),
+                           redecide_distance)
         self.speed = speed
         self.start = start
         self.join = join
@@ -110,12 +111,19 @@ class RobotNode:
         self.node.put(msg.key(self.run, "robot", self.robot, "action"), action)
         self.sent_at = time.perf_counter()
 
-    def stats(self) -> dict:
-        """What this process did, for benchmarks: ticks, decisions, round trips, peak memory."""
+    def stats(self, warmup: int = 10) -> dict:
+        """What this process did, for benchmarks: ticks, decisions, round trips, peak memory.
+
+        Round-trip percentiles leave out the first ``warmup`` ticks: the first ticks
+        after the start carry every other robot's initial scan and measure the start,
+        not the steady state (``rtt_ms_max`` includes them).
+        """
         rtt = np.asarray(self.rtts) * 1e3
+        steady = rtt[warmup:]
         return {"robot": self.robot, "pid": os.getpid(), "ticks": len(self.rtts), "decisions": self.brain.decisions,
-                "rejected": self.rejected, "rtt_ms_p50": float(np.percentile(rtt, 50)) if rtt.size else None,
-                "rtt_ms_p99": float(np.percentile(rtt, 99)) if rtt.size else None,
+                "rejected": self.rejected, "rtt_ms_p50": float(np.percentile(steady, 50)) if steady.size else None,
+                "rtt_ms_p99": float(np.percentile(steady, 99)) if steady.size else None,
+                "rtt_ms_max": float(rtt.max()) if rtt.size else None,
                 "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
     def loop(self) -> int:
@@ -181,6 +189,7 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--world-timeout", type=float, default=60.0, help="seconds to wait for a vanished world")
     p.add_argument("--join", action="store_true", help="join a running fleet: fetch the fused map first")
     p.add_argument("--seed", type=int, default=0, help="seed for a joining robot's start cell")
+    p.add_argument("--weights", help="learned policies: folder of actor_<u>.npz files (or one file)")
 
 
 def _interrupt(*_: object) -> None:
@@ -201,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         robot = RobotNode(node, a.run, a.robot, a.policy, start=a.start, speed=a.speed,
                           min_frontier=a.min_frontier, redecide_distance=a.redecide_distance,
-                          world_timeout_s=a.world_timeout, join=a.join, seed=a.seed)
+                          world_timeout_s=a.world_timeout, join=a.join, seed=a.seed, weights=a.weights)
         code = robot.loop()
         print(json.dumps({"robot_stats": robot.stats()}), flush=True)
         return code

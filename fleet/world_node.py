@@ -409,7 +409,13 @@ class WorldNode:
         try:
             self.wait_for_robots()
         except KeyboardInterrupt:
-            return {"reason": "stopped", "completed": False}
+            metrics = {"reason": "stopped", "completed": False, "coverage": 0.0, "steps": 0, "robots": [],
+                       "events": self.events, "rejected": dict(self.rejected), "note": "stopped before every "
+                       f"robot came up ({len(self.pending_joins)} of {self.s.robots})"}
+            self.s.out.mkdir(parents=True, exist_ok=True)
+            report.write_metrics(self.s.out, metrics)
+            self.node.put(msg.key(self.s.run, "world", "result"), msg.Result(metrics))
+            return metrics
         self.t_start = time.monotonic()
         try:
             reason = self.run_lockstep() if self.s.clock == "lockstep" else self.run_realtime()

@@ -9,7 +9,9 @@ processes, the launcher's embedded Zenoh router):
    count in every process) and its unique memory (USS, what one more robot costs);
 2. real time, every robot at ``--speed`` cells per second, for ``--window`` seconds:
    the sensing round trip each robot measures (action sent -> tick with its sensing
-   back), p50 and p99 over all robots.
+   back): median of the robots' p50, worst robot's p99 (both after each robot's
+   first 10 ticks, which carry every other robot's first scan), and the worst single
+   round trip including those.
 
 Then the paper's setting in lock-step against the in-process run.
 
@@ -144,14 +146,14 @@ def main() -> None:
     p.add_argument("--maps", nargs="+", default=["room", "campus"])
     p.add_argument("--robots", type=int, nargs="+", default=[2, 4, 8, 16, 32])
     p.add_argument("--speed", type=float, default=10.0, help="real-time runs: cells per second per robot")
-    p.add_argument("--window", type=float, default=10.0, help="real-time runs: seconds measured")
+    p.add_argument("--window", type=float, default=20.0, help="real-time runs: seconds measured")
     p.add_argument("--repeats", type=int, default=3, help="repeats of the lock-step vs in-process comparison")
     args = p.parse_args()
 
     print(f"greedy, seed 0; lock-step to 98%; real time at {args.speed:g} cells/s for {args.window:g} s")
     print("| map | robots | start-up s | lock-step run s | coverage | decisions/s | msgs/s at world | "
-          "RSS/robot MB | USS/robot MB | RTT p50 ms | RTT p99 ms |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "RSS/robot MB | USS/robot MB | RTT p50 ms | RTT p99 ms | RTT max ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for map_name in args.maps:
         for n in args.robots:
             m = run_fleet(map_name, n, "lockstep", [], uss=True)
@@ -162,9 +164,10 @@ def main() -> None:
             st = [s for s in rt["robot_stats"] if s["rtt_ms_p50"] is not None]
             p50 = statistics.median(s["rtt_ms_p50"] for s in st)
             p99 = max(s["rtt_ms_p99"] for s in st)
+            worst = max(s["rtt_ms_max"] for s in st)
             print(f"| {m['map_name']} | {n} | {m['startup_s']:.2f} | {m['wall_s']:.2f} | {m['coverage']:.3f} | "
                   f"{m['decisions'] / m['wall_s']:.0f} | {msgs:.0f} | {rss:.0f} | {uss:.0f} | {p50:.2f} | "
-                  f"{p99:.2f} |", flush=True)
+                  f"{p99:.2f} | {worst:.0f} |", flush=True)
 
     lat = sorted(death_detection())
     print(f"\nrobot death seen through liveliness (SIGKILL -> token gone), {len(lat)} kills: "

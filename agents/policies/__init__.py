@@ -5,10 +5,13 @@
 
 from __future__ import annotations
 
+import inspect
+
 from agents.policies.base import Decision, Observation, Policy
 from agents.policies.coordinated import Coordinated, CoordinatedAssignment
 from agents.policies.cost_function import CostFunction
 from agents.policies.greedy import Greedy
+from agents.policies.learned import DDPGPolicy, Learned, MADDPGPolicy
 from agents.policies.mmpf import MMPF
 
 POLICIES: dict[str, type[Policy]] = {
@@ -17,16 +20,24 @@ POLICIES: dict[str, type[Policy]] = {
     Coordinated.name: Coordinated,
     CoordinatedAssignment.name: CoordinatedAssignment,
     MMPF.name: MMPF,
+    MADDPGPolicy.name: MADDPGPolicy,
+    DDPGPolicy.name: DDPGPolicy,
+    Learned.name: Learned,
 }
 
 
 def make_policy(name: str, **kwargs) -> Policy:
-    """A policy by name, e.g. ``make_policy("greedy")``; unknown names list the known ones."""
+    """A policy by name, e.g. ``make_policy("greedy")``; unknown names list the known ones.
+
+    Keyword arguments a policy does not take (``robot``, ``weights`` for learned
+    actors) are dropped, so callers can pass them to every policy alike.
+    """
     try:
         cls = POLICIES[name]
     except KeyError:
         raise ValueError(f"unknown policy {name!r}; choose from {', '.join(sorted(POLICIES))}") from None
-    return cls(**kwargs)
+    accepted = inspect.signature(cls.__init__).parameters
+    return cls(**{k: v for k, v in kwargs.items() if k in accepted and v is not None})
 
 
 __all__ = ["POLICIES", "Decision", "Observation", "Policy", "make_policy"]

@@ -1,0 +1,174 @@
+"""A multi-agent exploration environment with the PettingZoo ``ParallelEnv`` API.
+
+Built on the world simulator and the navigation stack, as in the seed paper:
+
+- **Observation** of robot u: its local map encoded for a network, four channels
+  (free, occupied, unknown, own position) pooled down to ``obs_size`` x ``obs_size``
+  (each pooled cell holds the fraction of its block in that state), then its own
+  location (row, col) scaled to [0, 1]. Flattened into one float32 vector. A robot
+  sees its own location only, never another robot's.
+- **Global state** (for the centralized critic only): the fused map's three channels
+  plus one channel with every robot's position, pooled the same way, then every
+  robot's location.
+- **Action** of robot u: a direction a in [-pi, pi] (0 = east / +col, pi/2 = north
+  / -row, counter-clockwise). The direction selects the target frontier: the
+  reachable frontier cluster whose bearing from the robot (to its nearest cell)
+  differs least from a; ties within ``tie_rad`` go to the lower path cost.
+- **Step**: every robot plans an optimal path (A*-equivalent, from its distance
+  field) to its target and the world advances cell by cell, every robot moving
+  along its path, for ``max_moves`` steps or until every robot reached its target.
+  (Re-deciding as soon as a goal stops being a frontier would end most steps after
+  one cell: the target is usually seen long before it is reached.)
+- **Reward**, Eq. (3): ``r_u = g_u / d_u - p_u`` with ``g_u`` the cells robot u's own
+  sensing explored first (new to everyone), ``d_u`` its travelled distance (at least
+  1 cell), and ``p_u = penalty * o_u / d_u`` where ``o_u`` counts the cells u observed
+  for the first time itself that another robot had already explored (its share of
+  the overlap S_o).
+- The episode ends at 98% coverage (terminated) or after ``max_steps`` decisions
+  (truncated).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gymnasium
+import numpy as np
+from pettingzoo import ParallelEnv
+
+from agents.navigation import cell_of, path_to, survey
+from agents.observation import encode_map, observation_vector, select_frontier
+from world.grid import Cell
+from world.maps import GroundTruth, random_starts
+from world.sim import World, WorldConfig
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Settings of the learning environment."""
+
+    n_robots: int = 2
+    obs_size: int = 24
+    sensor_range: int = 35
+    max_steps: int = 200
+    max_moves: int = 10
+    target_coverage: float = 0.98
+    penalty: float = 1.0
+    min_frontier: int = 5
+    tie_rad: float = 1e-6
+    starts: tuple[Cell, ...] | None = None
+
+
+class ExplorationEnv(ParallelEnv):
+    """PettingZoo ``ParallelEnv`` for multi-robot frontier exploration (see the module docstring)."""
+
+    metadata = {"name": "fleet_exploration_v0", "render_modes": []}
+
+    def __init__(self, maps: list[GroundTruth], config: EnvConfig | None = None, seed: int = 0) -> None:
+        if not maps:
+            raise ValueError("the environment needs at least one map")
+        self.maps = maps
+        self.config = cfg = config or EnvConfig()
+        self.possible_agents = [f"robot_{u}" for u in range(cfg.n_robots)]
+        self.agents: list[str] = []
+        self.render_mode = None
+        self.obs_dim = 4 * cfg.obs_size**2 + 2
+        self.state_dim = 4 * cfg.obs_size**2 + 2 * cfg.n_robots
+        self._obs_space = gymnasium.spaces.Box(0.0, 1.0, (self.obs_dim,), np.float32)
+        self._act_space = gymnasium.spaces.Box(-np.pi, np.pi, (1,), np.float32)
+        self.rng = np.random.default_rng(seed)
+        self.world: World | None = None
+        self.steps = 0
+
+    def observation_space(self, agent: str):
+        return self._obs_space
+
+    def action_space(self, agent: str):
+        return self._act_space
+
+    # --------------------------------------------------------------- encoding
+
+    def observe(self, u: int) -> np.ndarray:
+        return observation_vector(self.world.local_map(u), self.world.poses[u], self.config.obs_size)
+
+    def state(self) -> np.ndarray:
+        w = self.world
+        grid = encode_map(w.fused, w.poses, self.config.obs_size).ravel()
+        locs = np.array([[r / max(w.shape[0] - 1, 1), c / max(w.shape[1] - 1, 1)] for r, c in w.poses],
+                        dtype=np.float32).ravel()
+        return np.concatenate([grid, locs])
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        return {a: self.observe(u) for u, a in enumerate(self.possible_agents)}
+
+    # --------------------------------------------------------------- API
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        truth = self.maps[int(self.rng.integers(len(self.maps)))]
+        starts = list(self.config.starts) if self.config.starts else random_starts(truth, self.config.n_robots,
+                                                                                      self.rng)
+        self.world = World(truth, starts, WorldConfig(self.config.sensor_range, 1))
+        self.agents = list(self.possible_agents)
+        self.steps = 0
+        infos = {a: {} for a in self.agents}
+        return self._observations(), infos
+
+    def step(self, actions: dict[str, np.ndarray]):
+        w = self.world
+        cfg = self.config
+        paths: list[np.ndarray | None] = []
+        for u, a in enumerate(self.possible_agents):
+            s = survey(w.local_map(u), w.poses[u], cfg.min_frontier)
+            k = select_frontier(s, w.poses[u], float(np.asarray(actions[a]).reshape(-1)[0]), cfg.tie_rad)
+            goal = None if k is None else cell_of(int(s.cluster_goal[k]), w.shape)
+            paths.append(None if goal is None else path_to(s, goal))
+        known_before = w.metrics.known
+        gain = np.zeros(w.n)
+        seen_again = np.zeros(w.n)
+        dist0 = w.metrics.distance.copy()
+        moves = 0
+        index = [1] * w.n
+        while moves < cfg.max_moves:
+            moved = False
+            for u in range(w.n):
+                p = paths[u]
+                if p is None or index[u] >= len(p):
+                    continue
+                known0, own0 = w.metrics.known, int(w.metrics.cells_observed[u])
+                w.move(u, tuple(p[index[u]]))
+                index[u] += 1
+                moved = True
+                new_any = w.metrics.known - known0
+                gain[u] += new_any
+                # Cells new to u's own observations that someone had already explored: the
+                # robot's share of the overlap S_o counts.
+                seen_again[u] += int(w.metrics.cells_observed[u]) - own0 - new_any
+            if not moved:
+                break
+            w.end_step()
+            moves += 1
+            if w.coverage >= cfg.target_coverage:
+                break
+        self.steps += 1
+        d = np.maximum(w.metrics.distance - dist0, 1.0)
+        rewards = gain / d - cfg.penalty * seen_again / d
+        done = w.coverage >= cfg.target_coverage or w.metrics.known == known_before and moves == 0
+        truncated = self.steps >= cfg.max_steps
+        obs = self._observations()
+        infos = {a: {"gain": float(gain[u]), "distance": float(d[u]), "coverage": w.coverage}
+                 for u, a in enumerate(self.possible_agents)}
+        terms = {a: bool(done) for a in self.possible_agents}
+        truncs = {a: bool(truncated and not done) for a in self.possible_agents}
+        rews = {a: float(rewards[u]) for u, a in enumerate(self.possible_agents)}
+        if done or truncated:
+            self.agents = []
+        return obs, rews, terms, truncs, infos
+
+    def render(self) -> None:
+        return None
+
+    def close(self) -> None:
+        self.world = None
+

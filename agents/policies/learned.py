@@ -1,0 +1,63 @@
+"""A learned actor (MADDPG or DDPG) as a policy: direction from the actor, frontier by the angle rule.
+
+Runs exported weights with numpy only (:class:`~agents.actor_numpy.NumpyActor`), so a
+robot process needs no torch. The observation is encoded exactly as in
+:class:`agents.env.ExplorationEnv`, and the direction picks a frontier with the same
+rule (:func:`agents.observation.select_frontier`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from agents.actor_numpy import NumpyActor
+from agents.navigation import cell_of, survey
+from agents.observation import observation_vector, select_frontier
+from agents.policies.base import Decision, Observation, Policy
+
+TRAINED = Path(__file__).resolve().parents[1] / "trained"
+
+
+class Learned(Policy):
+    """Follows a trained actor; ``weights`` is a folder of ``actor_<u>.npz`` files or one file."""
+
+    name = "learned"
+
+    def __init__(self, min_frontier_size: int = 5, weights: str | Path | None = None, robot: int = 0) -> None:
+        super().__init__(min_frontier_size)
+        path = Path(weights) if weights is not None else TRAINED / self.default_folder
+        if path.is_dir():
+            files = sorted(path.glob("actor_*.npz"))
+            if not files:
+                raise FileNotFoundError(f"{path}: no actor_<u>.npz files")
+            path = files[robot % len(files)]
+        self.actor = NumpyActor.load(path)
+        self.obs_size = int(self.actor.meta.get("obs_size", 24))
+        expected = 4 * self.obs_size**2 + 2
+        if self.actor.obs_dim != expected:
+            raise ValueError(f"{path}: actor takes {self.actor.obs_dim} inputs, obs_size {self.obs_size} "
+                             f"gives {expected}")
+
+    default_folder = "maddpg"
+
+    def decide(self, obs: Observation) -> Decision | None:
+        s = survey(obs.known, obs.pose, self.min_frontier_size)
+        action = float(self.actor(observation_vector(obs.known, obs.pose, self.obs_size))[0])
+        k = select_frontier(s, obs.pose, action)
+        if k is None:
+            return None
+        return self.go_to(s, cell_of(int(s.cluster_goal[k]), obs.known.shape))
+
+
+class MADDPGPolicy(Learned):
+    """The shipped MADDPG actors (``agents/trained/maddpg``)."""
+
+    name = "maddpg"
+    default_folder = "maddpg"
+
+
+class DDPGPolicy(Learned):
+    """The shipped DDPG actors (``agents/trained/ddpg``)."""
+
+    name = "ddpg"
+    default_folder = "ddpg"

@@ -1,0 +1,239 @@
+"""The learning side: environment API, reward, angle rule, MADDPG/DDPG updates, export, checkpoints."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from agents.actor_numpy import ActorFileError, NumpyActor
+from agents.env import EnvConfig, ExplorationEnv
+from agents.maddpg import CheckpointError, Config, Trainer, soft_update, train
+from agents.navigation import survey
+from agents.networks import Actor
+from agents.observation import angle_gap, bearing, select_frontier
+from agents.policies import make_policy
+from agents.policies.base import Observation
+from world.grid import FREE, OCCUPIED, UNKNOWN
+from world.maps import GroundTruth
+
+
+def open_room(h: int = 30, w: int = 40) -> GroundTruth:
+    cells = np.zeros((h, w), dtype=np.uint8)
+    cells[0, :] = cells[-1, :] = cells[:, 0] = cells[:, -1] = OCCUPIED
+    cells[h // 2, 5: w - 5] = OCCUPIED  # a long wall in the middle
+    return GroundTruth(cells, 0.1, "test_room")
+
+
+def small_env(**kw) -> ExplorationEnv:
+    cfg = EnvConfig(**{"obs_size": 8, "sensor_range": 6, "max_steps": 30, "starts": ((3, 3), (26, 36)), **kw})
+    return ExplorationEnv([open_room()], cfg, seed=0)
+
+
+def test_pettingzoo_parallel_api() -> None:
+    from pettingzoo.test import parallel_api_test
+
+    parallel_api_test(small_env(starts=None), num_cycles=40)
+
+
+def test_observation_state_action_shapes_and_ranges() -> None:
+    env = small_env()
+    obs, infos = env.reset(seed=1)
+    assert set(obs) == {"robot_0", "robot_1"} and set(infos) == set(obs)
+    for a, o in obs.items():
+        assert o.shape == (4 * 8 * 8 + 2,) and o.dtype == np.float32
+        assert env.observation_space(a).contains(o)
+        assert env.action_space(a).shape == (1,)
+        assert env.action_space(a).low[0] == pytest.approx(-math.pi)
+    grid = obs["robot_0"][:-2].reshape(4, 8, 8)
+    assert grid[3].sum() == 1.0  # exactly its own position, nobody else's
+    np.testing.assert_allclose(obs["robot_0"][-2:], [3 / 29, 3 / 39], rtol=1e-6)
+    s = env.state()
+    assert s.shape == (env.state_dim,) and env.state_dim == 4 * 64 + 4
+    assert s[3 * 64: 4 * 64].sum() == 2.0  # both robots in the state
+    _, rew, term, trunc, info = env.step({a: np.array([0.0], np.float32) for a in env.agents})
+    assert all(np.isfinite(r) for r in rew.values())
+    assert all(isinstance(t, bool) for t in (*term.values(), *trunc.values()))
+    assert all(i["distance"] >= 1.0 for i in info.values())
+
+
+def test_reward_matches_eq3_on_a_hand_checked_step() -> None:
+    env = small_env(penalty=2.0, max_moves=3)
+    env.reset(seed=0)
+    w = env.world
+    known0, own0, dist0 = w.metrics.known, w.metrics.cells_observed.copy(), w.metrics.distance.copy()
+    gains, overlaps = np.zeros(2), np.zeros(2)
+    orig_move = w.move
+
+    def move(u, cell):  # record g and o of every move as the environment makes it
+        k, o = w.metrics.known, int(w.metrics.cells_observed[u])
+        out = orig_move(u, cell)
+        gains[u] += w.metrics.known - k
+        overlaps[u] += int(w.metrics.cells_observed[u]) - o - (w.metrics.known - k)
+        return out
+
+    w.move = move
+    _, rew, *_ = env.step({"robot_0": np.array([0.0], np.float32), "robot_1": np.array([math.pi], np.float32)})
+    d = np.maximum(w.metrics.distance - dist0, 1.0)
+    expected = gains / d - 2.0 * overlaps / d
+    assert rew["robot_0"] == pytest.approx(expected[0]) and rew["robot_1"] == pytest.approx(expected[1])
+    assert gains.sum() == w.metrics.known - known0 > 0
+    assert (w.metrics.cells_observed - own0 >= 0).all()
+
+
+def test_angle_rule_picks_the_cluster_in_that_direction() -> None:
+    known = np.full((21, 21), UNKNOWN, dtype=np.uint8)
+    known[10, :] = FREE  # a corridor: frontiers at both ends and along it
+    known[9, :] = OCCUPIED
+    known[11, :] = OCCUPIED
+    known[10, 0] = known[10, 20] = UNKNOWN
+    s = survey(known, (10, 10), 1)
+    assert len(s) == 2
+    east = select_frontier(s, (10, 10), 0.0)
+    west = select_frontier(s, (10, 10), math.pi)
+    assert east != west
+    cells = [divmod(int(s.cluster_goal[k]), 21) for k in (east, west)]
+    assert cells[0][1] > 10 > cells[1][1]
+    assert select_frontier(s, (10, 10), -math.pi) == west  # -pi and pi are the same direction
+    assert bearing((10, 10), np.array([[0, 10]]))[0] == pytest.approx(math.pi / 2)  # north
+    assert angle_gap(np.array([3.1]), -3.1)[0] == pytest.approx(2 * math.pi - 6.2)
+
+
+def test_angle_rule_ties_go_to_the_lower_path_cost() -> None:
+    known = np.full((15, 30), UNKNOWN, dtype=np.uint8)
+    known[5:10, 2:28] = FREE
+    s = survey(known, (7, 15), 1)
+    k = select_frontier(s, (7, 15), math.pi / 2, tie_rad=10.0)  # every cluster ties
+    assert s.cluster_cost[k] == s.cluster_cost.min()
+
+
+def test_numpy_actor_matches_torch(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    actor = Actor(50, (32, 16))
+    x = torch.randn(200, 50)
+    with torch.no_grad():
+        ref = actor(x).numpy()[:, 0]
+    np_actor = actor.to_numpy({"obs_size": 3})
+    assert np.abs(np_actor(x.numpy())[:, 0] - ref).max() <= 1e-5
+    loaded = NumpyActor.load(np_actor.save(tmp_path / "a.npz"))
+    assert np.abs(loaded(x.numpy())[:, 0] - ref).max() <= 1e-5
+    assert loaded.meta["obs_size"] == 3
+
+
+def test_corrupt_actor_files_give_clear_errors(tmp_path: Path) -> None:
+    good = Actor(10, (8,)).to_numpy().save(tmp_path / "a.npz")
+    raw = good.read_bytes()
+    (tmp_path / "trunc.npz").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(ActorFileError, match="trunc.npz"):
+        NumpyActor.load(tmp_path / "trunc.npz")
+    with np.load(good) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["w0"] = arrays["w0"] + 1.0
+    np.savez(tmp_path / "tampered.npz", **arrays)
+    with pytest.raises(ActorFileError, match="checksum"):
+        NumpyActor.load(tmp_path / "tampered.npz")
+    np.savez(tmp_path / "pickle.npz", meta=np.array([{"evil": 1}], dtype=object))
+    with pytest.raises(ActorFileError):
+        NumpyActor.load(tmp_path / "pickle.npz")
+    with pytest.raises(ActorFileError, match="not found"):
+        NumpyActor.load(tmp_path / "missing.npz")
+
+
+def test_soft_update_is_algorithm_1() -> None:
+    a, b = torch.nn.Linear(3, 2), torch.nn.Linear(3, 2)
+    ta, tb = a.weight.detach().clone(), b.weight.detach().clone()
+    soft_update(b, a, 0.6)
+    torch.testing.assert_close(b.weight, 0.6 * ta + 0.4 * tb)
+
+
+def test_paper_hyperparameters_are_the_defaults() -> None:
+    c = Config()
+    assert (c.lr_actor, c.lr_critic, c.noise_rate, c.tau, c.buffer_size, c.batch_size, c.episodes, c.eval_every) == (
+        5e-5, 5e-5, 0.1, 0.6, 3000, 50, 1000, 10)
+
+
+@pytest.mark.parametrize("algo", ["maddpg", "ddpg"])
+def test_short_training_run_learns(tmp_path: Path, algo: str) -> None:
+    env = small_env()
+    cfg = Config(algo=algo, episodes=1, batch_size=16, lr_actor=1e-3, lr_critic=1e-3, hidden=(32, 16))
+    trainer = Trainer(cfg, 2, env.obs_dim, env.state_dim)
+    before = [p.detach().clone() for p in trainer.learners[0].actor.parameters()]
+    for _ in range(4):
+        r = trainer.run_episode(env, learn=True)
+    assert trainer.updates > 0 and r["critic_loss"] is not None
+    assert trainer.buffer.count == trainer.env_steps > cfg.batch_size
+    losses = [trainer.update()["critic_loss"] for _ in range(300)]
+    assert np.mean(losses[-30:]) < np.mean(losses[:30])
+    after = list(trainer.learners[0].actor.parameters())
+    assert any(not torch.equal(a, b) for a, b in zip(before, after, strict=True))
+
+
+def test_ddpg_critics_see_no_other_robot() -> None:
+    env = small_env()
+    ddpg = Trainer(Config(algo="ddpg", hidden=(16,)), 2, env.obs_dim, env.state_dim)
+    maddpg = Trainer(Config(algo="maddpg", hidden=(16,)), 2, env.obs_dim, env.state_dim)
+    # DDPG critic input: own observation + own action (cos, sin); MADDPG: global state + every action.
+    assert ddpg.learners[0].critic.net[0].in_features == env.obs_dim + 2
+    assert maddpg.learners[0].critic.net[0].in_features == env.state_dim + 2 * 2
+    b = {k: torch.zeros(4, *v.shape[1:]) for k, v in vars(ddpg.buffer).items() if isinstance(v, np.ndarray)}
+    b["obs"][:, 1] = 1.0  # robot 1's data changes ...
+    x0 = ddpg.critic_input(b, 0, False)
+    b["obs"][:, 1] = 7.0
+    assert torch.equal(x0, ddpg.critic_input(b, 0, False))  # ... robot 0's critic never sees it
+
+
+def test_checkpoint_round_trip_and_resume(tmp_path: Path) -> None:
+    env, ev = small_env(), small_env()
+    cfg = Config(episodes=2, eval_every=1, batch_size=8, hidden=(16, 8))
+    t1 = train(cfg, env, ev, tmp_path / "run")
+    ckpt = tmp_path / "run" / "checkpoint.pt"
+    assert ckpt.exists() and (tmp_path / "run" / "actor_0.npz").exists()
+    t2 = Trainer(cfg, 2, env.obs_dim, env.state_dim)
+    t2.restore(ckpt)
+    assert (t2.episode, t2.updates) == (t1.episode, t1.updates)
+    for a, b in zip(t1.learners[1].critic.parameters(), t2.learners[1].critic.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert t2.rng.bit_generator.state == t1.rng.bit_generator.state
+    resumed = train(Config(episodes=3, eval_every=1, batch_size=8, hidden=(16, 8)), env, ev, tmp_path / "run",
+                    resume=ckpt)
+    assert resumed.episode == 3
+    rows = (tmp_path / "run" / "train.csv").read_text().strip().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["1", "2", "3"]
+
+
+def test_corrupt_checkpoint_gives_clear_error(tmp_path: Path) -> None:
+    env = small_env()
+    t = Trainer(Config(hidden=(16,)), 2, env.obs_dim, env.state_dim)
+    path = t.checkpoint(tmp_path / "c.pt")
+    raw = path.read_bytes()
+    (tmp_path / "bad.pt").write_bytes(raw[: len(raw) // 3])
+    with pytest.raises(CheckpointError, match="bad.pt"):
+        t.restore(tmp_path / "bad.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError):
+        t.restore(tmp_path / "junk.pt")
+    other = Trainer(Config(hidden=(8,)), 2, env.obs_dim, env.state_dim)
+    with pytest.raises(CheckpointError, match="hidden"):
+        other.restore(path)
+
+
+def test_learned_policy_runs_exported_actor(tmp_path: Path) -> None:
+    env = small_env()
+    t = Trainer(Config(hidden=(16,)), 2, env.obs_dim, env.state_dim)
+    from agents.maddpg import export_actors
+
+    export_actors(t, tmp_path, {"obs_size": 8})
+    env.reset(seed=0)
+    pol = make_policy("learned", weights=tmp_path, robot=1)
+    obs = Observation(1, env.world.poses[1], env.world.local_map(1))
+    d = pol.decide(obs)
+    assert d is not None and tuple(d.path[0]) == env.world.poses[1]
+    # The same action as the environment would take from the torch actor.
+    with torch.no_grad():
+        a = float(t.learners[1].actor(torch.from_numpy(env.observe(1))[None])[0, 0])
+    s = survey(obs.known, obs.pose, 5)
+    k = select_frontier(s, obs.pose, a)
+    assert d.goal == divmod(int(s.cluster_goal[k]), obs.known.shape[1])
