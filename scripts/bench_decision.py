@@ -21,7 +21,7 @@ import numpy as np
 
 from agents.explore import ExploreConfig, Explorer
 from agents.navigation import survey
-from agents.policies import POLICIES, make_policy
+from agents.policies import CLASSICAL, make_policy
 from world.generate import generate_indoor
 from world.maps import GroundTruth, load_map, random_starts
 from world.sim import World
@@ -65,7 +65,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", type=int, nargs="+", default=[250, 1000, 2000])
     p.add_argument("--robots", type=int, nargs="+", default=[2, 8, 32])
-    p.add_argument("--policies", nargs="+", default=["survey", *sorted(POLICIES)])
+    p.add_argument("--policies", nargs="+", default=["survey", *sorted(CLASSICAL)])
     p.add_argument("--episodes", action="store_true", help="also time whole greedy episodes to 98%%")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.explore import Explorer
-from agents.policies import POLICIES, make_policy
+from agents.policies import CLASSICAL, make_policy
 from fleet import report
 from world.maps import load_map, random_starts
 from world.sim import World
@@ -46,7 +46,7 @@ def main() -> None:
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--plot", type=Path, default=None, help="coverage-vs-distance PNG of the paper's setting")
     args = p.parse_args()
-    names = sorted(POLICIES)
+    names = sorted(CLASSICAL)
 
     room = load_map(args.maps / "room.yaml")
     print("## room, starts (60,60) and (150,150)\n")

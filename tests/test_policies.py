@@ -9,7 +9,7 @@ import pytest
 
 from agents.explore import Explorer
 from agents.frontiers import is_frontier
-from agents.policies import POLICIES, Decision, Observation, make_policy
+from agents.policies import CLASSICAL, Decision, Observation, make_policy
 from world.grid import FREE, OCCUPIED, UNKNOWN, Cell, is_valid_move, path_length
 from world.maps import load_map, random_starts
 from world.sim import World
@@ -47,21 +47,21 @@ def check_decision(known: np.ndarray, pose: Cell, d: Decision | None) -> Decisio
     return d
 
 
-@pytest.mark.parametrize("name", sorted(POLICIES))
+@pytest.mark.parametrize("name", sorted(CLASSICAL))
 def test_decision_is_a_valid_path_to_a_frontier(name: str) -> None:
     known = corridor_map()
     for pose in [(10, 20), (6, 13), (14, 28)]:
         check_decision(known, pose, make_policy(name).decide(Observation(0, pose, known)))
 
 
-@pytest.mark.parametrize("name", sorted(POLICIES))
+@pytest.mark.parametrize("name", sorted(CLASSICAL))
 def test_decision_with_a_teammate_is_valid(name: str) -> None:
     known = corridor_map()
     obs = Observation(0, (10, 20), known, teammates={1: (8, 14)}, claimed={1: LEFT_GOAL})
     check_decision(known, obs.pose, make_policy(name).decide(obs))
 
 
-@pytest.mark.parametrize("name", sorted(POLICIES))
+@pytest.mark.parametrize("name", sorted(CLASSICAL))
 def test_no_reachable_frontier_gives_none(name: str) -> None:
     fully_known = np.where(corridor_map() == UNKNOWN, OCCUPIED, corridor_map()).astype(np.uint8)
     assert make_policy(name).decide(Observation(0, (10, 20), fully_known, teammates={1: (8, 14)})) is None
@@ -72,7 +72,7 @@ def test_no_reachable_frontier_gives_none(name: str) -> None:
     assert make_policy(name).decide(Observation(0, (10, 20), walled)) is None
 
 
-@pytest.mark.parametrize("name", sorted(POLICIES))
+@pytest.mark.parametrize("name", sorted(CLASSICAL))
 def test_same_observation_same_decision(name: str) -> None:
     known = corridor_map()
     obs = Observation(0, (9, 19), known, teammates={1: (12, 24)}, claimed={1: RIGHT_GOAL})
@@ -139,7 +139,7 @@ def test_mmpf_is_pushed_away_from_a_teammate() -> None:
 
 @pytest.mark.skipif(not BENCH_MAPS, reason=f"Explore-Bench maps not found in {EXPLORE_BENCH}")
 @pytest.mark.parametrize("map_path", BENCH_MAPS, ids=lambda p: p.stem)
-@pytest.mark.parametrize("name", sorted(POLICIES))
+@pytest.mark.parametrize("name", sorted(CLASSICAL))
 def test_explores_explore_bench_maps(name: str, map_path: Path) -> None:
     truth = load_map(map_path)
     world = World(truth, random_starts(truth, 2, np.random.default_rng(0)))

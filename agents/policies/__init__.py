@@ -24,6 +24,10 @@ POLICIES: dict[str, type[Policy]] = {
     DDPGPolicy.name: DDPGPolicy,
     Learned.name: Learned,
 }
+#: Policies that need no trained weights.
+CLASSICAL = ("greedy", "cost_function", "coordinated", "coordinated_assignment", "mmpf")
+#: Policies that run a trained actor (shipped in ``agents/trained/`` or given with ``weights``).
+LEARNED = ("maddpg", "ddpg", "learned")
 
 
 def make_policy(name: str, **kwargs) -> Policy:
@@ -40,4 +44,4 @@ def make_policy(name: str, **kwargs) -> Policy:
     return cls(**{k: v for k, v in kwargs.items() if k in accepted and v is not None})
 
 
-__all__ = ["POLICIES", "Decision", "Observation", "Policy", "make_policy"]
+__all__ = ["CLASSICAL", "LEARNED", "POLICIES", "Decision", "Observation", "Policy", "make_policy"]
