@@ -50,7 +50,7 @@ class EnvConfig:
     n_robots: int = 2
     obs_size: int = 24
     sensor_range: int = 35
-    max_steps: int = 200
+    max_steps: int = 100
     max_moves: int = 10
     target_coverage: float = 0.98
     penalty: float = 1.0

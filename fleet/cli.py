@@ -151,6 +151,23 @@ def build_parser() -> argparse.ArgumentParser:
     j.add_argument("--seed", type=int, default=0)
     j.set_defaults(func=cmd_join)
 
+    t = sub.add_parser("train", help="train MADDPG or DDPG actors (in process)", formatter_class=fmt)
+    t.add_argument("--algo", choices=["maddpg", "ddpg"], default="maddpg")
+    t.add_argument("--map", nargs="+", default=["generated"],
+                   help="map files or bundled names, a folder of .yaml maps, or 'generated' (seeded 250x250 layouts)")
+    t.add_argument("--generated", type=positive_int, default=20, help="how many generated maps 'generated' means")
+    t.add_argument("--robots", type=positive_int, default=2)
+    t.add_argument("--starts", type=parse_cell, nargs="+", metavar="R,C", help="fixed start cells (default: random)")
+    t.add_argument("--episodes", type=positive_int, default=1000)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", type=Path, default=None, help="output folder (default runs/train-<algo>-s<seed>)")
+    t.add_argument("--resume", type=Path, help="a checkpoint.pt to continue from")
+    t.add_argument("--obs-size", type=positive_int, default=24, help="pooled observation size (cells a side)")
+    t.add_argument("--max-steps", type=positive_int, default=100, help="decisions per episode before truncation")
+    t.add_argument("--max-moves", type=positive_int, default=10, help="cells moved per decision at most")
+    t.add_argument("--quiet", action="store_true")
+    t.set_defaults(func=cmd_train)
+
     m = sub.add_parser("maps", help="list the bundled maps")
     m.set_defaults(func=cmd_maps)
     return p
@@ -285,6 +302,70 @@ def cmd_up(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(report._jsonable(metrics)))
     return code
+
+
+def training_maps(specs: list[str], generated: int, seed: int) -> list:
+    """Map specs -> ground truths: files, bundled names, folders of .yaml maps, or 'generated'."""
+    from world.generate import generate_indoor
+    from world.maps import GroundTruth
+
+    maps = []
+    for spec in specs:
+        if spec == "generated":
+            maps += [GroundTruth(generate_indoor(250, 250, seed + i), 0.1, f"generated{seed + i}")
+                     for i in range(generated)]
+        elif Path(spec).is_dir():
+            maps += [load_map(p) for p in sorted(Path(spec).glob("*.yaml"))]
+        else:
+            maps.append(load_map(spec))
+    if not maps:
+        raise MapError(f"no maps found in {specs}")
+    return maps
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from agents.env import EnvConfig, ExplorationEnv
+    from agents.maddpg import CheckpointError, Config, train
+
+    maps = training_maps(args.map, args.generated, args.seed)
+    if args.starts:
+        for truth in maps:
+            check_starts(truth, list(args.starts))
+    env_cfg = EnvConfig(n_robots=args.robots, obs_size=args.obs_size, max_steps=args.max_steps,
+                        max_moves=args.max_moves, starts=tuple(args.starts) if args.starts else None)
+    env = ExplorationEnv(maps, env_cfg, seed=args.seed)
+    eval_env = ExplorationEnv(maps, env_cfg, seed=args.seed + 1)
+    cfg = Config(algo=args.algo, episodes=args.episodes, seed=args.seed)
+    out = args.out or Path("runs") / f"train-{args.algo}-s{args.seed}"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "train_config.json").write_text(json.dumps(
+        {"command": sys.argv, "maps": [m.name for m in maps], "config": report._jsonable(vars(cfg)),
+         "env": report._jsonable(vars(env_cfg))}, indent=2))
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=args.episodes, unit="ep", desc=f"train {args.algo}", file=sys.stderr)
+
+    def progress(episode: int, row: dict) -> None:
+        if bar is not None:
+            bar.n = episode
+            post = f"reward {row['reward']:.0f} cov {row['coverage']:.0%}"
+            if row.get("eval_reward") is not None:
+                post += f" eval {row['eval_reward']:.0f}"
+            bar.set_postfix_str(post, refresh=False)
+            bar.refresh()
+
+    try:
+        trainer = train(cfg, env, eval_env, out, resume=args.resume, progress=progress)
+    except CheckpointError as exc:
+        raise MapError(str(exc)) from None
+    finally:
+        if bar is not None:
+            bar.close()
+    report.plot_training(out / "train.csv", out / "reward_curve.png", f"{args.algo.upper()}, {len(maps)} map(s)")
+    print(f"trained {trainer.episode} episodes; actors, checkpoint, train.csv and reward_curve.png in {out}/")
+    return 0
 
 
 def cmd_maps(args: argparse.Namespace) -> int:

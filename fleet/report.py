@@ -118,6 +118,40 @@ def plot_curves(path: Path, curves: dict[str, list[tuple[int, float, float]]], t
     return path
 
 
+def plot_training(csv_path: Path, path: Path, title: str = "") -> Path:
+    """The reward curve (like the paper's Fig. 5): episode rewards, their running mean, evaluations."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with csv_path.open() as f:
+        rows = list(csv.DictReader(f))
+    ep = np.array([int(r["episode"]) for r in rows])
+    rew = np.array([float(r["reward"]) for r in rows])
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    ax.plot(ep, rew, color="0.75", lw=0.8, label="episode reward (mean over robots)")
+    k = max(1, len(rew) // 50)
+    if len(rew) >= k:
+        run = np.convolve(rew, np.ones(k) / k, mode="valid")
+        ax.plot(ep[k - 1:], run, color=colour(0), lw=1.5, label=f"running mean ({k} episodes)")
+    ev = [(int(r["episode"]), float(r["eval_reward"]), float(r["eval_reward_std"] or 0)) for r in rows
+          if r.get("eval_reward")]
+    if ev:
+        e = np.array(ev)
+        ax.errorbar(e[:, 0], e[:, 1], yerr=e[:, 2], fmt="o", ms=2.5, color=colour(1), lw=0.8, label="evaluation")
+    ax.set_xlabel("episode")
+    ax.set_ylabel("reward")
+    ax.grid(alpha=0.3)
+    if title:
+        ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def _jsonable(x):
     """Numpy scalars and tuples to plain JSON types; non-finite floats to None."""
     if isinstance(x, dict):
