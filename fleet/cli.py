@@ -168,6 +168,19 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=cmd_train)
 
+    v = sub.add_parser("eval", help="the paper's Table I (and Fig. 6) for every method", formatter_class=fmt)
+    v.add_argument("--table1", action="store_true", help="the paper's setting: room, starts (60,60) (150,150)")
+    v.add_argument("--maps", type=Path, help="instead: every .yaml map in this folder, random free starts")
+    v.add_argument("--room", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "maps" /
+                   "explore-bench" / "room.yaml", help="where the Explore-Bench room map is")
+    v.add_argument("--seeds", type=positive_int, default=1)
+    v.add_argument("--methods", nargs="+", default=None, help="default: every method")
+    v.add_argument("--maddpg-weights", type=Path, help="MADDPG actors (default: the shipped ones)")
+    v.add_argument("--ddpg-weights", type=Path, help="DDPG actors (default: the shipped ones)")
+    v.add_argument("--out", type=Path, default=Path("runs") / "eval")
+    v.add_argument("--json", action="store_true", help="print the results JSON as the last line of stdout")
+    v.set_defaults(func=cmd_eval)
+
     m = sub.add_parser("maps", help="list the bundled maps")
     m.set_defaults(func=cmd_maps)
     return p
@@ -365,6 +378,31 @@ def cmd_train(args: argparse.Namespace) -> int:
             bar.close()
     report.plot_training(out / "train.csv", out / "reward_curve.png", f"{args.algo.upper()}, {len(maps)} map(s)")
     print(f"trained {trainer.episode} episodes; actors, checkpoint, train.csv and reward_curve.png in {out}/")
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from fleet import evaluate as ev
+
+    if bool(args.table1) == bool(args.maps):
+        raise MapError("say --table1 (the paper's setting) or --maps DIR")
+    maps = ev.table1_maps(args.room) if args.table1 else ev.folder_maps(args.maps)
+    if not maps:
+        raise MapError(f"{args.maps}: no .yaml maps")
+    methods = args.methods or ev.METHODS
+    weights = {"maddpg": args.maddpg_weights, "ddpg": args.ddpg_weights}
+
+    def progress(method: str, name: str, seed: int) -> None:
+        print(f"  {method} on {name}, seed {seed}", file=sys.stderr, flush=True)
+
+    result = ev.evaluate(maps, methods, args.seeds, args.out, weights, progress)
+    title = "Table I (room, 2 robots at (60,60) and (150,150))" if args.table1 else f"maps in {args.maps}"
+    out = sys.stderr if args.json else sys.stdout
+    print(f"\n{title}, {args.seeds} seed(s), distances in cells:\n", file=out)
+    print(ev.table(result["summary"], paper=bool(args.table1)), file=out)
+    print(f"\nfigures (fig6_<method>.png, coverage_vs_distance.png) and eval.json in {args.out}/", file=out)
+    if args.json:
+        print(json.dumps(report._jsonable(result)))
     return 0
 
 
