@@ -74,3 +74,36 @@ def test_bad_inputs_give_clear_errors(tmp_path: Path, room_yaml: Path) -> None:
     assert p.returncode == 2 and "--starts" in p.stderr
     p = run_fleet("explore", "--map", str(room_yaml), "--starts", "600,60", "1,1")
     assert p.returncode == 2 and "outside" in p.stderr
+
+
+def test_eval_table1_prints_table_and_figures(tmp_path: Path, room_yaml: Path) -> None:
+    p = run_fleet("eval", "--table1", "--room", str(room_yaml), "--methods", "greedy", "cost_function", "--seeds", "2",
+                  "--out", str(tmp_path / "ev"), "--json")
+    assert p.returncode == 0, p.stderr
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    assert set(r["summary"]) == {"greedy", "cost_function"} and r["seeds"] == 2
+    assert len(r["runs"]) == 4 and {x["seed"] for x in r["runs"]} == {0, 1}
+    assert r["summary"]["cost_function"]["d98"]["mean"] < r["summary"]["greedy"]["d98"]["mean"]
+    assert "| greedy |" in p.stderr and "865.2" in p.stderr  # the paper's figures beside ours
+    for name in ("fig6_greedy.png", "fig6_cost_function.png", "coverage_vs_distance.png", "eval.json"):
+        assert (tmp_path / "ev" / name).exists()
+
+
+def test_train_writes_log_curve_actors_and_resumes(tmp_path: Path) -> None:
+    out = tmp_path / "tr"
+    common = ["train", "--map", "office", "--episodes", "2", "--max-steps", "4", "--obs-size", "8", "--out", str(out),
+              "--quiet"]
+    p = run_fleet(*common)
+    assert p.returncode == 0, p.stderr
+    for name in ("train.csv", "reward_curve.png", "checkpoint.pt", "actor_0.npz", "actor_1.npz", "train_config.json"):
+        assert (out / name).exists(), name
+    p = run_fleet(*common[:4], "3", *common[5:], "--resume", str(out / "checkpoint.pt"))
+    assert p.returncode == 0, p.stderr
+    rows = (out / "train.csv").read_text().strip().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["1", "2", "3"]
+    p = run_fleet("explore", "--map", "office", "--policy", "learned", "--weights", str(out), "--max-steps", "50",
+                  "--no-plot", "--out", str(tmp_path / "ex"))
+    assert p.returncode in (0, 1), p.stderr  # a barely trained actor may not finish in 50 steps
+    (tmp_path / "bad.pt").write_bytes(b"garbage")
+    p = run_fleet(*common, "--resume", str(tmp_path / "bad.pt"))
+    assert p.returncode == 2 and "bad.pt" in p.stderr and "Traceback" not in p.stderr
