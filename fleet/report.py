@@ -64,10 +64,7 @@ def write_curve(out: Path, curve: list[tuple[int, float, float]]) -> Path:
 
 def plot_map(path: Path, known: np.ndarray, trails: list[list[Cell]], title: str = "") -> Path:
     """Final map (free white, occupied black, unknown grey) with every trajectory (Fig. 6 style)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     img = np.full(known.shape + (3,), 0.62)
     img[known == FREE] = 1.0
@@ -94,10 +91,7 @@ def plot_map(path: Path, known: np.ndarray, trails: list[list[Cell]], title: str
 
 def plot_curves(path: Path, curves: dict[str, list[tuple[int, float, float]]], title: str = "") -> Path:
     """Coverage against summed travel distance, one line per run (label -> curve)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
     for i, (label, curve) in enumerate(curves.items()):
@@ -120,10 +114,7 @@ def plot_curves(path: Path, curves: dict[str, list[tuple[int, float, float]]], t
 
 def plot_training(csv_path: Path, path: Path, title: str = "") -> Path:
     """The reward curve (like the paper's Fig. 5): episode rewards, their running mean, evaluations."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     with csv_path.open() as f:
         rows = list(csv.DictReader(f))
@@ -150,6 +141,16 @@ def plot_training(csv_path: Path, path: Path, title: str = "") -> Path:
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def _pyplot():
+    """matplotlib's pyplot on the file-only Agg backend (imported late: plotting is optional work)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
 
 
 def _jsonable(x):
