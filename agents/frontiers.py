@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
+from agents._native import lib, ptr
 from world.grid import FREE, UNKNOWN, Cell
 
 
@@ -59,46 +59,19 @@ def is_frontier(known: np.ndarray, cell: Cell) -> bool:
     return bool(np.any(window == UNKNOWN))
 
 
-@numba.njit(cache=True, nogil=True)
 def _label(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Flat indices (raster order) of the set cells of ``mask`` and their 8-connected cluster ids.
 
     Cluster ids follow the raster order of each cluster's first cell, as ``ndimage.label``.
     """
     h, w = mask.shape
-    label = np.full((h, w), -1, dtype=np.int64)
+    m = np.ascontiguousarray(mask, dtype=np.uint8)
+    label = np.full(h * w, -1, dtype=np.int64)
     stack = np.empty(h * w, dtype=np.int64)
-    k = 0
-    count = 0
-    for r in range(h):
-        for c in range(w):
-            if not mask[r, c] or label[r, c] >= 0:
-                continue
-            label[r, c] = k
-            stack[0] = r * w + c
-            top = 1
-            while top > 0:
-                top -= 1
-                y = stack[top] // w
-                x = stack[top] - y * w
-                count += 1
-                for yy in range(max(y - 1, 0), min(y + 2, h)):
-                    for xx in range(max(x - 1, 0), min(x + 2, w)):
-                        if mask[yy, xx] and label[yy, xx] < 0:
-                            label[yy, xx] = k
-                            stack[top] = yy * w + xx
-                            top += 1
-            k += 1
-    cells = np.empty(count, dtype=np.int64)
-    ids = np.empty(count, dtype=np.int64)
-    i = 0
-    for r in range(h):
-        for c in range(w):
-            if label[r, c] >= 0:
-                cells[i] = r * w + c
-                ids[i] = label[r, c]
-                i += 1
-    return cells, ids
+    cells = np.empty(h * w, dtype=np.int64)
+    ids = np.empty(h * w, dtype=np.int64)
+    n = lib.fx_label(ptr(m), h, w, ptr(label), ptr(stack), ptr(cells), ptr(ids))
+    return cells[:n], ids[:n]
 
 
 def frontier_mask(known: np.ndarray) -> np.ndarray:

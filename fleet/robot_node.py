@@ -74,7 +74,7 @@ class RobotNode:
                 self.start = divmod(pick, snap.shape[1])
 
     def warm_up(self) -> None:
-        """Decide once on a tiny map so numba's kernels are loaded before the run starts."""
+        """Decide once on a tiny map so buffers and imports are ready before the run starts."""
         tiny = np.full((8, 8), UNKNOWN, dtype=np.uint8)
         tiny[2:6, 2:6] = 0
         Brain(self.brain.policy).plan(Observation(self.robot, (3, 3), tiny, {}, {}), 0)

@@ -99,6 +99,7 @@ class WorldNode:
         self.members: dict[int, Member] = {}
         self.by_index: dict[int, Member] = {}
         self.pending_joins: list[msg.Hello] = []
+        self.tokens: set[int] = set()  # robot ids whose liveliness token is alive
         self.actions: dict[int, msg.Action] = {}
         self.rejected: Counter[str] = Counter()
         self.events: list[dict] = []
@@ -167,6 +168,12 @@ class WorldNode:
             raise msg.MessageError("forged robot id")
         if hello.robot in self.members or any(h.robot == hello.robot for h in self.pending_joins):
             return  # robots repeat their hello until the first tick
+        if hello.robot not in self.tokens:
+            # A robot declares its liveliness token before it says hello (and repeats the
+            # hello), so a hello without a token is either early or not from a robot process.
+            raise msg.MessageError("hello from a robot without a liveliness token")
+        if hello.start is not None and self.truth.cells[hello.start] != 0:
+            raise msg.MessageError("hello with a start cell that is not free")
         self.pending_joins.append(hello)
 
     def _on_action(self, item: Item) -> None:
@@ -186,6 +193,11 @@ class WorldNode:
 
     def _on_liveliness(self, item: Item) -> None:
         rid = int(item.key.split("/")[-1]) if item.key.split("/")[-1].isdigit() else -1
+        if item.alive:
+            self.tokens.add(rid)
+        else:
+            self.tokens.discard(rid)
+            self.pending_joins = [h for h in self.pending_joins if h.robot != rid]
         m = self.members.get(rid)
         if item.alive or m is None or self.world is None or not self.world.alive[m.index]:
             return

@@ -72,7 +72,7 @@ def main() -> None:
 
     warm = half_explored(map_of_size(250, args.seed), 2, args.seed)
     for name in args.policies:
-        time_decisions(warm, name)  # compile numba kernels before timing
+        time_decisions(warm, name)  # warm-up before timing
 
     print("median decision time, ms, on a half-explored map")
     print(f"| map | robots | {' | '.join(args.policies)} |")

@@ -2,7 +2,7 @@
 
 Default: the paper's setting (Explore-Bench ``room``, 2 robots at (60,60) and
 (150,150), 35-cell sensor, greedy, to 98%). Prints the wall time of each repeat
-(after one warm-up run that also compiles the numba kernels) and the metrics.
+(after one warm-up run) and the metrics.
 
     python scripts/bench_episode.py [--policy greedy] [--repeats 10] [--map PATH]
 """
@@ -43,7 +43,7 @@ def main() -> None:
         result = explorer.run()
         return time.perf_counter() - t0, result
 
-    episode()  # warm-up: numba compiles (or loads its cache) here
+    episode()  # warm-up: first-touch allocations and caches
     times = []
     for _ in range(args.repeats):
         wall, result = episode()

@@ -178,7 +178,7 @@ def main() -> None:
     ex = statistics.median(explore_wall(starts) for _ in range(args.repeats))
     warm = statistics.median(warm_explore() for _ in range(args.repeats))
     print(f"\nroom, 2 robots at (60,60) (150,150), greedy, median of {args.repeats}: lock-step fleet run {up:.3f} s; "
-          f"'fleet explore' {ex:.3f} s (fresh process: numba kernels load on first use) -> {up / ex:.1f}x; "
+          f"'fleet explore' {ex:.3f} s (a fresh process) -> {up / ex:.1f}x; "
           f"in-process with kernels loaded {warm:.3f} s -> {up / warm:.1f}x")
 
 

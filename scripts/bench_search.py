@@ -1,6 +1,6 @@
 """Benchmark: one full distance field on the Explore-Bench ``room`` map, by library.
 
-Compares the project's numba kernel (``agents.gridsearch.distance_field``) with the
+Compares the project's C kernel (``agents.gridsearch.distance_field``) with the
 C-backed alternatives the design considered, on the same free cells and start:
 ``tcod.path.dijkstra2d`` (integer costs 100/141), ``scipy.sparse.csgraph.dijkstra``
 (graph building included) and scikit-fmm (an Eikonal solver: a different,
@@ -82,7 +82,7 @@ def main() -> None:
     free = truth.free
     print(f"full distance field from {START} over the {int(free.sum())} free cells of room 250x250")
     candidates = {
-        "numba two-queue Dijkstra (this project)": lambda: distance_field(truth.cells, START),
+        "C two-queue Dijkstra (this project)": lambda: distance_field(truth.cells, START),
         "scipy.sparse.csgraph.dijkstra (+ graph)": lambda: scipy_field(free),
         "tcod.path.dijkstra2d": lambda: tcod_field(free),
         "scikit-fmm (Eikonal)": lambda: fmm_field(free),

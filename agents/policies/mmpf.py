@@ -2,19 +2,15 @@
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
+from agents._native import lib, ptr
 from agents.gridsearch import distance_field
 from agents.navigation import Survey, cell_of, survey
 from agents.policies.base import Decision, Observation, Policy
 from world.grid import FREE, Cell
 
-_DR = np.array([-1, -1, -1, 0, 0, 1, 1, 1])
-_DC = np.array([-1, 0, 1, -1, 1, -1, 0, 1])
 
-
-@numba.njit(cache=True, nogil=True)
 def _descend(potential: np.ndarray, known: np.ndarray, stop: np.ndarray, r: int, c: int,
              horizon: int) -> tuple[int, int]:
     """Steepest descent of ``potential`` from (r, c) over 8-connected free cells.
@@ -24,24 +20,12 @@ def _descend(potential: np.ndarray, known: np.ndarray, stop: np.ndarray, r: int,
     ``stop``, at a local minimum, or after ``horizon`` moves; returns the last cell.
     """
     h, w = known.shape
-    for _ in range(horizon):
-        best = potential[r, c]
-        br, bc = -1, -1
-        for j in range(8):
-            rr, cc = r + _DR[j], c + _DC[j]
-            if rr < 0 or cc < 0 or rr >= h or cc >= w or known[rr, cc] != 0:
-                continue
-            if _DR[j] != 0 and _DC[j] != 0 and (known[r, cc] != 0 or known[rr, c] != 0):
-                continue
-            if potential[rr, cc] < best:
-                best = potential[rr, cc]
-                br, bc = rr, cc
-        if br < 0:
-            break
-        r, c = br, bc
-        if stop[r, c]:
-            break
-    return r, c
+    pot = np.ascontiguousarray(potential, dtype=np.float64)
+    kn = np.ascontiguousarray(known, dtype=np.uint8)
+    st = np.ascontiguousarray(stop, dtype=np.uint8)
+    out = np.zeros(2, dtype=np.int64)
+    lib.fx_potential_descent(ptr(pot), ptr(kn), ptr(st), h, w, int(r), int(c), int(horizon), ptr(out))
+    return int(out[0]), int(out[1])
 
 
 class MMPF(Policy):
