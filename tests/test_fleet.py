@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fleet import fuzzing
 from fleet import messages as m
 from fleet.transport import Node, free_port, make_config
 
@@ -172,22 +173,6 @@ def test_ctrl_c_stops_the_fleet_and_writes_results(tmp_path: Path, room_yaml: Pa
     assert_no_orphans(r)
 
 
-def fuzz_payloads(rng: np.random.Generator) -> list[bytes]:
-    valid = [m.encode(m.Action(0, 0, (0, 0), None, m.Cells.empty(), 0)),
-             m.encode(m.Hello(0, "greedy", False, (0, 0), 1)),
-             m.encode(m.Status(0, 0.1, 1.0, [0], 1.0))]
-    out = [rng.bytes(int(rng.integers(0, 64))) for _ in range(20)]
-    out += [b"\x00" * (m.MAX_MESSAGE_BYTES + 10)]  # oversized
-    out += [v[:-3] for v in valid] + [b"\xdd\xff\xff\xff\xff"]
-    for v in valid:  # near-valid: a few bytes flipped
-        b = bytearray(v)
-        b[int(rng.integers(0, len(b)))] ^= 0xFF
-        out.append(bytes(b))
-    out.append(m.encode(m.Action(999, 0, (0, 0), None, m.Cells.empty(), 0)))  # wrong seq (replay/stale)
-    out.append(m.encode(m.Action(0, 5, (0, 0), None, m.Cells.empty(), 0)))  # forged robot id
-    return out
-
-
 def test_malformed_traffic_on_every_key_is_dropped(tmp_path: Path, room_yaml: Path) -> None:
     run, port = "fuzzrun", free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -196,18 +181,18 @@ def test_malformed_traffic_on_every_key_is_dropped(tmp_path: Path, room_yaml: Pa
     proc = subprocess.Popen([*FLEET, "up", "--map", str(room_yaml), "--starts", *STARTS, "--run", run,
                              "--listen", ep, "--out", str(tmp_path / "fuzz"), "--json", "--no-plot", "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    keys = [m.key(run, "robot", 0, "action"), m.key(run, "robot", 1, "action"), m.key(run, "robot", 0, "hello"),
-            m.key(run, "robot", 0, "tick"), m.key(run, "robot", 1, "tick"), m.key(run, "control"),
-            m.key(run, "world", "status"), m.key(run, "world", "result")]
     rng = np.random.default_rng(1)
-    sent = 0
+    kinds: set[str] = set()
+    sniffed: list[tuple[str, bytes]] = []
     try:
         with Node(make_config("client", connect=[ep])) as node:
-            while proc.poll() is None and sent < 3000:
-                for payload in fuzz_payloads(rng):
-                    for k in keys:
-                        node.put_raw(k, payload)
-                        sent += 1
+            node.subscribe(m.key(run, "robot", "*", "action"), "sniff")
+            while proc.poll() is None:
+                while (item := node.inbox.get(timeout=0)) is not None:
+                    sniffed = [*sniffed[-3:], (item.key, item.payload)]
+                for kind, key, payload in fuzzing.payloads(run, 2, (250, 250), rng, sniffed):
+                    node.put_raw(key, payload)
+                    kinds.add(kind)
                 time.sleep(0.01)
         stdout, stderr = proc.communicate(timeout=180)
     finally:
@@ -215,10 +200,11 @@ def test_malformed_traffic_on_every_key_is_dropped(tmp_path: Path, room_yaml: Pa
             proc.kill()
     assert proc.returncode == 0, stderr
     r = json.loads(stdout.strip().splitlines()[-1])
-    assert sent > 100 and r["rejected_total"] > 0
+    assert kinds >= set(fuzzing.KINDS) - {"replay", "wall_move"} and r["rejected_total"] > 0
     a = last_json(clean)
     for k in COMPARED:
         assert a[k] == r[k], k
+    assert trajectories(tmp_path / "clean") == trajectories(tmp_path / "fuzz")
     assert all(p["exit_code"] == 0 for p in r["processes"])  # every process stayed up
     assert_no_orphans(r)
 
