@@ -40,7 +40,7 @@ from agents.navigation import cell_of, path_to, survey
 from agents.observation import encode_map, observation_vector, select_frontier
 from world.grid import Cell
 from world.maps import GroundTruth, random_starts
-from world.sim import World, WorldConfig
+from world.sim import InvalidMove, World, WorldConfig
 
 
 @dataclass(frozen=True)
@@ -59,12 +59,24 @@ class EnvConfig:
     starts: tuple[Cell, ...] | None = None
 
 
+def plan_path(known: np.ndarray, pose: Cell, action: float, min_frontier: int = 5,
+              tie_rad: float = 1e-6) -> np.ndarray | None:
+    """The path (k, 2) from ``pose`` to the frontier that direction ``action`` selects; ``None`` if none.
+
+    The one rule both the in-process environment and a distributed robot process use.
+    """
+    s = survey(known, pose, min_frontier)
+    k = select_frontier(s, pose, action, tie_rad)
+    return None if k is None else path_to(s, cell_of(int(s.cluster_goal[k]), known.shape))
+
+
 class ExplorationEnv(ParallelEnv):
     """PettingZoo ``ParallelEnv`` for multi-robot frontier exploration (see the module docstring)."""
 
     metadata = {"name": "fleet_exploration_v0", "render_modes": []}
 
-    def __init__(self, maps: list[GroundTruth], config: EnvConfig | None = None, seed: int = 0) -> None:
+    def __init__(self, maps: list[GroundTruth], config: EnvConfig | None = None, seed: int = 0,
+                 track_changes: bool = False) -> None:
         if not maps:
             raise ValueError("the environment needs at least one map")
         self.maps = maps
@@ -79,6 +91,7 @@ class ExplorationEnv(ParallelEnv):
         self.rng = np.random.default_rng(seed)
         self.world: World | None = None
         self.steps = 0
+        self.track_changes = track_changes  # a distributed arena serves robots their map changes
 
     def observation_space(self, agent: str):
         return self._obs_space
@@ -109,21 +122,31 @@ class ExplorationEnv(ParallelEnv):
         truth = self.maps[int(self.rng.integers(len(self.maps)))]
         starts = list(self.config.starts) if self.config.starts else random_starts(truth, self.config.n_robots,
                                                                                       self.rng)
-        self.world = World(truth, starts, WorldConfig(self.config.sensor_range, 1))
+        self.world = World(truth, starts, WorldConfig(self.config.sensor_range, 1), self.track_changes)
         self.agents = list(self.possible_agents)
         self.steps = 0
         infos = {a: {} for a in self.agents}
         return self._observations(), infos
 
+    def plan(self, u: int, action: float) -> np.ndarray | None:
+        """Robot u's path for direction ``action`` on its own local map (see :func:`plan_path`)."""
+        w = self.world
+        return plan_path(w.local_map(u), w.poses[u], action, self.config.min_frontier, self.config.tie_rad)
+
     def step(self, actions: dict[str, np.ndarray]):
+        return self.advance([self.plan(u, float(np.asarray(actions[a]).reshape(-1)[0]))
+                             for u, a in enumerate(self.possible_agents)])
+
+    def advance(self, paths: list[np.ndarray | None]):
+        """Move every robot along its path (``path[0]`` is its pose) and score the step; the ``step`` results.
+
+        A move that is not a legal 8-connected step ends that robot's path there
+        (counted in ``infos[agent]["rejected"]``): a distributed robot's path is checked, not trusted.
+        """
         w = self.world
         cfg = self.config
-        paths: list[np.ndarray | None] = []
-        for u, a in enumerate(self.possible_agents):
-            s = survey(w.local_map(u), w.poses[u], cfg.min_frontier)
-            k = select_frontier(s, w.poses[u], float(np.asarray(actions[a]).reshape(-1)[0]), cfg.tie_rad)
-            goal = None if k is None else cell_of(int(s.cluster_goal[k]), w.shape)
-            paths.append(None if goal is None else path_to(s, goal))
+        paths = list(paths)
+        rejected = np.zeros(w.n, dtype=int)
         known_before = w.metrics.known
         gain = np.zeros(w.n)
         seen_again = np.zeros(w.n)
@@ -137,7 +160,12 @@ class ExplorationEnv(ParallelEnv):
                 if p is None or index[u] >= len(p):
                     continue
                 known0, own0 = w.metrics.known, int(w.metrics.cells_observed[u])
-                w.move(u, tuple(p[index[u]]))
+                try:
+                    w.move(u, (int(p[index[u]][0]), int(p[index[u]][1])))
+                except InvalidMove:
+                    paths[u] = None
+                    rejected[u] += 1
+                    continue
                 index[u] += 1
                 moved = True
                 new_any = w.metrics.known - known0
@@ -157,7 +185,8 @@ class ExplorationEnv(ParallelEnv):
         done = w.coverage >= cfg.target_coverage or w.metrics.known == known_before and moves == 0
         truncated = self.steps >= cfg.max_steps
         obs = self._observations()
-        infos = {a: {"gain": float(gain[u]), "distance": float(d[u]), "coverage": w.coverage}
+        infos = {a: {"gain": float(gain[u]), "distance": float(d[u]), "coverage": w.coverage,
+                     "rejected": int(rejected[u])}
                  for u, a in enumerate(self.possible_agents)}
         terms = {a: bool(done) for a in self.possible_agents}
         truncs = {a: bool(truncated and not done) for a in self.possible_agents}

@@ -286,6 +286,31 @@ def _mean_or_none(values: list[float | None]) -> float | None:
     return float(np.mean(vals)) if vals else None
 
 
+TRAIN_FIELDS = ["episode", "reward", "coverage", "d98", "overlap", "steps", "critic_loss", "actor_loss",
+                "eval_reward", "eval_reward_std", "eval_coverage", "eval_d98", "eval_overlap", "wall_s"]
+
+
+class TrainLog:
+    """``train.csv``: one row per episode (a resumed run appends to the existing log)."""
+
+    def __init__(self, path: Path, fields: list[str], append: bool) -> None:
+        self.path, self.fields = path, fields
+        if not append or not path.exists():
+            path.write_text(",".join(fields) + "\n")
+
+    def write(self, row: dict) -> None:
+        with self.path.open("a") as f:
+            f.write(",".join("" if row.get(k) is None else f"{row[k]}" for k in self.fields) + "\n")
+
+
+def evaluate_and_save(trainer: Trainer, eval_env: ExplorationEnv, out: Path) -> dict:
+    """The periodic work: evaluate without noise, checkpoint, export the actors; the evaluation figures."""
+    figures = trainer.evaluate(eval_env)
+    trainer.checkpoint(out / "checkpoint.pt")
+    export_actors(trainer, out, {"obs_size": eval_env.config.obs_size})
+    return figures
+
+
 def train(cfg: Config, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path, *, resume: Path | None = None,
           progress: Callable[[int, dict], None] | None = None) -> Trainer:
     """Train for ``cfg.episodes`` episodes; log ``train.csv``, checkpoint and export actors in ``out``."""
@@ -294,22 +319,15 @@ def train(cfg: Config, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path,
     trainer = Trainer(cfg, len(env.possible_agents), env.obs_dim, env.state_dim)
     if resume is not None:
         trainer.restore(resume)
-    log = out / "train.csv"
-    fields = ["episode", "reward", "coverage", "d98", "overlap", "steps", "critic_loss", "actor_loss",
-              "eval_reward", "eval_reward_std", "eval_coverage", "eval_d98", "eval_overlap", "wall_s"]
-    if not log.exists() or resume is None:
-        log.write_text(",".join(fields) + "\n")
+    log = TrainLog(out / "train.csv", TRAIN_FIELDS, append=resume is not None)
     t0 = time.perf_counter()
     while trainer.episode < cfg.episodes:
         row = trainer.run_episode(env, learn=True)
         trainer.episode += 1
         if trainer.episode % cfg.eval_every == 0 or trainer.episode == cfg.episodes:
-            row.update(trainer.evaluate(eval_env))
-            trainer.checkpoint(out / "checkpoint.pt")
-            export_actors(trainer, out, {"obs_size": env.config.obs_size})
+            row.update(evaluate_and_save(trainer, eval_env, out))
         row["episode"], row["wall_s"] = trainer.episode, time.perf_counter() - t0
-        with log.open("a") as f:
-            f.write(",".join("" if row.get(k) is None else f"{row[k]}" for k in fields) + "\n")
+        log.write(row)
         if progress is not None:
             progress(trainer.episode, row)
     return trainer

@@ -18,7 +18,7 @@ from agents.explore import ExploreConfig, Explorer
 from agents.policies import POLICIES, make_policy
 from fleet import report
 from world.grid import Cell
-from world.maps import MapError, bundled_maps, check_starts, load_map, random_starts
+from world.maps import MapError, bundled_maps, check_starts, load_map, load_maps, random_starts
 from world.sensor import DEFAULT_RANGE
 from world.sim import World, WorldConfig
 
@@ -152,22 +152,31 @@ def build_parser() -> argparse.ArgumentParser:
     j.add_argument("--seed", type=int, default=0)
     j.set_defaults(func=cmd_join)
 
-    t = sub.add_parser("train", help="train MADDPG or DDPG actors (in process)", formatter_class=fmt)
-    t.add_argument("--algo", choices=["maddpg", "ddpg"], default="maddpg")
-    t.add_argument("--map", nargs="+", default=["generated"],
-                   help="map files or bundled names, a folder of .yaml maps, or 'generated' (seeded 250x250 layouts)")
-    t.add_argument("--generated", type=positive_int, default=20, help="how many generated maps 'generated' means")
-    t.add_argument("--robots", type=positive_int, default=2)
-    t.add_argument("--starts", type=parse_cell, nargs="+", metavar="R,C", help="fixed start cells (default: random)")
-    t.add_argument("--episodes", type=positive_int, default=1000)
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--out", type=Path, default=None, help="output folder (default runs/train-<algo>-s<seed>)")
-    t.add_argument("--resume", type=Path, help="a checkpoint.pt to continue from")
-    t.add_argument("--obs-size", type=positive_int, default=24, help="pooled observation size (cells a side)")
-    t.add_argument("--max-steps", type=positive_int, default=100, help="decisions per episode before truncation")
-    t.add_argument("--max-moves", type=positive_int, default=10, help="cells moved per decision at most")
-    t.add_argument("--quiet", action="store_true")
+    t = sub.add_parser("train", help="train MADDPG or DDPG actors (in process, or --distributed over Zenoh)",
+                       formatter_class=fmt)
+    add_training_arguments(t)
+    add_learner_arguments(t)
+    t.add_argument("--distributed", action="store_true",
+                   help="a trainer process fed by --arenas arena processes (world + robots) over Zenoh")
+    t.add_argument("--arenas", type=int, default=1, help="with --distributed: local arenas to start")
+    t.add_argument("--listen", nargs="+", default=None,
+                   help="with --distributed: the trainer's endpoints (default: a free loopback port)")
     t.set_defaults(func=cmd_train)
+
+    tr = sub.add_parser("trainer", help="a trainer process that arenas on any host join (fleet arena --connect)",
+                        formatter_class=fmt)
+    add_training_arguments(tr)
+    add_learner_arguments(tr)
+    tr.add_argument("--listen", nargs="+", required=True, help="endpoints to listen on, e.g. tcp/0.0.0.0:7448")
+    tr.add_argument("--arenas", type=int, default=0, help="local arenas to start as well")
+    tr.set_defaults(func=cmd_train, distributed=True)
+
+    ar = sub.add_parser("arena", help="one training arena (a world and its robots) joining a trainer",
+                        formatter_class=fmt)
+    from fleet.arena import add_arena_arguments
+
+    add_arena_arguments(ar)
+    ar.set_defaults(func=lambda args: _module_main("fleet.arena", args))
 
     v = sub.add_parser("eval", help="the paper's Table I (and Fig. 6) for every method", formatter_class=fmt)
     v.add_argument("--table1", action="store_true", help="the paper's setting: room, starts (60,60) (150,150)")
@@ -185,6 +194,38 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("maps", help="list the bundled maps")
     m.set_defaults(func=cmd_maps)
     return p
+
+
+def add_training_arguments(p: argparse.ArgumentParser) -> None:
+    """The environment options that a trainer and its arenas share (they must agree on them)."""
+    p.add_argument("--run", default="train", help="distributed: the run name (key prefix fleet/<run>/)")
+    p.add_argument("--map", nargs="+", default=["generated"],
+                   help="map files or bundled names, a folder of .yaml maps, or 'generated' (seeded 250x250 layouts)")
+    p.add_argument("--generated", type=positive_int, default=20, help="how many generated maps 'generated' means")
+    p.add_argument("--robots", type=positive_int, default=2)
+    p.add_argument("--starts", type=parse_cell, nargs="+", metavar="R,C", help="fixed start cells (default: random)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--obs-size", type=positive_int, default=24, help="pooled observation size (cells a side)")
+    p.add_argument("--max-steps", type=positive_int, default=100, help="decisions per episode before truncation")
+    p.add_argument("--max-moves", type=positive_int, default=10, help="cells moved per decision at most")
+
+
+def training_arguments(args: argparse.Namespace) -> list[str]:
+    """:func:`add_training_arguments`'s values as command-line words, for spawning arenas."""
+    words = ["--map", *args.map, "--generated", str(args.generated), "--robots", str(args.robots),
+             "--seed", str(args.seed), "--obs-size", str(args.obs_size), "--max-steps", str(args.max_steps),
+             "--max-moves", str(args.max_moves)]
+    if args.starts:
+        words += ["--starts", *(f"{r},{c}" for r, c in args.starts)]
+    return words
+
+
+def add_learner_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--algo", choices=["maddpg", "ddpg"], default="maddpg")
+    p.add_argument("--episodes", type=positive_int, default=1000)
+    p.add_argument("--out", type=Path, default=None, help="output folder (default runs/train-<algo>-s<seed>)")
+    p.add_argument("--resume", type=Path, help="a checkpoint.pt to continue from")
+    p.add_argument("--quiet", action="store_true")
 
 
 def add_fleet_locator(p: argparse.ArgumentParser) -> None:
@@ -318,36 +359,16 @@ def cmd_up(args: argparse.Namespace) -> int:
     return code
 
 
-def training_maps(specs: list[str], generated: int, seed: int) -> list:
-    """Map specs -> ground truths: files, bundled names, folders of .yaml maps, or 'generated'."""
-    from world.generate import generate_indoor
-    from world.maps import GroundTruth
-
-    maps = []
-    for spec in specs:
-        if spec == "generated":
-            maps += [GroundTruth(generate_indoor(250, 250, seed + i), 0.1, f"generated{seed + i}")
-                     for i in range(generated)]
-        elif Path(spec).is_dir():
-            maps += [load_map(p) for p in sorted(Path(spec).glob("*.yaml"))]
-        else:
-            maps.append(load_map(spec))
-    if not maps:
-        raise MapError(f"no maps found in {specs}")
-    return maps
-
-
 def cmd_train(args: argparse.Namespace) -> int:
     from agents.env import EnvConfig, ExplorationEnv
     from agents.maddpg import CheckpointError, Config, train
 
-    maps = training_maps(args.map, args.generated, args.seed)
+    maps = load_maps(args.map, args.generated, args.seed)
     if args.starts:
         for truth in maps:
             check_starts(truth, list(args.starts))
     env_cfg = EnvConfig(n_robots=args.robots, obs_size=args.obs_size, max_steps=args.max_steps,
                         max_moves=args.max_moves, starts=tuple(args.starts) if args.starts else None)
-    env = ExplorationEnv(maps, env_cfg, seed=args.seed)
     eval_env = ExplorationEnv(maps, env_cfg, seed=args.seed + 1)
     cfg = Config(algo=args.algo, episodes=args.episodes, seed=args.seed)
     out = args.out or Path("runs") / f"train-{args.algo}-s{args.seed}"
@@ -371,14 +392,34 @@ def cmd_train(args: argparse.Namespace) -> int:
             bar.refresh()
 
     try:
-        trainer = train(cfg, env, eval_env, out, resume=args.resume, progress=progress)
+        if getattr(args, "distributed", False):
+            from fleet.messages import check_run_name
+            from fleet.trainer import serve
+            from fleet.transport import free_port
+
+            check_run_name(args.run)
+            listen = args.listen or [f"tcp/127.0.0.1:{free_port()}"]
+            summary = serve({"cfg": cfg, "eval_env": eval_env, "run": args.run, "out": out, "resume": args.resume},
+                            listen, [], args.arenas, training_arguments(args), progress,
+                            say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True))
+            episodes = summary["episodes"]
+            done = (f"{summary['transitions']} transitions ({summary['transitions_per_s']:.1f}/s), "
+                    f"{summary['updates']} updates ({summary['updates_per_s']:.1f}/s)")
+        else:
+            env = ExplorationEnv(maps, env_cfg, seed=args.seed)
+            episodes = train(cfg, env, eval_env, out, resume=args.resume, progress=progress).episode
+            done = ""
     except CheckpointError as exc:
         raise MapError(str(exc)) from None
+    except (RuntimeError, ConnectionError) as exc:
+        print(f"fleet train: error: {exc}", file=sys.stderr)
+        return 1
     finally:
         if bar is not None:
             bar.close()
     report.plot_training(out / "train.csv", out / "reward_curve.png", f"{args.algo.upper()}, {len(maps)} map(s)")
-    print(f"trained {trainer.episode} episodes; actors, checkpoint, train.csv and reward_curve.png in {out}/")
+    print(f"trained {episodes} episodes{'; ' + done if done else ''}; actors, checkpoint, train.csv and "
+          f"reward_curve.png in {out}/")
     return 0
 
 

@@ -97,6 +97,21 @@ def python_module(module: str, *args: str) -> list[str]:
     return [sys.executable, "-m", module, *args]
 
 
+def reap(procs: list[subprocess.Popen], grace_s: float = 10.0) -> None:
+    """Wait up to ``grace_s`` for every process; then SIGTERM, then SIGKILL, whatever still runs."""
+    deadline = time.monotonic() + grace_s
+    for sig in (None, signal.SIGTERM, signal.SIGKILL):
+        for p in procs:
+            if p.poll() is None and sig is not None:
+                p.send_signal(sig)
+        for p in procs:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
+        if all(p.poll() is not None for p in procs):
+            return
+        deadline = time.monotonic() + 3.0
+
+
 class Fleet:
     """One run's processes on this host and the Zenoh session the launcher watches them with."""
 
@@ -217,17 +232,7 @@ class Fleet:
 
     def reap(self, grace_s: float = 10.0) -> None:
         """Wait for every child; SIGTERM, then SIGKILL, whatever is still running."""
-        deadline = time.monotonic() + grace_s
-        for sig in (None, signal.SIGTERM, signal.SIGKILL):
-            for c in self.children:
-                if c.proc.poll() is None and sig is not None:
-                    c.proc.send_signal(sig)
-            for c in self.children:
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    c.proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            if all(c.proc.poll() is not None for c in self.children):
-                return
-            deadline = time.monotonic() + 3.0
+        reap([c.proc for c in self.children], grace_s)
 
     def close(self) -> None:
         self.node.close()

@@ -16,6 +16,19 @@ Key expressions, all under ``fleet/<run>/``:
 - ``world/result``       world -> launcher: final metrics
 - ``control``            anyone -> world/robots: stop, kill
 - ``alive/robot/<id>``, ``alive/world``  liveliness tokens
+
+Distributed training (:mod:`fleet.arena`, :mod:`fleet.trainer`) adds, under the
+training run's prefix ``fleet/<run>/``:
+
+- ``train/transition/<arena>``  arena world -> trainer: one (o, s, a, r, o', s') step
+- ``train/episode/<arena>``     arena world -> trainer: an episode's summary
+- ``train/weights/<robot>``     trainer -> robots: versioned actor weights
+- ``train/ack``                 trainer -> arenas: the last transition it learned from, per arena
+- ``train/control``             trainer -> arenas: stop
+- ``alive/trainer``, ``alive/arena/<arena>``  liveliness tokens
+
+and each arena's own world and robots talk under ``fleet/<run>-a<arena>/``:
+``robot/<id>/decide`` (world -> robot) and ``robot/<id>/plan`` (robot -> world).
 """
 
 from __future__ import annotations
@@ -26,6 +39,7 @@ from dataclasses import dataclass, field
 import msgpack
 import numpy as np
 
+from agents.actor_numpy import weights_digest
 from world.grid import Cell
 
 SCHEMA_VERSION = 1
@@ -178,6 +192,97 @@ class Result:
     metrics: dict
 
 
+@dataclass(frozen=True)
+class Decide:
+    """Arena world -> robot, training mode: what the robot's map gained; choose a direction now.
+
+    A new ``episode`` number means a fresh episode: the robot starts an empty local map.
+    ``done`` ends the robot's training work.
+    """
+
+    episode: int
+    step: int
+    seq: int
+    robot: int
+    shape: tuple[int, int]
+    pose: Cell
+    cells: Cells
+    obs_size: int
+    min_frontier: int
+    max_moves: int
+    noise: float
+    done: bool = False
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Robot -> arena world: the direction it chose and the path (flat cell indices) it selected."""
+
+    seq: int
+    robot: int
+    episode: int
+    action: float
+    path: np.ndarray
+    weights_version: int
+
+
+@dataclass(frozen=True)
+class Transition:
+    """Arena world -> trainer: one joint step (o, s, a, r, o', s', done) of ``n`` robots, float32 arrays."""
+
+    arena: int
+    seq: int
+    episode: int
+    step: int
+    obs: np.ndarray  # (n, obs_dim)
+    state: np.ndarray  # (state_dim,)
+    actions: np.ndarray  # (n,)
+    rewards: np.ndarray  # (n,)
+    next_obs: np.ndarray
+    next_state: np.ndarray
+    done: bool
+    versions: list[int]  # the weight version each robot acted with
+
+
+@dataclass(frozen=True)
+class EpisodeEnd:
+    """Arena world -> trainer: the summary of one finished training episode."""
+
+    arena: int
+    episode: int
+    reward: float
+    coverage: float
+    d98: float | None
+    overlap: float
+    steps: int
+    wall_s: float
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Trainer -> robot: one robot's actor, layer by layer (float32), with a version and a SHA-256."""
+
+    version: int
+    robot: int
+    algo: str
+    obs_size: int
+    weights: list[np.ndarray]
+    biases: list[np.ndarray]
+    sha256: str
+
+
+@dataclass(frozen=True)
+class Ack:
+    """Trainer -> arenas: updates so far and, per arena, the last transition ``seq`` learned from.
+
+    An arena keeps at most a few transitions ahead of its ack (flow control: the
+    trainer's queue and the policy lag stay bounded).
+    """
+
+    updates: int
+    seqs: dict[int, int]
+
+
 COMMANDS = ("stop", "kill")
 
 # ----------------------------------------------------------------------------- encode
@@ -213,9 +318,41 @@ def encode(msg: object) -> bytes:
         body = {"t": "map", "shape": list(msg.shape), "cells": msg.cells, "step": msg.step}
     elif isinstance(msg, Result):
         body = {"t": "result", "metrics": msg.metrics}
+    elif isinstance(msg, Decide):
+        body = {"t": "decide", "episode": msg.episode, "step": msg.step, "seq": msg.seq, "robot": msg.robot,
+                "shape": list(msg.shape), "pose": _cell(msg.pose), "cells": msg.cells.pack(),
+                "obs_size": msg.obs_size, "min_frontier": msg.min_frontier, "max_moves": msg.max_moves,
+                "noise": msg.noise, "done": msg.done}
+    elif isinstance(msg, Plan):
+        body = {"t": "plan", "seq": msg.seq, "robot": msg.robot, "episode": msg.episode, "action": msg.action,
+                "path": np.asarray(msg.path, "<u4").tobytes(), "weights_version": msg.weights_version}
+    elif isinstance(msg, Transition):
+        body = {"t": "transition", "arena": msg.arena, "seq": msg.seq, "episode": msg.episode, "step": msg.step,
+                "n": int(msg.obs.shape[0]), "obs_dim": int(msg.obs.shape[1]), "state_dim": int(msg.state.size),
+                **{k: _f32(getattr(msg, k)) for k in _TRANSITION_ARRAYS},
+                "done": msg.done, "versions": [int(v) for v in msg.versions]}
+    elif isinstance(msg, EpisodeEnd):
+        body = {"t": "episode", "arena": msg.arena, "episode": msg.episode, "reward": msg.reward,
+                "coverage": msg.coverage, "d98": msg.d98, "overlap": msg.overlap, "steps": msg.steps,
+                "wall_s": msg.wall_s}
+    elif isinstance(msg, Ack):
+        body = {"t": "ack", "updates": msg.updates, "seqs": [[int(k), int(v)] for k, v in sorted(msg.seqs.items())]}
+    elif isinstance(msg, Weights):
+        body = {"t": "weights", "version": msg.version, "robot": msg.robot, "algo": msg.algo,
+                "obs_size": msg.obs_size, "sha256": msg.sha256,
+                "layers": [[list(w.shape), _f32(w), _f32(b)] for w, b in zip(msg.weights, msg.biases, strict=True)]}
     else:
         raise TypeError(f"not a fleet message: {type(msg).__name__}")
     return msgpack.packb(base | body, use_bin_type=True)
+
+
+_TRANSITION_ARRAYS = ("obs", "state", "actions", "rewards", "next_obs", "next_state")
+MAX_OBS_DIM = 1 << 20
+MAX_LAYERS = 16
+
+
+def _f32(a: np.ndarray) -> bytes:
+    return np.ascontiguousarray(a, dtype="<f4").tobytes()
 
 
 # ----------------------------------------------------------------------------- decode
@@ -273,6 +410,20 @@ class _Fields:
         if not isinstance(v, bool):
             raise MessageError(f"{name} must be a boolean, got {v!r}")
         return v
+
+    def floats(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
+        """A float32 array of ``shape`` sent as little-endian bytes; every value finite."""
+        v = self.obj[name]
+        want = int(np.prod(shape)) * 4
+        if not isinstance(v, bytes) or len(v) != want:
+            raise MessageError(f"{name} must be {want} bytes of float32 for shape {list(shape)}")
+        a = np.frombuffer(v, dtype="<f4").reshape(shape).astype(np.float32)
+        if not np.isfinite(a).all():
+            raise MessageError(f"{name} holds a NaN or infinite value")
+        return a
+
+    def optional_float(self, name: str, lo: float = -math.inf, hi: float = math.inf) -> float | None:
+        return None if self.obj[name] is None else self.float(name, lo, hi)
 
     def str(self, name: str, max_len: int = 64) -> str:
         v = self.obj[name]
@@ -369,7 +520,87 @@ def _result(f: _Fields, n_cells, shape) -> Result:
     return Result(m)
 
 
+def _decide(f: _Fields, n_cells, shape) -> Decide:
+    shape = _shape(f, shape)
+    return Decide(f.int("episode"), f.int("step"), f.int("seq"), f.int("robot", 0, MAX_ROBOTS - 1), shape,
+                  f.cell("pose", shape), Cells.unpack(f.obj["cells"], shape[0] * shape[1]),
+                  f.int("obs_size", 1, 1024), f.int("min_frontier", 1, 1 << 20), f.int("max_moves", 1, 1 << 20),
+                  f.float("noise", 0.0, 100.0), f.bool("done"))
+
+
+def _plan(f: _Fields, n_cells, shape) -> Plan:
+    raw = f.obj["path"]
+    if not isinstance(raw, bytes) or len(raw) % 4 or len(raw) // 4 > 1 << 20:
+        raise MessageError("path must be uint32 flat indices (at most 2^20)")
+    path = np.frombuffer(raw, dtype="<u4").astype(np.int64)
+    if n_cells is not None and path.size and path.max() >= n_cells:
+        raise MessageError(f"path: index {int(path.max())} outside a map of {n_cells} cells")
+    return Plan(f.int("seq"), f.int("robot", 0, MAX_ROBOTS - 1), f.int("episode"),
+                f.float("action", -math.pi - 1e-6, math.pi + 1e-6), path, f.int("weights_version", -1))
+
+
+def _transition(f: _Fields, n_cells, shape) -> Transition:
+    n, obs_dim, state_dim = f.int("n", 1, MAX_ROBOTS), f.int("obs_dim", 1, MAX_OBS_DIM), f.int("state_dim", 1,
+                                                                                               MAX_OBS_DIM)
+    shapes = {"obs": (n, obs_dim), "next_obs": (n, obs_dim), "state": (state_dim,), "next_state": (state_dim,),
+              "actions": (n,), "rewards": (n,)}
+    arrays = {k: f.floats(k, shapes[k]) for k in _TRANSITION_ARRAYS}
+    versions = f.obj["versions"]
+    if not (isinstance(versions, list) and len(versions) == n
+            and all(isinstance(v, int) and not isinstance(v, bool) and v >= -1 for v in versions)):
+        raise MessageError("versions must be one weight version (>= -1) per robot")
+    return Transition(f.int("arena", 0, 2**31), f.int("seq"), f.int("episode"), f.int("step"), arrays["obs"],
+                      arrays["state"], arrays["actions"], arrays["rewards"], arrays["next_obs"],
+                      arrays["next_state"], f.bool("done"), versions)
+
+
+def _episode(f: _Fields, n_cells, shape) -> EpisodeEnd:
+    return EpisodeEnd(f.int("arena", 0, 2**31), f.int("episode"), f.float("reward"), f.float("coverage", 0.0, 1.0),
+                      f.optional_float("d98", 0.0), f.float("overlap", 0.0), f.int("steps"), f.float("wall_s", 0.0))
+
+
+def _weights(f: _Fields, n_cells, shape) -> Weights:
+    layers = f.obj["layers"]
+    if not (isinstance(layers, list) and 1 <= len(layers) <= MAX_LAYERS):
+        raise MessageError(f"layers must be a list of 1 to {MAX_LAYERS} [shape, weight, bias]")
+    weights, biases = [], []
+    for i, layer in enumerate(layers):
+        if not (isinstance(layer, list) and len(layer) == 3 and isinstance(layer[0], list) and len(layer[0]) == 2):
+            raise MessageError(f"layer {i} must be [[rows, cols], weight bytes, bias bytes]")
+        rows, cols = layer[0]
+        if not all(isinstance(x, int) and not isinstance(x, bool) and 1 <= x <= MAX_OBS_DIM for x in (rows, cols)):
+            raise MessageError(f"layer {i}: bad shape {layer[0]!r}")
+        lf = _Fields({"w": layer[1], "b": layer[2]})
+        weights.append(lf.floats("w", (rows, cols)))
+        biases.append(lf.floats("b", (rows,)))
+    digest = f.str("sha256")
+    arrays = [a for i in range(len(weights)) for a in (biases[i], weights[i])]
+    if weights_digest(arrays) != digest:
+        raise MessageError("weights do not match their sha256 (corrupt or tampered)")
+    return Weights(f.int("version"), f.int("robot", 0, MAX_ROBOTS - 1), f.str("algo"), f.int("obs_size", 1, 1024),
+                   weights, biases, digest)
+
+
+def _ack(f: _Fields, n_cells, shape) -> Ack:
+    seqs = f.obj["seqs"]
+    if not (isinstance(seqs, list) and all(isinstance(x, list) and len(x) == 2 and all(
+            isinstance(v, int) and not isinstance(v, bool) and v >= -1 for v in x) for x in seqs)):
+        raise MessageError("seqs must be a list of [arena, seq]")
+    return Ack(f.int("updates"), {a: s for a, s in seqs})
+
+
+def weights_message(version: int, robot: int, algo: str, obs_size: int, weights: list[np.ndarray],
+                    biases: list[np.ndarray]) -> Weights:
+    """A :class:`Weights` message with its SHA-256 computed (the order :func:`decode` checks)."""
+    weights = [np.asarray(w, np.float32) for w in weights]
+    biases = [np.asarray(b, np.float32) for b in biases]
+    arrays = [a for i in range(len(weights)) for a in (biases[i], weights[i])]
+    return Weights(version, robot, algo, obs_size, weights, biases, weights_digest(arrays))
+
+
 _TYPES = {Tick: "tick", Action: "action", Hello: "hello", Status: "status", Control: "control",
-          MapSnapshot: "map", Result: "result"}
+          MapSnapshot: "map", Result: "result", Decide: "decide", Plan: "plan", Transition: "transition",
+          EpisodeEnd: "episode", Weights: "weights", Ack: "ack"}
 _DECODERS = {Tick: _tick, Action: _action, Hello: _hello, Status: _status, Control: _control, MapSnapshot: _map,
-             Result: _result}
+             Result: _result, Decide: _decide, Plan: _plan, Transition: _transition, EpisodeEnd: _episode,
+             Weights: _weights, Ack: _ack}

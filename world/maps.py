@@ -216,3 +216,24 @@ def save_map(truth: GroundTruth, yaml_path: str | Path, image_format: str = "pgm
             "negate": 0, "occupied_thresh": 0.65, "free_thresh": 0.196}
     yaml_path.write_text(yaml.safe_dump(meta, sort_keys=False))
     return yaml_path
+
+
+def load_maps(specs: list[str], generated: int = 20, seed: int = 0) -> list[GroundTruth]:
+    """Map specs -> ground truths: files, bundled names, folders of .yaml maps, or ``generated``.
+
+    ``generated`` stands for that many seeded 250x250 layouts (seeds ``seed``, ``seed + 1``, ...).
+    """
+    from world.generate import generate_indoor
+
+    maps: list[GroundTruth] = []
+    for spec in specs:
+        if spec == "generated":
+            maps += [GroundTruth(generate_indoor(250, 250, seed + i), 0.1, f"generated{seed + i}")
+                     for i in range(generated)]
+        elif Path(spec).is_dir():
+            maps += [load_map(p) for p in sorted(Path(spec).glob("*.yaml"))]
+        else:
+            maps.append(load_map(spec))
+    if not maps:
+        raise MapError(f"no maps found in {specs}")
+    return maps

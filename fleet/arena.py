@@ -1,0 +1,294 @@
+"""A training arena: one world-simulator process and its N robot processes, feeding a trainer.
+
+The arena process is the world simulator in training mode. It opens a Zenoh router
+on loopback for its own robots (spawned here, each its own process:
+:mod:`fleet.train_robot`) and connects that router to the trainer's endpoints, so
+world <-> robot traffic stays on this host and only transitions, episode summaries
+and weights cross to the trainer.
+
+Each decision step the world sends every robot a :class:`~fleet.messages.Decide`
+(what its map gained), the robots answer with a :class:`~fleet.messages.Plan` (the
+direction their actor chose plus noise, and the path it selects), the world moves
+them along the checked paths (:meth:`agents.env.ExplorationEnv.advance`: the same
+reward as in-process training) and, since it alone holds the global state,
+publishes the transition (o, s, a, r, o', s') to the trainer. While the trainer's
+liveliness token is gone the arena pauses, keeping its robots' last weights; it
+stops cleanly after ``trainer_timeout_s``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import secrets
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from agents.env import EnvConfig, ExplorationEnv
+from fleet import messages as msg
+from fleet.launcher import python_module, reap
+from fleet.transport import Item, Node, free_port, make_config
+from world.grid import Cell
+from world.maps import MapError, check_starts, load_maps
+
+
+class ArenaStopped(Exception):
+    """The arena ends: the trainer said stop, vanished for too long, or a robot died."""
+
+
+@dataclass
+class ArenaSettings:
+    """What one arena needs; :func:`main` builds it from the command line."""
+
+    run: str
+    arena: int
+    maps: list[str] = field(default_factory=lambda: ["generated"])
+    generated: int = 20
+    robots: int = 2
+    starts: list[Cell] | None = None
+    seed: int = 0
+    obs_size: int = 24
+    max_steps: int = 100
+    max_moves: int = 10
+    noise_rate: float = 0.1
+    trainer_timeout_s: float = 120.0
+    startup_timeout_s: float = 60.0
+    plan_timeout_s: float = 60.0
+    max_lead: int = 10  # transitions an arena may be ahead of the trainer's acknowledgement
+
+    @property
+    def arena_run(self) -> str:
+        return msg.check_run_name(f"{self.run}-a{self.arena}")
+
+    def env_config(self) -> EnvConfig:
+        return EnvConfig(n_robots=self.robots, obs_size=self.obs_size, max_steps=self.max_steps,
+                         max_moves=self.max_moves, starts=tuple(self.starts) if self.starts else None)
+
+
+class Arena:
+    """The world side of one arena: episodes of decide -> plan -> advance -> transition."""
+
+    def __init__(self, s: ArenaSettings, node: Node) -> None:
+        self.s, self.node = s, node
+        maps = load_maps(s.maps, s.generated, s.seed)
+        if s.starts:
+            for truth in maps:
+                check_starts(truth, list(s.starts))
+        self.env = ExplorationEnv(maps, s.env_config(), seed=s.seed * 7919 + s.arena, track_changes=True)
+        self.robot_tokens: set[int] = set()
+        self.trainer_alive = False
+        self.trainer_seen = time.monotonic()
+        self.plans: dict[int, msg.Plan] = {}
+        self.decide_seq = secrets.randbits(48)
+        self.seq = 0
+        self.episode = 0
+        self.rejected = 0
+        self.acked = -1
+        self.stop = False
+        arena_run = s.arena_run
+        node.subscribe(msg.key(arena_run, "robot", "*", "plan"), "plan")
+        node.subscribe(msg.key(s.run, "train", "control"), "control")
+        node.subscribe(msg.key(s.run, "train", "ack"), "ack")
+        node.watch_liveliness(msg.key(s.run, "alive", "trainer"), "trainer")
+        node.watch_liveliness(msg.key(arena_run, "alive", "robot", "*"), "robot")
+        node.token(msg.key(arena_run, "alive", "world"))
+        node.token(msg.key(s.run, "alive", "arena", s.arena))
+
+    # ------------------------------------------------------------------ messages
+
+    def pump(self, timeout: float) -> None:
+        item = self.node.inbox.get(timeout=timeout)
+        while item is not None:
+            self._handle(item)
+            item = self.node.inbox.get(timeout=0)
+
+    def _handle(self, item: Item) -> None:
+        try:
+            if item.tag == "trainer":
+                self.trainer_alive, self.trainer_seen = bool(item.alive), time.monotonic()
+            elif item.tag == "robot":
+                rid = int(item.key.rsplit("/", 1)[-1])
+                (self.robot_tokens.add if item.alive else self.robot_tokens.discard)(rid)
+            elif item.tag == "ack":
+                self.acked = max(self.acked, msg.decode(item.payload, msg.Ack).seqs.get(self.s.arena, -1))
+            elif item.tag == "control":
+                if msg.decode(item.payload, msg.Control).command == "stop":
+                    self.stop = True
+            elif item.tag == "plan":
+                if self.env.world is None:
+                    raise msg.MessageError("plan before the first episode")
+                p = msg.decode(item.payload, msg.Plan, n_cells=self.env.world.truth.cells.size)
+                if str(p.robot) != item.key.split("/")[-2] or p.seq != self.decide_seq or p.episode != self.episode:
+                    raise msg.MessageError("forged, stale or replayed plan")
+                self.plans[p.robot] = p
+        except (msg.MessageError, ValueError):
+            self.rejected += 1
+
+    def wait_for_trainer(self) -> None:
+        """Pause while the trainer is gone (stop after ``trainer_timeout_s``) or too far behind."""
+        while not self.trainer_alive or self.seq - self.acked > self.s.max_lead:
+            if self.trainer_alive:
+                self.trainer_seen = time.monotonic()
+            if self.stop:
+                raise ArenaStopped("the trainer said stop")
+            if time.monotonic() - self.trainer_seen > self.s.trainer_timeout_s:
+                raise ArenaStopped(f"no trainer for {self.s.trainer_timeout_s:.0f} s")
+            self.pump(0.1)
+        if self.stop:
+            raise ArenaStopped("the trainer said stop")
+
+    def wait_for_robots(self) -> None:
+        deadline = time.monotonic() + self.s.startup_timeout_s
+        while not set(range(self.s.robots)) <= self.robot_tokens:
+            if time.monotonic() > deadline:
+                raise ArenaStopped(f"only robots {sorted(self.robot_tokens)} of {self.s.robots} came up")
+            self.pump(0.1)
+
+    # ------------------------------------------------------------------ steps
+
+    def ask(self) -> list[msg.Plan]:
+        """Send every robot its map update and a request to decide; their plans."""
+        w = self.env.world
+        truth = w.truth.cells.ravel()
+        self.decide_seq += 1
+        self.plans = {}
+        for u in range(w.n):
+            cells = np.concatenate(w.drain_changes(u))
+            self.node.put(msg.key(self.s.arena_run, "robot", u, "decide"),
+                          msg.Decide(self.episode, self.env.steps, self.decide_seq, u, w.shape, w.poses[u],
+                                     msg.Cells(cells, truth[cells]), self.s.obs_size, self.env.config.min_frontier,
+                                     self.s.max_moves, self.s.noise_rate * np.pi))
+        deadline = time.monotonic() + self.s.plan_timeout_s
+        while len(self.plans) < w.n:
+            if self.stop:
+                raise ArenaStopped("the trainer said stop")
+            missing = set(range(w.n)) - self.robot_tokens
+            if missing:
+                raise ArenaStopped(f"robot {sorted(missing)} died")
+            if time.monotonic() > deadline:
+                raise ArenaStopped(f"no plan within {self.s.plan_timeout_s:.0f} s")
+            self.pump(0.05)
+        return [self.plans[u] for u in range(w.n)]
+
+    def run_episode(self) -> msg.EpisodeEnd:
+        env = self.env
+        t0 = time.perf_counter()
+        env.reset()
+        n = env.config.n_robots
+        obs = np.stack([env.observe(u) for u in range(n)])
+        state = env.state()
+        total = np.zeros(n)
+        while True:
+            self.wait_for_trainer()
+            plans = self.ask()
+            cols = env.world.shape[1]
+            paths = [np.stack(np.divmod(p.path, cols), axis=1) if p.path.size else None for p in plans]
+            _, rew, term, trunc, _ = env.advance(paths)
+            r = np.array([rew[a] for a in env.possible_agents], np.float32)
+            next_obs = np.stack([env.observe(u) for u in range(n)])
+            next_state = env.state()
+            terminated = any(term.values())
+            self.node.put(msg.key(self.s.run, "train", "transition", self.s.arena),
+                          msg.Transition(self.s.arena, self.seq, self.episode, env.steps, obs, state,
+                                         np.array([p.action for p in plans], np.float32), r, next_obs, next_state,
+                                         terminated, [p.weights_version for p in plans]))
+            self.seq += 1
+            total += r
+            obs, state = next_obs, next_state
+            if terminated or any(trunc.values()):
+                break
+        m = env.world.metrics.summary()
+        end = msg.EpisodeEnd(self.s.arena, self.episode, float(total.mean()), m["coverage"], m["d98"], m["overlap"],
+                             env.steps, time.perf_counter() - t0)
+        self.node.put(msg.key(self.s.run, "train", "episode", self.s.arena), end)
+        self.episode += 1
+        return end
+
+    def run(self) -> str:
+        """Episodes until stopped; why it stopped."""
+        try:
+            self.wait_for_robots()
+            while True:
+                self.run_episode()
+        except ArenaStopped as exc:
+            return str(exc)
+        finally:
+            self.release_robots()
+
+    def release_robots(self) -> None:
+        w = self.env.world
+        shape = w.shape if w is not None else (1, 1)
+        for u in range(self.s.robots):
+            self.node.put(msg.key(self.s.arena_run, "robot", u, "decide"),
+                          msg.Decide(self.episode, 0, 0, u, shape, (0, 0), msg.Cells.empty(), 1, 1, 1, 0.0, True))
+
+
+def _interrupt(*_: object) -> None:
+    raise KeyboardInterrupt
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="fleet arena", description="One training arena: a world and its robots.")
+    add_arena_arguments(p)
+    a = p.parse_args(argv)
+    arena_id = a.arena if a.arena is not None else secrets.randbelow(2**31)
+    s = ArenaSettings(msg.check_run_name(a.run), arena_id, a.map, a.generated, a.robots,
+                      list(a.starts) if a.starts else None, a.seed, a.obs_size, a.max_steps, a.max_moves,
+                      trainer_timeout_s=a.trainer_timeout)
+    return run_arena(s, a.connect, a.logs)
+
+
+def add_arena_arguments(p: argparse.ArgumentParser) -> None:
+    from fleet.cli import add_training_arguments
+
+    add_training_arguments(p)
+    p.add_argument("--arena", type=int, default=None, help="this arena's id (default: random)")
+    p.add_argument("--connect", nargs="+", required=True, help="the trainer's Zenoh endpoints")
+    p.add_argument("--trainer-timeout", type=float, default=120.0,
+                   help="seconds to wait for a vanished trainer before stopping")
+    p.add_argument("--logs", type=Path, default=None, help="folder for the robots' logs (default: discard)")
+
+
+def run_arena(s: ArenaSettings, connect: list[str], logs: Path | None) -> int:
+    """Open the arena's router (joined to the trainer), spawn its robots, run episodes; the exit code."""
+    arena_id = s.arena
+    local = f"tcp/127.0.0.1:{free_port()}"
+    try:
+        node = Node(make_config("router", listen=[local], connect=connect))
+    except ConnectionError as exc:
+        print(f"fleet arena: error: {exc}", file=sys.stderr)
+        return 3
+    signal.signal(signal.SIGTERM, _interrupt)
+    robots: list[subprocess.Popen] = []
+    try:
+        arena = Arena(s, node)
+        if logs is not None:
+            logs.mkdir(parents=True, exist_ok=True)
+        for u in range(s.robots):
+            log = subprocess.DEVNULL if logs is None else (logs / f"arena{arena_id}-robot{u}.log").open("w")
+            robots.append(subprocess.Popen(
+                python_module("fleet.train_robot", "--run", s.run, "--arena-run", s.arena_run, "--robot", str(u),
+                              "--connect", local, "--seed", str(s.seed * 7919 + arena_id)),
+                stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True))
+        print(f"fleet arena {arena_id}: {s.robots} robots (pids {[r.pid for r in robots]}), "
+              f"trainer at {' '.join(connect)}", file=sys.stderr, flush=True)
+        why = arena.run()
+        print(f"fleet arena {arena_id}: stopped after {arena.episode} episodes: {why}", file=sys.stderr, flush=True)
+        return 0 if "said stop" in why else 1
+    except KeyboardInterrupt:
+        return 130
+    except (MapError, ValueError) as exc:
+        print(f"fleet arena: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        reap(robots, grace_s=5.0)
+        node.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,228 @@
+"""The centralized-critic trainer process of distributed training.
+
+It holds the learners (actors, centralized or independent critics, targets,
+optimizers: :class:`agents.maddpg.Trainer`), and over Zenoh:
+
+- subscribes to transitions from any number of arenas (:mod:`fleet.arena`) into its
+  replay buffer, checking each arena's sequence numbers (in order, none missing);
+- runs one MADDPG/DDPG update per transition received, as in-process training does
+  per environment step, and acknowledges it (arenas keep at most a few transitions
+  ahead of their acknowledgement, so the queue and the policy lag stay bounded);
+- publishes versioned actor weights (plain float32 arrays with a SHA-256, never
+  pickle) every ``weights_every`` updates and whenever an arena appears;
+- counts episodes from the arenas' summaries, logs ``train.csv`` (with the policy
+  lag: how many updates old the weights were that each transition was acted with),
+  evaluates, checkpoints and exports actors like in-process training, and tells the
+  arenas to stop when ``episodes`` are done.
+
+A restarted trainer resumes from its checkpoint (``--resume``); the arenas pause
+while it is gone and go on when its liveliness token is back.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from agents.env import ExplorationEnv
+from agents.maddpg import TRAIN_FIELDS, Config, Trainer, TrainLog, evaluate_and_save
+from fleet import messages as msg
+from fleet.launcher import python_module, reap
+from fleet.transport import Item, Node, make_config
+
+DIST_FIELDS = TRAIN_FIELDS[:-1] + ["arena", "transitions", "updates", "policy_lag_mean", "policy_lag_max", "wall_s"]
+
+
+@dataclass
+class ArenaStats:
+    """What the trainer has seen of one arena."""
+
+    next_seq: int = 0
+    transitions: int = 0
+    out_of_order: int = 0
+    missing: int = 0
+    episodes: int = 0
+    lags: list[int] = field(default_factory=list)
+    alive: bool = True
+
+
+class TrainerNode:
+    """Replay buffer and learners fed by arenas over Zenoh."""
+
+    def __init__(self, cfg: Config, eval_env: ExplorationEnv, node: Node, run: str, out: Path, *,
+                 resume: Path | None = None, weights_every: int = 10) -> None:
+        torch.set_num_threads(cfg.torch_threads)
+        self.cfg, self.eval_env, self.node, self.run, self.out = cfg, eval_env, node, run, out
+        self.n = len(eval_env.possible_agents)
+        self.trainer = Trainer(cfg, self.n, eval_env.obs_dim, eval_env.state_dim)
+        if resume is not None:
+            self.trainer.restore(resume)
+        out.mkdir(parents=True, exist_ok=True)
+        self.log = TrainLog(out / "train.csv", DIST_FIELDS, append=resume is not None)
+        self.weights_every = weights_every
+        self.arenas: dict[int, ArenaStats] = {}
+        self.rejected = 0
+        self.received = 0
+        self.published_at = -1.0
+        self.published_version = -1
+        self.losses: list[dict[str, float]] = []
+        self.events: list[dict] = []
+        self.t0 = time.perf_counter()
+        node.subscribe(msg.key(run, "train", "transition", "*"), "transition")
+        node.subscribe(msg.key(run, "train", "episode", "*"), "episode")
+        node.watch_liveliness(msg.key(run, "alive", "arena", "*"), "arena")
+        node.token(msg.key(run, "alive", "trainer"))
+
+    @property
+    def version(self) -> int:
+        """The weight version: the number of updates so far."""
+        return self.trainer.updates
+
+    def publish_weights(self) -> None:
+        for u, ln in enumerate(self.trainer.learners):
+            actor = ln.actor.to_numpy()
+            self.node.put(msg.key(self.run, "train", "weights", u), msg.weights_message(
+                self.version, u, self.cfg.algo, self.eval_env.config.obs_size, actor.weights, actor.biases))
+        self.published_at, self.published_version = time.monotonic(), self.version
+
+    # ------------------------------------------------------------------ messages
+
+    def _handle(self, item: Item, progress: Callable[[int, dict], None] | None) -> None:
+        self.received += 1
+        try:
+            if item.tag == "arena":
+                aid = int(item.key.rsplit("/", 1)[-1])
+                st = self.arenas.setdefault(aid, ArenaStats())
+                st.alive = bool(item.alive)
+                self.events.append({"event": "arena up" if item.alive else "arena gone", "arena": aid,
+                                    "episode": self.trainer.episode, "wall_s": time.perf_counter() - self.t0})
+                if item.alive:
+                    self.publish_weights()  # a newcomer's robots need weights before they can act
+            elif item.tag == "transition":
+                self._on_transition(msg.decode(item.payload, msg.Transition), item.key)
+            elif item.tag == "episode":
+                self._on_episode(msg.decode(item.payload, msg.EpisodeEnd), item.key, progress)
+        except (msg.MessageError, ValueError):
+            self.rejected += 1
+
+    def _arena_of(self, aid: int, key: str) -> ArenaStats:
+        if key.rsplit("/", 1)[-1] != str(aid):
+            raise msg.MessageError("arena id does not match its key")
+        return self.arenas.setdefault(aid, ArenaStats())
+
+    def _on_transition(self, t: msg.Transition, key: str) -> None:
+        tr = self.trainer
+        if t.obs.shape != (self.n, tr.obs_dim) or t.state.shape != (tr.state_dim,):
+            raise msg.MessageError(f"transition of shape {t.obs.shape}/{t.state.shape} does not fit this trainer")
+        st = self._arena_of(t.arena, key)
+        if t.seq < st.next_seq:
+            st.out_of_order += 1
+            raise msg.MessageError("replayed or reordered transition")
+        st.missing += t.seq - st.next_seq
+        st.next_seq = t.seq + 1
+        st.transitions += 1
+        st.lags.append(self.version - min(t.versions))
+        tr.buffer.add(t.obs, t.state, t.actions, t.rewards, t.next_obs, t.next_state, float(t.done))
+        tr.env_steps += 1
+        if tr.buffer.count >= self.cfg.batch_size:  # as in-process: one update per step once a batch is there
+            self.losses.append(tr.update())
+            if tr.updates % self.weights_every == 0:
+                self.publish_weights()
+        self.node.put(msg.key(self.run, "train", "ack"),
+                      msg.Ack(tr.updates, {k: v.next_seq - 1 for k, v in self.arenas.items()}))
+
+    def _on_episode(self, e: msg.EpisodeEnd, key: str, progress: Callable[[int, dict], None] | None) -> None:
+        st = self._arena_of(e.arena, key)
+        st.episodes += 1
+        tr = self.trainer
+        tr.episode += 1
+        lags = st.lags or [0]
+        row = {"episode": tr.episode, "reward": e.reward, "coverage": e.coverage, "d98": e.d98,
+               "overlap": e.overlap, "steps": e.steps, "arena": e.arena, "transitions": tr.env_steps,
+               "updates": tr.updates, "policy_lag_mean": float(np.mean(lags)), "policy_lag_max": int(max(lags))}
+        st.lags = []
+        if self.losses:
+            row["critic_loss"] = float(np.mean([x["critic_loss"] for x in self.losses]))
+            row["actor_loss"] = float(np.mean([x["actor_loss"] for x in self.losses]))
+            self.losses = []
+        if tr.episode % self.cfg.eval_every == 0 or tr.episode == self.cfg.episodes:
+            row.update(evaluate_and_save(tr, self.eval_env, self.out))
+        row["wall_s"] = time.perf_counter() - self.t0
+        self.log.write(row)
+        if progress is not None:
+            progress(tr.episode, row)
+
+    # ------------------------------------------------------------------ loop
+
+    def step(self, progress: Callable[[int, dict], None] | None = None, wait_s: float = 0.1) -> None:
+        """Handle one message (learning from it if it is a transition), or wait ``wait_s`` for one."""
+        item = self.node.inbox.get(timeout=wait_s)
+        if item is not None:
+            self._handle(item, progress)
+        if time.monotonic() - self.published_at > 1.0:
+            self.publish_weights()  # weights are not retained by Zenoh: repeat them for late joiners
+
+    def train(self, progress: Callable[[int, dict], None] | None = None,
+              should_stop: Callable[[], bool] | None = None) -> dict:
+        """Run until ``episodes`` episodes arrived (or ``should_stop``); tell the arenas to stop; a summary."""
+        self.publish_weights()
+        while self.trainer.episode < self.cfg.episodes and not (should_stop and should_stop()):
+            self.step(progress)
+        self.trainer.checkpoint(self.out / "checkpoint.pt")
+        self.node.put(msg.key(self.run, "train", "control"), msg.Control("stop"))
+        return self.summary()
+
+    def summary(self) -> dict:
+        tr = self.trainer
+        wall = time.perf_counter() - self.t0
+        out = {"episodes": tr.episode, "transitions": tr.env_steps, "updates": tr.updates, "wall_s": wall,
+               "transitions_per_s": tr.env_steps / wall if wall else 0.0, "updates_per_s": tr.updates / wall
+               if wall else 0.0, "rejected": self.rejected,
+               "events": self.events,
+               "arenas": {str(k): {"transitions": v.transitions, "episodes": v.episodes, "missing": v.missing,
+                                   "out_of_order": v.out_of_order} for k, v in self.arenas.items()}}
+        (self.out / "trainer.json").write_text(json.dumps(out, indent=2))
+        return out
+
+
+def serve(tn_args: dict, listen: list[str], connect: list[str], arenas: int, arena_args: list[str],
+          progress: Callable[[int, dict], None] | None = None, say: Callable[[str], None] = print) -> dict:
+    """Open the trainer's Zenoh router, spawn ``arenas`` local arenas, train; the summary.
+
+    ``tn_args`` are :class:`TrainerNode`'s arguments (cfg, eval_env, run, out, ...).
+    Arenas on other hosts join with ``fleet arena --connect`` at any time.
+    """
+    node = Node(make_config("router", listen=listen, connect=connect))
+    procs: list[subprocess.Popen] = []
+    try:
+        tn = TrainerNode(node=node, **tn_args)
+        logs = tn.out / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        endpoints = [ep.replace("0.0.0.0", "127.0.0.1") for ep in listen]
+        for k in range(arenas):
+            with (logs / f"arena{k}.log").open("w") as f:
+                procs.append(subprocess.Popen(
+                    python_module("fleet.arena", "--run", tn.run, "--arena", str(k), "--connect", *endpoints,
+                                  "--logs", str(logs), *arena_args),
+                    stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True))
+        say(f"trainer on {' '.join(listen)} (run {tn.run}); {arenas} local arena(s), pids {[p.pid for p in procs]}")
+
+        def all_arenas_gone() -> bool:
+            return bool(procs) and all(p.poll() is not None for p in procs)
+
+        summary = tn.train(progress, should_stop=all_arenas_gone)
+        if all_arenas_gone() and tn.trainer.episode < tn.cfg.episodes:
+            codes = [p.returncode for p in procs]
+            raise RuntimeError(f"every arena ended (exit codes {codes}) before training was done; see {logs}/")
+        return summary
+    finally:
+        node.put(msg.key(tn_args["run"], "train", "control"), msg.Control("stop"))
+        reap(procs, grace_s=10.0)
+        node.close()
