@@ -60,6 +60,7 @@ class ArenaSettings:
     startup_timeout_s: float = 60.0
     plan_timeout_s: float = 60.0
     max_lead: int = 10  # transitions an arena may be ahead of the trainer's acknowledgement
+    ack_timeout_s: float = 10.0
 
     @property
     def arena_run(self) -> str:
@@ -89,6 +90,7 @@ class Arena:
         self.episode = 0
         self.rejected = 0
         self.acked = -1
+        self.ack_timeouts = 0
         self.stop = False
         arena_run = s.arena_run
         node.subscribe(msg.key(arena_run, "robot", "*", "plan"), "plan")
@@ -111,6 +113,8 @@ class Arena:
         try:
             if item.tag == "trainer":
                 self.trainer_alive, self.trainer_seen = bool(item.alive), time.monotonic()
+                if item.alive:  # a (re)started trainer: what was sent while it was gone is lost, not owed
+                    self.acked = self.seq - 1
             elif item.tag == "robot":
                 rid = int(item.key.rsplit("/", 1)[-1])
                 (self.robot_tokens.add if item.alive else self.robot_tokens.discard)(rid)
@@ -130,10 +134,18 @@ class Arena:
             self.rejected += 1
 
     def wait_for_trainer(self) -> None:
-        """Pause while the trainer is gone (stop after ``trainer_timeout_s``) or too far behind."""
+        """Pause while the trainer is gone (stop after ``trainer_timeout_s``) or too far behind.
+
+        An acknowledgement that never comes (a lost message) stalls the arena for
+        ``ack_timeout_s`` at most.
+        """
+        behind_since = time.monotonic()
         while not self.trainer_alive or self.seq - self.acked > self.s.max_lead:
             if self.trainer_alive:
                 self.trainer_seen = time.monotonic()
+                if time.monotonic() - behind_since > self.s.ack_timeout_s:
+                    self.ack_timeouts += 1
+                    self.acked = self.seq - 1
             if self.stop:
                 raise ArenaStopped("the trainer said stop")
             if time.monotonic() - self.trainer_seen > self.s.trainer_timeout_s:

@@ -223,6 +223,7 @@ def training_arguments(args: argparse.Namespace) -> list[str]:
 def add_learner_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--algo", choices=["maddpg", "ddpg"], default="maddpg")
     p.add_argument("--episodes", type=positive_int, default=1000)
+    p.add_argument("--eval-every", type=positive_int, default=10, help="episodes between evaluations and checkpoints")
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/train-<algo>-s<seed>)")
     p.add_argument("--resume", type=Path, help="a checkpoint.pt to continue from")
     p.add_argument("--quiet", action="store_true")
@@ -370,7 +371,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     env_cfg = EnvConfig(n_robots=args.robots, obs_size=args.obs_size, max_steps=args.max_steps,
                         max_moves=args.max_moves, starts=tuple(args.starts) if args.starts else None)
     eval_env = ExplorationEnv(maps, env_cfg, seed=args.seed + 1)
-    cfg = Config(algo=args.algo, episodes=args.episodes, seed=args.seed)
+    cfg = Config(algo=args.algo, episodes=args.episodes, seed=args.seed, eval_every=args.eval_every)
     out = args.out or Path("runs") / f"train-{args.algo}-s{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     (out / "train_config.json").write_text(json.dumps(
@@ -393,11 +394,14 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     try:
         if getattr(args, "distributed", False):
+            import signal
+
             from fleet.messages import check_run_name
             from fleet.trainer import serve
             from fleet.transport import free_port
 
             check_run_name(args.run)
+            signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM: checkpoint, stop the arenas
             listen = args.listen or [f"tcp/127.0.0.1:{free_port()}"]
             summary = serve({"cfg": cfg, "eval_env": eval_env, "run": args.run, "out": out, "resume": args.resume},
                             listen, [], args.arenas, training_arguments(args), progress,
@@ -414,6 +418,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     except (RuntimeError, ConnectionError) as exc:
         print(f"fleet train: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        print(f"fleet train: interrupted; the last checkpoint and actors are in {out}/", file=sys.stderr)
+        return 130
     finally:
         if bar is not None:
             bar.close()

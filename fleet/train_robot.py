@@ -12,6 +12,7 @@ the pending decision.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import time
@@ -79,7 +80,11 @@ class TrainingRobot:
     def loop(self) -> int:
         """Until the world says done (0), or it is gone for ``world_timeout_s`` (3)."""
         world_alive, world_seen = False, time.monotonic()
+        parent = os.getppid()
         while True:
+            if os.getppid() != parent:  # the arena process died (SIGKILL): its robots go with it
+                print(f"robot {self.robot}: arena process gone, stopping", file=sys.stderr)
+                return 3
             if not world_alive and time.monotonic() - world_seen > self.world_timeout_s:
                 print(f"robot {self.robot}: no arena world for {self.world_timeout_s:.0f} s, stopping",
                       file=sys.stderr)

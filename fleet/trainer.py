@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from agents.env import ExplorationEnv
-from agents.maddpg import TRAIN_FIELDS, Config, Trainer, TrainLog, evaluate_and_save
+from agents.maddpg import TRAIN_FIELDS, Config, Trainer, TrainLog, evaluate_and_save, export_actors
 from fleet import messages as msg
 from fleet.launcher import python_module, reap
 from fleet.transport import Item, Node, make_config
@@ -122,6 +122,8 @@ class TrainerNode:
         if t.obs.shape != (self.n, tr.obs_dim) or t.state.shape != (tr.state_dim,):
             raise msg.MessageError(f"transition of shape {t.obs.shape}/{t.state.shape} does not fit this trainer")
         st = self._arena_of(t.arena, key)
+        if st.transitions == 0:
+            st.next_seq = t.seq  # an arena met mid-run (this trainer restarted, or it joined): count from here
         if t.seq < st.next_seq:
             st.out_of_order += 1
             raise msg.MessageError("replayed or reordered transition")
@@ -173,10 +175,13 @@ class TrainerNode:
               should_stop: Callable[[], bool] | None = None) -> dict:
         """Run until ``episodes`` episodes arrived (or ``should_stop``); tell the arenas to stop; a summary."""
         self.publish_weights()
-        while self.trainer.episode < self.cfg.episodes and not (should_stop and should_stop()):
-            self.step(progress)
-        self.trainer.checkpoint(self.out / "checkpoint.pt")
-        self.node.put(msg.key(self.run, "train", "control"), msg.Control("stop"))
+        try:
+            while self.trainer.episode < self.cfg.episodes and not (should_stop and should_stop()):
+                self.step(progress)
+        finally:  # Ctrl-C too: keep what was learned
+            self.trainer.checkpoint(self.out / "checkpoint.pt")
+            export_actors(self.trainer, self.out, {"obs_size": self.eval_env.config.obs_size})
+            self.node.put(msg.key(self.run, "train", "control"), msg.Control("stop"))
         return self.summary()
 
     def summary(self) -> dict:
@@ -218,7 +223,11 @@ def serve(tn_args: dict, listen: list[str], connect: list[str], arenas: int, are
             return bool(procs) and all(p.poll() is not None for p in procs)
 
         summary = tn.train(progress, should_stop=all_arenas_gone)
-        if all_arenas_gone() and tn.trainer.episode < tn.cfg.episodes:
+        stopped_early = all_arenas_gone() and tn.trainer.episode < tn.cfg.episodes
+        reap(procs, grace_s=10.0)
+        summary["arena_processes"] = [{"pid": p.pid, "exit_code": p.returncode} for p in procs]
+        (tn.out / "trainer.json").write_text(json.dumps(summary, indent=2))
+        if stopped_early:
             codes = [p.returncode for p in procs]
             raise RuntimeError(f"every arena ended (exit codes {codes}) before training was done; see {logs}/")
         return summary

@@ -30,10 +30,23 @@ SAMPLES = [
     m.Control("kill", 2),
     m.MapSnapshot(SHAPE, bytes(N), 4),
     m.Result({"coverage": 0.98, "robots": [{"id": 0}]}),
+    m.Decide(2, 5, 99, 1, SHAPE, (3, 4), cells([7, 8], [0, 1]), 24, 5, 10, 0.314, False),
+    m.Plan(99, 1, 2, -1.25, np.array([94, 95, 96], dtype=np.int64), 40),
+    m.Transition(3, 17, 2, 5, np.arange(20, dtype=np.float32).reshape(2, 10), np.ones(12, np.float32),
+                 np.array([0.5, -3.0], np.float32), np.array([10.0, -1.0], np.float32),
+                 np.zeros((2, 10), np.float32), np.zeros(12, np.float32), True, [40, 38]),
+    m.EpisodeEnd(3, 2, 812.5, 0.97, None, 0.12, 100, 2.5),
+    m.Ack(120, {0: 55, 3: 16}),
 ]
+
+TRAINING_KINDS = (m.Decide, m.Plan, m.Transition, m.EpisodeEnd, m.Weights, m.Ack)
 
 
 def same(a, b) -> bool:
+    if isinstance(a, np.ndarray):
+        return np.array_equal(a, b)
+    if isinstance(a, list) and a and isinstance(a[0], np.ndarray):
+        return len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
     if isinstance(a, m.Cells):
         return np.array_equal(a.index, b.index) and np.array_equal(a.state, b.state)
     if hasattr(a, "__dataclass_fields__"):
@@ -136,7 +149,7 @@ def test_random_bytes_never_raise_anything_but_message_error() -> None:
             raw = bytearray(valid[i % len(valid)])
             for _ in range(int(rng.integers(1, 4))):
                 raw[int(rng.integers(0, len(raw)))] = int(rng.integers(0, 256))
-        for kind in (m.Tick, m.Action, m.Hello, m.Status, m.Control, m.MapSnapshot, m.Result):
+        for kind in (m.Tick, m.Action, m.Hello, m.Status, m.Control, m.MapSnapshot, m.Result, *TRAINING_KINDS):
             with contextlib.suppress(m.MessageError):  # anything else propagates and fails the test
                 m.decode(bytes(raw), kind, n_cells=N, shape=SHAPE)
 
@@ -146,3 +159,42 @@ def test_run_names_and_keys() -> None:
     for bad in ("", "a/b", "a*", "x" * 65, "spa ce"):
         with pytest.raises(ValueError):
             m.check_run_name(bad)
+
+
+def actor_weights(seed: int) -> m.Weights:
+    rng = np.random.default_rng(seed)
+    return m.weights_message(7, 1, "maddpg", 24, [rng.normal(size=(8, 6)), rng.normal(size=(1, 8))],
+                             [rng.normal(size=8), rng.normal(size=1)])
+
+
+def test_weights_round_trip_and_checksum() -> None:
+    w = actor_weights(0)
+    assert same(w, m.decode(m.encode(w), m.Weights))
+    obj = msgpack.unpackb(m.encode(w))
+    layer = bytearray(obj["layers"][0][1])
+    layer[5] ^= 1  # one flipped bit in a weight
+    obj["layers"][0][1] = bytes(layer)
+    with pytest.raises(m.MessageError, match="sha256"):
+        m.decode(msgpack.packb(obj), m.Weights)
+    obj = msgpack.unpackb(m.encode(w))
+    obj["layers"][0][0] = [9, 6]  # a shape that does not fit the bytes
+    with pytest.raises(m.MessageError, match="bytes of float32"):
+        m.decode(msgpack.packb(obj), m.Weights)
+
+
+def test_transition_validation() -> None:
+    t = SAMPLES[-3]
+    obj = msgpack.unpackb(m.encode(t))
+    bad_nan = dict(obj, rewards=np.array([np.nan, 1.0], "<f4").tobytes())
+    short = dict(obj, obs=obj["obs"][:-4])
+    wrong_versions = dict(obj, versions=[1])
+    for bad in (bad_nan, short, wrong_versions):
+        with pytest.raises(m.MessageError):
+            m.decode(msgpack.packb(bad), m.Transition)
+
+
+def test_plan_path_bounded_by_the_receivers_map() -> None:
+    with pytest.raises(m.MessageError, match="outside"):
+        m.decode(m.encode(m.Plan(1, 0, 0, 0.0, np.array([N]), 0)), m.Plan, n_cells=N)
+    with pytest.raises(m.MessageError):
+        m.decode(m.encode(m.Plan(1, 0, 0, 0.0, np.array([1]), 0)).replace(b"action", b"actiom"), m.Plan)

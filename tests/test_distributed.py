@@ -1,0 +1,256 @@
+"""Distributed training end to end: a trainer process, arena processes (world + robot processes), real Zenoh."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.actor_numpy import NumpyActor
+from agents.observation import observation_vector
+from fleet import messages as m
+from fleet.transport import Node, free_port, make_config
+from world.grid import FREE, OCCUPIED, UNKNOWN
+
+from .conftest import PAPER_STARTS
+from .test_fleet import netns_available, sh
+
+FLEET = [sys.executable, "-m", "fleet.cli"]
+SHORT = ["--max-steps", "10"]
+
+
+def env_args(room_yaml: Path, run: str) -> list[str]:
+    return ["--map", str(room_yaml), "--starts", *(f"{r},{c}" for r, c in PAPER_STARTS), "--run", run, *SHORT]
+
+
+def rows(out: Path) -> list[dict]:
+    path = out / "train.csv"
+    if not path.exists():
+        return []
+    with path.open() as f:
+        return [r for r in csv.DictReader(f) if r.get("wall_s")]
+
+
+def wait_until(predicate, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.2)
+
+
+def robot_pids(log: Path) -> list[int]:
+    found = re.search(r"pids \[([\d, ]+)\]", log.read_text())
+    return [int(x) for x in found.group(1).split(",")] if found else []
+
+
+def dead(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def test_distributed_training_end_to_end(tmp_path: Path, room_yaml: Path) -> None:
+    out = tmp_path / "dist"
+    p = subprocess.run([*FLEET, "train", "--distributed", "--arenas", "2", *env_args(room_yaml, "e2e"),
+                        "--episodes", "8", "--eval-every", "4", "--out", str(out), "--quiet"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    log = rows(out)
+    assert [int(r["episode"]) for r in log] == list(range(1, 9))
+    assert {r["arena"] for r in log} == {"0", "1"}  # both arenas fed the trainer
+    assert all(r["eval_reward"] for r in log if int(r["episode"]) % 4 == 0)
+    s = json.loads((out / "trainer.json").read_text())
+    for a in s["arenas"].values():  # intact and in order: nothing missing, nothing reordered
+        assert a["missing"] == 0 and a["out_of_order"] == 0
+    assert sum(a["transitions"] for a in s["arenas"].values()) == s["transitions"]
+    assert s["transitions"] >= sum(int(r["steps"]) for r in log)
+    assert s["updates"] == s["transitions"] - 49  # one update per transition once a batch of 50 is there
+    assert s["rejected"] == 0
+    for u in range(2):
+        assert NumpyActor.load(out / f"actor_{u}.npz").obs_dim == 4 * 24**2 + 2
+    assert (out / "checkpoint.pt").exists() and (out / "reward_curve.png").exists()
+    for proc in s["arena_processes"]:
+        assert proc["exit_code"] == 0 and dead(proc["pid"])
+    for k in range(2):
+        assert all(dead(pid) for pid in robot_pids(out / "logs" / f"arena{k}.log"))
+
+
+def local_map() -> tuple[np.ndarray, tuple[int, int]]:
+    grid = np.full((40, 40), UNKNOWN, np.uint8)
+    grid[10:30, 10:30] = FREE
+    grid[10, 10:30] = OCCUPIED
+    return grid, (20, 20)
+
+
+def weights(seed: int, version: int, obs_size: int = 4) -> m.Weights:
+    rng = np.random.default_rng(seed)
+    d = 4 * obs_size**2 + 2
+    return m.weights_message(version, 0, "maddpg", obs_size, [rng.normal(size=(16, d)), rng.normal(size=(1, 16))],
+                             [rng.normal(size=16), rng.normal(size=1)])
+
+
+def test_weights_reach_a_robot_and_change_its_actions() -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    grid, pose = local_map()
+    known = np.flatnonzero(grid.ravel() != UNKNOWN)
+    with Node(make_config("router", listen=[ep])) as node:
+        node.subscribe(m.key("wt-a0", "robot", 0, "plan"), "plan")
+        node.token(m.key("wt-a0", "alive", "world"))
+        robot = subprocess.Popen([sys.executable, "-m", "fleet.train_robot", "--run", "wt", "--arena-run", "wt-a0",
+                                  "--robot", "0", "--connect", ep], stderr=subprocess.PIPE, text=True)
+        try:
+            wait_until(lambda: node.alive_tokens(m.key("wt-a0", "alive", "robot", 0), timeout=0.5), 30, "robot")
+            obs = observation_vector(grid, pose, 4)
+
+            def ask(seq: int, w: m.Weights, cells: m.Cells) -> m.Plan:
+                for _ in range(50):
+                    node.put(m.key("wt", "train", "weights", 0), w)
+                    time.sleep(0.1)
+                    node.put(m.key("wt-a0", "robot", 0, "decide"),
+                             m.Decide(0, seq, seq, 0, grid.shape, pose, cells, 4, 1, 10, 0.0))
+                    item = node.inbox.get(timeout=2.0)
+                    if item is not None:
+                        return m.decode(item.payload, m.Plan)
+                raise AssertionError("no plan")
+
+            first = ask(1, weights(0, 10), m.Cells(known, grid.ravel()[known]))
+            a = NumpyActor(weights(0, 10).weights, weights(0, 10).biases)
+            assert first.weights_version == 10
+            assert abs(first.action - float(a(obs)[0])) < 1e-5  # no noise asked: exactly the actor's direction
+            assert first.path.size > 1  # a frontier was chosen and a path planned
+            second = ask(2, weights(1, 20), m.Cells.empty())
+            b = NumpyActor(weights(1, 20).weights, weights(1, 20).biases)
+            assert second.weights_version == 20
+            assert abs(second.action - float(b(obs)[0])) < 1e-5
+            assert abs(second.action - first.action) > 1e-3
+            tampered = weights(2, 30)
+            tampered.weights[0][0, 0] += 1.0  # the checksum no longer matches
+            third = ask(3, tampered, m.Cells.empty())
+            assert third.weights_version == 20  # rejected: the robot kept its last good weights
+            node.put(m.key("wt-a0", "robot", 0, "decide"),
+                     m.Decide(0, 4, 4, 0, grid.shape, pose, m.Cells.empty(), 4, 1, 10, 0.0, done=True))
+            assert robot.wait(timeout=20) == 0
+        finally:
+            if robot.poll() is None:
+                robot.kill()
+                robot.wait()
+
+
+def test_arena_death_new_arena_and_trainer_restart(tmp_path: Path, room_yaml: Path) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "faults"
+    env = env_args(room_yaml, "faults")
+    trainer_cmd = [*FLEET, "trainer", "--listen", ep, "--episodes", "24", "--eval-every", "2", "--out", str(out),
+                   "--quiet", *env]
+    procs: dict[str, subprocess.Popen] = {}
+
+    def arena(k: int) -> subprocess.Popen:
+        procs[f"arena{k}"] = subprocess.Popen([*FLEET, "arena", "--connect", ep, "--arena", str(k), "--logs",
+                                               str(tmp_path / "logs"), *env], stderr=subprocess.PIPE, text=True)
+        return procs[f"arena{k}"]
+
+    try:
+        procs["trainer"] = subprocess.Popen(trainer_cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        arena(0)
+        arena(1)
+        wait_until(lambda: len(rows(out)) >= 3, 120, "3 episodes")
+        os.kill(procs["arena0"].pid, signal.SIGKILL)
+        procs["arena0"].wait()
+        n = len(rows(out))
+        wait_until(lambda: len(rows(out)) >= n + 3, 120, "training to go on without arena 0")
+        assert {r["arena"] for r in rows(out)[n + 1:]} == {"1"}
+        arena(2)
+        wait_until(lambda: "2" in {r["arena"] for r in rows(out)}, 120, "the new arena's first episode")
+        wait_until(lambda: (out / "checkpoint.pt").exists(), 60, "a checkpoint")
+        os.kill(procs["trainer"].pid, signal.SIGKILL)
+        procs["trainer"].wait()
+        before = len(rows(out))
+        time.sleep(2.0)
+        assert procs["arena1"].poll() is None and procs["arena2"].poll() is None  # paused, not gone
+        assert len(rows(out)) == before
+        procs["trainer"] = subprocess.Popen([*trainer_cmd, "--resume", str(out / "checkpoint.pt")],
+                                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        _, err = procs["trainer"].communicate(timeout=240)
+        assert procs["trainer"].returncode == 0, err
+        assert procs["arena1"].wait(timeout=30) == 0 and procs["arena2"].wait(timeout=30) == 0
+        log = rows(out)
+        assert int(log[-1]["episode"]) == 24
+        assert len(log) > before  # the restarted trainer logged more episodes
+        s = json.loads((out / "trainer.json").read_text())
+        assert s["updates"] > 0 and all(a["out_of_order"] == 0 for a in s["arenas"].values())
+        for pid in robot_pids(tmp_path / "logs" / "arena0-robot0.log") + [procs["arena0"].pid]:
+            assert dead(pid)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+
+
+def test_one_arena_learns_like_in_process_training(tmp_path: Path, room_yaml: Path) -> None:
+    common = [*env_args(room_yaml, "cmp")[:-2], "--max-steps", "20", "--episodes", "8", "--eval-every", "8",
+              "--quiet", "--seed", "3"]
+    p1 = subprocess.run([*FLEET, "train", *common, "--out", str(tmp_path / "inproc")], capture_output=True,
+                        text=True, timeout=300)
+    p2 = subprocess.run([*FLEET, "train", "--distributed", "--arenas", "1", *common, "--out", str(tmp_path / "dist")],
+                        capture_output=True, text=True, timeout=300)
+    assert p1.returncode == 0, p1.stderr
+    assert p2.returncode == 0, p2.stderr
+    a, b = rows(tmp_path / "inproc"), rows(tmp_path / "dist")
+    assert len(a) == len(b) == 8
+    ra, rb = np.mean([float(r["reward"]) for r in a]), np.mean([float(r["reward"]) for r in b])
+    assert abs(ra - rb) < 0.35 * max(abs(ra), abs(rb))  # same setting and seed: the same scale of reward
+    ca = [float(r["critic_loss"]) for r in a if r["critic_loss"]]
+    cb = [float(r["critic_loss"]) for r in b if r["critic_loss"]]
+    assert ca and cb  # both learned (updates ran)
+
+
+@pytest.mark.skipif(bool(netns_available()), reason=netns_available() or "ok")
+def test_trainer_and_arenas_in_two_namespaces(tmp_path: Path, room_yaml: Path) -> None:
+    a, b = f"trainA{os.getpid()}", f"trainB{os.getpid()}"
+    va, vb = f"vta{os.getpid() % 100000}", f"vtb{os.getpid() % 100000}"
+    procs: list[subprocess.Popen] = []
+    try:
+        sh("ip", "netns", "add", a)
+        sh("ip", "netns", "add", b)
+        sh("ip", "link", "add", va, "type", "veth", "peer", "name", vb)
+        sh("ip", "link", "set", va, "netns", a)
+        sh("ip", "link", "set", vb, "netns", b)
+        for ns, dev, addr in ((a, va, "10.212.0.1/24"), (b, vb, "10.212.0.2/24")):
+            sh("ip", "-n", ns, "addr", "add", addr, "dev", dev)
+            sh("ip", "-n", ns, "link", "set", dev, "up")
+            sh("ip", "-n", ns, "link", "set", "lo", "up")
+        ep = "tcp/10.212.0.1:7448"
+        out = tmp_path / "mh"
+        env = env_args(room_yaml, "mh")
+        trainer = subprocess.Popen(["ip", "netns", "exec", a, *FLEET, "trainer", "--listen", ep, "--episodes", "6",
+                                    "--eval-every", "3", "--out", str(out), "--quiet", *env],
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        procs.append(trainer)
+        for k in range(2):
+            procs.append(subprocess.Popen(["ip", "netns", "exec", b, *FLEET, "arena", "--connect", ep, "--arena",
+                                           str(k), *env], stdout=subprocess.PIPE, stderr=subprocess.PIPE))
+        _, err = trainer.communicate(timeout=240)
+        assert trainer.returncode == 0, err
+        for p in procs[1:]:
+            assert p.wait(timeout=30) == 0
+        assert {r["arena"] for r in rows(out)} == {"0", "1"}
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        subprocess.run(["ip", "netns", "del", a], capture_output=True)
+        subprocess.run(["ip", "netns", "del", b], capture_output=True)
