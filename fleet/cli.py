@@ -191,6 +191,15 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--json", action="store_true", help="print the results JSON as the last line of stdout")
     v.set_defaults(func=cmd_eval)
 
+    rp = sub.add_parser("replay", help="a run's output folder as an animated GIF", formatter_class=fmt)
+    rp.add_argument("dir", type=Path, help="the output folder of fleet explore / fleet up")
+    rp.add_argument("--out", type=Path, default=None, help="GIF to write (default DIR/replay.gif)")
+    rp.add_argument("--frames", type=positive_int, default=200, help="frames at most, evenly spaced in steps")
+    rp.add_argument("--fps", type=positive_int, default=15)
+    rp.add_argument("--width", type=positive_int, default=640, help="image width in pixels (about)")
+    rp.add_argument("--quiet", action="store_true")
+    rp.set_defaults(func=cmd_replay)
+
     m = sub.add_parser("maps", help="list the bundled maps")
     m.set_defaults(func=cmd_maps)
     return p
@@ -452,6 +461,29 @@ def cmd_eval(args: argparse.Namespace) -> int:
     print(f"\nfigures (fig6_<method>.png, coverage_vs_distance.png) and eval.json in {args.out}/", file=out)
     if args.json:
         print(json.dumps(report._jsonable(result)))
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from fleet.replay import render
+
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(unit="frame", desc="replay", file=sys.stderr)
+
+    def progress(done: int, total: int) -> None:
+        if bar is not None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+    try:
+        path = render(args.dir, args.out, frames=args.frames, fps=args.fps, width=args.width, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    print(f"replay: {path}")
     return 0
 
 

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from fleet import report
 
 
@@ -107,3 +109,21 @@ def test_train_writes_log_curve_actors_and_resumes(tmp_path: Path) -> None:
     (tmp_path / "bad.pt").write_bytes(b"garbage")
     p = run_fleet(*common, "--resume", str(tmp_path / "bad.pt"))
     assert p.returncode == 2 and "bad.pt" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_replay_renders_the_run_as_a_gif(tmp_path: Path) -> None:
+    from PIL import Image
+
+    out = tmp_path / "run"
+    assert run_fleet("explore", "--map", "office", "--seed", "2", "--out", str(out), "--quiet").returncode == 0
+    p = run_fleet("replay", str(out), "--frames", "40", "--quiet")
+    assert p.returncode == 0, p.stderr
+    with Image.open(out / "replay.gif") as im:
+        assert im.n_frames == 40
+        first = np.asarray(im.convert("RGB"))
+        im.seek(im.n_frames - 1)
+        last = np.asarray(im.convert("RGB"))
+    white = (first == 255).all(axis=2).sum(), (last == 255).all(axis=2).sum()
+    assert white[1] > 2 * white[0]  # the known free space grew over the replay
+    bad = run_fleet("replay", str(tmp_path))
+    assert bad.returncode != 0 and "not a run's output folder" in bad.stderr
