@@ -93,6 +93,9 @@ def world_settings(args: argparse.Namespace):
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fleet", description="Decentralized multi-robot exploration.")
+    p.add_argument("--security", type=Path, default=None,
+                   help="a security file (TLS + user/password, see 'fleet secure'); every process started inherits it "
+                        "(also: environment variable FLEET_SECURITY)")
     sub = p.add_subparsers(dest="command", required=True)
     fmt = argparse.ArgumentDefaultsHelpFormatter
 
@@ -200,6 +203,14 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--quiet", action="store_true")
     rp.set_defaults(func=cmd_replay)
 
+    sc = sub.add_parser("secure", help="write a self-signed TLS set and credentials for testing secured fleets",
+                        formatter_class=fmt)
+    sc.add_argument("dir", type=Path, help="folder to write ca.pem, node.pem/key, users.txt, security.yaml into")
+    sc.add_argument("--host", nargs="+", default=["127.0.0.1", "localhost"],
+                    help="hosts (IPs or names) the node certificate is valid for")
+    sc.add_argument("--user", default="fleet")
+    sc.set_defaults(func=cmd_secure)
+
     m = sub.add_parser("maps", help="list the bundled maps")
     m.set_defaults(func=cmd_maps)
     return p
@@ -260,7 +271,7 @@ def locate(args: argparse.Namespace) -> tuple[str, list[str]]:
 def _module_main(module: str, args: argparse.Namespace) -> int:
     import importlib
 
-    argv = sys.argv[2:]
+    argv = sys.argv[sys.argv.index(args.command, 1) + 1:]  # what follows the subcommand (after global options)
     return importlib.import_module(module).main(argv)
 
 
@@ -487,6 +498,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_secure(args: argparse.Namespace) -> int:
+    from fleet.security import make_test_set
+
+    path = make_test_set(args.dir, args.host, args.user)
+    print(f"wrote {path} (and ca.pem, ca.key, node.pem, node.key, users.txt; mode 600)")
+    print(f"use it on every host: fleet --security {path} up ...  (or FLEET_SECURITY={path})")
+    print(f"keep {args.dir / 'ca.key'} off the robots: anyone holding it can mint trusted certificates")
+    return 0
+
+
 def cmd_maps(args: argparse.Namespace) -> int:
     for name, path in bundled_maps().items():
         truth = load_map(path)
@@ -569,6 +590,11 @@ def _summary(m: dict, out: Path, to) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if args.security is not None:
+            from fleet.security import ENV, Security
+
+            Security.load(args.security)  # a bad file fails here, clearly, before anything starts
+            os.environ[ENV] = str(args.security.resolve())  # inherited by every process this one spawns
         return args.func(args)
     except (MapError, ValueError) as exc:
         print(f"fleet: error: {exc}", file=sys.stderr)

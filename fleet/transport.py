@@ -20,19 +20,25 @@ from dataclasses import dataclass
 import zenoh
 
 from fleet import messages
+from fleet.security import Security, from_env
 
 DEFAULT_PORT = 7447
 
 
 def make_config(mode: str = "client", listen: Iterable[str] = (), connect: Iterable[str] = (),
-                connect_timeout_s: float = 30.0) -> zenoh.Config:
+                connect_timeout_s: float = 30.0, security: Security | None = None) -> zenoh.Config:
     """A Zenoh config: ``mode`` router/peer/client, explicit endpoints, no multicast scouting.
 
     Connecting retries for ``connect_timeout_s`` seconds, so processes may start in any order.
+    ``security`` (default: the file ``FLEET_SECURITY`` names, if set) adds TLS and
+    user/password authentication, and turns ``tcp/`` endpoints into ``tls/`` ones.
     """
     if mode not in ("router", "peer", "client"):
         raise ValueError(f"zenoh mode must be router, peer or client, got {mode!r}")
+    security = security or from_env()
     listen, connect = list(listen), list(connect)
+    if security is not None:
+        listen, connect = [security.endpoint(e) for e in listen], [security.endpoint(e) for e in connect]
     for ep in listen + connect:
         if "/" not in ep:
             raise ValueError(f"a Zenoh endpoint looks like tcp/HOST:PORT, got {ep!r}")
@@ -49,6 +55,8 @@ def make_config(mode: str = "client", listen: Iterable[str] = (), connect: Itera
         conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
         retry = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 1.5}
         conf.insert_json5("connect/retry", json.dumps(retry))
+    if security is not None:
+        security.apply(conf)
     return conf
 
 

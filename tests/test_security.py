@@ -1,0 +1,107 @@
+"""Secured fleets: TLS with mutual certificates and user/password, on loopback, with real processes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from fleet import messages as m
+from fleet.security import Security, SecurityError, make_test_set
+from fleet.transport import Node, free_port, make_config
+
+FLEET = [sys.executable, "-m", "fleet.cli"]
+
+
+@pytest.fixture(scope="module")
+def security(tmp_path_factory) -> Security:
+    return Security.load(make_test_set(tmp_path_factory.mktemp("sec")))
+
+
+def outsiders(sec: Security, tmp: Path) -> dict[str, Security | None]:
+    """Sessions that must not get in: no TLS, TLS without credentials, wrong password, a foreign CA."""
+    foreign = Security.load(make_test_set(tmp / "foreign"))
+    return {"plain tcp": None,
+            "tls without credentials": Security(sec.source, sec.ca, sec.certificate, sec.key),
+            "wrong password": Security(sec.source, sec.ca, sec.certificate, sec.key, sec.user, "guess", sec.users),
+            "certificate of another CA": Security(foreign.source, foreign.ca, foreign.certificate, foreign.key,
+                                                  sec.user, sec.password, sec.users)}
+
+
+def try_to_get_in(ep: str, sec: Security | None) -> bool:
+    """Whether a session with ``sec`` can open a link to ``ep`` at all."""
+    try:
+        node = Node(make_config("client", connect=[ep], connect_timeout_s=1.5, security=sec or _none()))
+    except ConnectionError:
+        return False
+    node.close()
+    return True
+
+
+def _none() -> Security:
+    return Security(Path("none"))  # no TLS, no auth: a plain session even where FLEET_SECURITY is set
+
+
+def test_only_credentialed_sessions_publish_and_read(security: Security, tmp_path: Path) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with Node(make_config("router", listen=[ep], security=security)) as router:
+        router.subscribe("fleet/s/in", "in")
+        with Node(make_config("client", connect=[ep], security=security)) as member:
+            member.subscribe("fleet/s/out", "out")
+            time.sleep(0.3)
+            member.put_raw("fleet/s/in", b"hello")
+            router.put_raw("fleet/s/out", b"welcome")
+            assert router.inbox.get(timeout=3).payload == b"hello"
+            assert member.inbox.get(timeout=3).payload == b"welcome"
+        for name, sec in outsiders(security, tmp_path).items():
+            assert not try_to_get_in(ep, sec), name
+        assert router.inbox.get(timeout=0.5) is None  # nothing got in
+
+
+def test_secured_fleet_completes_and_keeps_outsiders_out(security: Security, tmp_path: Path) -> None:
+    out = tmp_path / "secured"
+    p = subprocess.Popen([*FLEET, "--security", str(security.source), "up", "--map", "office", "--clock", "realtime",
+                          "--speeds", "80", "--out", str(out), "--quiet", "--json"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "fleet.json").exists():
+            assert time.monotonic() < deadline and p.poll() is None, "the secured fleet did not start"
+            time.sleep(0.1)
+        info = json.loads((out / "fleet.json").read_text())
+        time.sleep(1.0)
+        shut_out = outsiders(security, tmp_path)
+        for name in ("plain tcp", "certificate of another CA"):  # every kind is tried in the test above
+            sec = shut_out[name]
+            for ep in info["connect"]:
+                assert not try_to_get_in(ep, sec), name
+        assert p.poll() is None  # the fleet was running all along: the outsiders were refused, not late
+        with Node(make_config("client", connect=info["connect"], security=security)) as member:
+            assert member.alive_tokens(m.key(info["run"], "alive", "robot", "*"))  # a member does see the fleet
+        stdout, stderr = p.communicate(timeout=240)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 0, stderr
+    r = json.loads(stdout.strip().splitlines()[-1])
+    assert r["coverage"] >= 0.98 and r["rejected_total"] == 0
+
+
+def test_bad_security_files(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("tls: {ca: missing.pem, certificate: x, key: y}\n")
+    with pytest.raises(SecurityError, match="no such file"):
+        Security.load(bad)
+    bad.write_text("tls: [1, 2\n")
+    with pytest.raises(SecurityError, match="YAML"):
+        Security.load(bad)
+    bad.write_text("auth: {user: fleet}\n")
+    with pytest.raises(SecurityError, match="auth needs"):
+        Security.load(bad)
+    p = subprocess.run([*FLEET, "--security", str(bad), "up"], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "auth needs" in p.stderr and "Traceback" not in p.stderr
