@@ -319,10 +319,13 @@ def cmd_join(args: argparse.Namespace) -> int:
 
     run, connect = locate(args)
     rid = args.robot
+    with Node(make_config("client", connect=connect)) as node:
+        if not node.alive_tokens(msg.key(run, "alive", "world")):
+            print(f"fleet: no world is running in run {run}", file=sys.stderr)
+            return 1
+        alive = node.alive_tokens(msg.key(run, "alive", "robot", "*"))
+        raw = node.query(msg.key(run, "world", "members"), timeout=2.0)
     if rid is None:
-        with Node(make_config("client", connect=connect)) as node:
-            alive = node.alive_tokens(msg.key(run, "alive", "robot", "*"))
-            raw = node.query(msg.key(run, "world", "members"), timeout=2.0)
         used = {int(k.rsplit("/", 1)[-1]) for k in alive}
         if raw is not None:
             used |= set(msg.decode(raw, msg.Status).alive)
@@ -542,6 +545,7 @@ def cmd_explore(args: argparse.Namespace) -> int:
     report.write_metrics(out, metrics)
     report.write_trajectories(out, result.trails)
     report.write_curve(out, result.curve)
+    report.write_fused_map(out, world.fused)
     if not args.no_plot:
         title = (f"{truth.name}, {args.policy}, {len(starts)} robots: coverage {metrics['coverage']:.1%}, "
                  f"D={metrics['distance']:.0f}, S_o={metrics['overlap']:.1%}")

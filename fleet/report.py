@@ -1,4 +1,5 @@
-"""Run outputs: ``metrics.json``, ``trajectories.csv``, ``coverage.csv``, ``map.png``, ``coverage.png``.
+"""Run outputs: ``metrics.json``, ``trajectories.csv``, ``coverage.csv``, ``fused_map.npy``, ``map.png``,
+``coverage.png``.
 
 ``map.png`` shows the final fused map with each robot's trajectory in its own
 colour, like the seed paper's Fig. 6; ``coverage.png`` the coverage-vs-distance curve.
@@ -59,6 +60,13 @@ def write_curve(out: Path, curve: list[tuple[int, float, float]]) -> Path:
         w = csv.writer(f)
         w.writerow(["step", "distance", "coverage"])
         w.writerows((s, f"{d:.4f}", f"{c:.6f}") for s, d, c in curve)
+    return path
+
+
+def write_fused_map(out: Path, fused: np.ndarray) -> Path:
+    """``fused_map.npy``: the final fused map (uint8 cell states; load with ``np.load``, no pickle)."""
+    path = out / "fused_map.npy"
+    np.save(path, np.ascontiguousarray(fused, dtype=np.uint8), allow_pickle=False)
     return path
 
 

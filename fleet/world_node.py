@@ -410,6 +410,7 @@ class WorldNode:
         report.write_metrics(out, metrics)
         report.write_trajectories(out, self.world.trails)
         report.write_curve(out, list(self.world.metrics.curve))
+        report.write_fused_map(out, self.world.fused)
         if self.s.plot:
             title = (f"{self.truth.name}, {metrics['policy']}, {self.world.n} robots ({self.s.clock}): coverage "
                      f"{metrics['coverage']:.1%}, D={metrics['distance']:.0f}, S_o={metrics['overlap']:.1%}")
@@ -434,6 +435,7 @@ class WorldNode:
         except KeyboardInterrupt:
             reason = "interrupted"
         w = self.world
+        w.flush()  # realtime: moves since the last world step are in no fused map yet
         if not w.metrics.curve or w.metrics.curve[-1][1:] != (w.metrics.total_distance, w.coverage):
             w.metrics.record(w.steps)  # realtime: moves since the last world step count too
         self.status(force=True, done=True, reason=reason)

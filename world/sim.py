@@ -100,6 +100,11 @@ class World:
             self._fuse()
         self.metrics.record(self.steps)
 
+    def flush(self) -> None:
+        """Fuse what the robots sensed since the last fusion (at the end of a free-running run)."""
+        if self.config.fusion_period:
+            self._fuse()
+
     def remove(self, u: int) -> None:
         """Take robot ``u`` out of the run; its contributions to the maps stay."""
         self.alive[u] = False
