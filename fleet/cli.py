@@ -77,6 +77,10 @@ def add_world_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tick", type=float, default=0.02, help="realtime: seconds per world step")
     p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds to wait for the robots")
     p.add_argument("--policy-name", default="", help="policy name for the results (informational)")
+    p.add_argument("--state-every", type=int, default=25,
+                   help="steps between saves of the world's state to OUT/world_state.npz (0: never)")
+    p.add_argument("--resume", type=Path, default=None,
+                   help="continue a run from a saved world state (after the world process died)")
 
 
 def world_settings(args: argparse.Namespace):
@@ -88,7 +92,8 @@ def world_settings(args: argparse.Namespace):
                          clock=args.clock, sensor_range=args.sensor_range, fusion_period=args.fusion_period,
                          target_coverage=args.target_coverage, max_steps=args.max_steps, tick_s=args.tick,
                          startup_timeout_s=args.startup_timeout, keep_largest=args.keep_largest,
-                         plot=not args.no_plot, policy=args.policy_name)
+                         plot=not args.no_plot, policy=args.policy_name, state_every=args.state_every,
+                         resume=args.resume)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -116,7 +121,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="realtime: cells per second of each robot (cycled); default as fast as possible")
     u.add_argument("--tick", type=float, default=0.02, help="realtime: seconds per world step")
     u.add_argument("--kill", action="append", default=[], metavar="ID@WHEN",
-                   help="SIGKILL robot ID when coverage reaches WHEN (0.4) or after WHEN seconds (20s); repeatable")
+                   help="SIGKILL robot ID (or the world: world@0.5, restarted from its saved state) when coverage "
+                        "reaches WHEN (0.4) or after WHEN seconds (20s); repeatable")
     u.add_argument("--run", default="", help="run name (default: a fresh unique one)")
     u.add_argument("--listen", nargs="+", default=[],
                    help="endpoints for the embedded router (default tcp/127.0.0.1:<free port>)")

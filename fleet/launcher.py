@@ -24,10 +24,13 @@ from fleet import messages as msg
 from fleet import report
 from fleet.transport import Node, free_port, make_config
 
+WORLD = -1  # the world process, as a --kill target
+
 
 @dataclass
 class KillRule:
-    """SIGKILL robot ``robot`` when coverage reaches ``coverage`` or after ``seconds``."""
+    """SIGKILL robot ``robot`` (``WORLD``: the world process) when coverage reaches ``coverage`` or after
+    ``seconds``."""
 
     robot: int
     coverage: float | None = None
@@ -36,15 +39,18 @@ class KillRule:
 
     @staticmethod
     def parse(text: str) -> KillRule:
-        """``"1@0.4"`` (coverage fraction) or ``"1@20s"`` (seconds after the run started)."""
+        """``"1@0.4"`` (coverage fraction), ``"1@20s"`` (seconds after the run started); ID ``world``
+        kills the world-simulator process (the launcher restarts it from its saved state)."""
         try:
             rid, when = text.split("@")
+            target = WORLD if rid == "world" else int(rid)
             if when.endswith("s"):
-                rule = KillRule(int(rid), seconds=float(when[:-1]))
+                rule = KillRule(target, seconds=float(when[:-1]))
             else:
-                rule = KillRule(int(rid), coverage=float(when))
+                rule = KillRule(target, coverage=float(when))
         except ValueError:
-            raise ValueError(f"--kill expects ID@FRACTION or ID@SECONDSs (e.g. 1@0.4, 0@20s), got {text!r}") from None
+            raise ValueError(f"--kill expects ID@FRACTION or ID@SECONDSs (e.g. 1@0.4, 0@20s, world@0.5), "
+                             f"got {text!r}") from None
         if rule.coverage is not None and not 0 <= rule.coverage <= 1:
             raise ValueError(f"--kill coverage must be within 0..1, got {rule.coverage}")
         return rule
@@ -91,6 +97,7 @@ class Launch:
     kills: list[KillRule] = field(default_factory=list)
     quiet: bool = False
     timeout_s: float = 0.0
+    world_restarts: int = 3  # times the world process is restarted from its saved state after dying
 
 
 def python_module(module: str, *args: str) -> list[str]:
@@ -129,6 +136,8 @@ class Fleet:
         self.logs = launch.out / "logs"
         self.logs.mkdir(parents=True, exist_ok=True)
         self.kills: list[dict] = []
+        self.world_cmd: list[str] = []
+        self.restarts: list[dict] = []
         self.node.subscribe(msg.key(self.run, "world", "status"), "status")
         self.node.subscribe(msg.key(self.run, "world", "result"), "result")
         self.node.subscribe(msg.key(self.run, "control"), "control")
@@ -151,31 +160,49 @@ class Fleet:
         # hop per message instead of two through the router. The world also joins the
         # launcher's router, through which the launcher and 'fleet kill/join' reach the run.
         world_ep = f"tcp/127.0.0.1:{free_port()}"
-        self.spawn("world", python_module("fleet.world_node", "--run", self.run, "--listen", world_ep,
-                                          "--connect", *self.endpoints, "--robots", str(la.robots),
-                                          "--out", str(la.out), "--policy-name", la.policy, *la.world_args))
+        self.world_cmd = python_module("fleet.world_node", "--run", self.run, "--listen", world_ep,
+                                       "--connect", *self.endpoints, "--robots", str(la.robots),
+                                       "--out", str(la.out), "--policy-name", la.policy, *la.world_args)
+        self.world = self.spawn("world", self.world_cmd)
         for u in range(la.robots):
             speed = la.speeds[u % len(la.speeds)] if la.speeds else 0.0
             self.spawn(f"robot-{u}", python_module("fleet.robot_node", "--run", self.run, "--connect", world_ep,
                                                    "--robot", str(u),
                                                    "--policy", la.policy, "--speed", str(speed), *la.robot_args),
                        robot=u)
-        (la.out / "fleet.json").write_text(json.dumps({"run": self.run, "connect": self.endpoints,
-                                                       "pids": {c.name: c.proc.pid for c in self.children}},
-                                                      indent=2))
+        self.write_info()
+
+    def write_info(self) -> None:
+        live = {c.name: c.proc.pid for c in self.children if c.proc.poll() is None}
+        (self.launch.out / "fleet.json").write_text(json.dumps({"run": self.run, "connect": self.endpoints,
+                                                                "pids": live}, indent=2))
+
+    def restart_world(self, coverage: float, elapsed: float) -> bool:
+        """Start the world again from its saved state, if it died by a signal; whether it was restarted."""
+        rc = self.world.proc.returncode
+        state = self.launch.out / "world_state.npz"
+        if rc is None or rc >= 0 or len(self.restarts) >= self.launch.world_restarts or not state.exists():
+            return False
+        self.restarts.append({"pid": self.world.proc.pid, "signal": signal.Signals(-rc).name, "coverage": coverage,
+                              "elapsed_s": elapsed})
+        self.world = self.spawn(f"world-{len(self.restarts)}", [*self.world_cmd, "--resume", str(state)])
+        self.say(f"world process died ({signal.Signals(-rc).name}); restarted from {state} "
+                 f"(pid {self.world.proc.pid})")
+        self.write_info()
+        return True
 
     def robot_child(self, robot: int) -> Child | None:
         return next((c for c in self.children if c.robot == robot and c.proc.poll() is None), None)
 
     def sigkill(self, robot: int, why: str, coverage: float, elapsed: float) -> None:
-        child = self.robot_child(robot)
+        child = (self.world if self.world.proc.poll() is None else None) if robot == WORLD else self.robot_child(robot)
         if child is None:
             return
         os.kill(child.proc.pid, signal.SIGKILL)
         child.killed_by_launcher = True
         self.kills.append({"robot": robot, "pid": child.proc.pid, "why": why, "coverage": coverage,
                            "elapsed_s": elapsed})
-        self.say(f"SIGKILL robot {robot} (pid {child.proc.pid}): {why}")
+        self.say(f"SIGKILL {'the world' if robot == WORLD else f'robot {robot}'} (pid {child.proc.pid}): {why}")
 
     def say(self, text: str) -> None:
         if not self.launch.quiet:
@@ -183,12 +210,11 @@ class Fleet:
 
     def watch(self) -> dict | None:
         """Follow the run until the world process ends; the world's result, if it sent one."""
-        world = self.children[0]
         result = None
         bar = _Progress(self.launch.quiet)
         started: float | None = None  # when the world's first status arrived: the run is on
         coverage = 0.0
-        while world.proc.poll() is None:
+        while self.world.proc.poll() is None or self.restart_world(coverage, time.monotonic() - (started or 0)):
             item = self.node.inbox.get(timeout=0.05)
             running = 0.0 if started is None else time.monotonic() - started
             if self.launch.timeout_s and running > self.launch.timeout_s:
@@ -282,12 +308,13 @@ def up(launch: Launch) -> tuple[int, dict]:
     if result is None and metrics_path.exists():
         result = json.loads(metrics_path.read_text())
     if result is None:
-        world = fleet.children[0] if fleet.children else None
+        world = getattr(fleet, "world", None)
         rc = world.proc.returncode if world else None
-        raise RuntimeError(f"the world process ended (exit {rc}) without results; see {fleet.logs}/world.log")
+        raise RuntimeError(f"the world process ended (exit {rc}) without results; see {fleet.logs}/")
     result["run"] = fleet.run
     result["processes"] = [c.record() for c in fleet.children]
     result["kills"] = fleet.kills
+    result["world_restarts"] = fleet.restarts
     report.write_metrics(launch.out, result)
     if interrupted:
         return 130, result

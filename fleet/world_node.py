@@ -23,9 +23,11 @@ recorded. Malformed, forged, replayed or illegal messages are counted and droppe
 from __future__ import annotations
 
 import argparse
+import json
 import secrets
 import sys
 import time
+import zipfile
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,6 +65,9 @@ class WorldSettings:
     keep_largest: bool = False
     plot: bool = True
     policy: str = ""
+    state_every: int = 25  # steps between state saves (0: never)
+    resume: Path | None = None
+    rejoin_grace_s: float = 10.0  # after a restart: how long robots have to show they are still alive
 
 
 @dataclass
@@ -110,6 +115,9 @@ class WorldNode:
         self.t_start = self.t0
         self.sent = 0
         self.received = 0
+        self.wall_before = 0.0  # wall time of the run before a restart
+        self.saved_step = 0
+        self.max_steps = settings.max_steps
         run = settings.run
         node.subscribe(msg.key(run, "robot", "*", "action"), "action")
         node.subscribe(msg.key(run, "robot", "*", "hello"), "hello")
@@ -209,8 +217,68 @@ class WorldNode:
         w = self.world
         self.events.append({"event": kind, "robot": rid, "time_s": round(time.monotonic() - self.t0, 4),
                             "step": w.steps if w else 0, "coverage": w.coverage if w else 0.0})
-        print(f"world: robot {rid} {kind} at step {w.steps if w else 0}, "
+        who = "world:" if rid < 0 else f"world: robot {rid}"
+        print(f"{who} {kind} at step {w.steps if w else 0}, "
               f"coverage {100 * (w.coverage if w else 0):.1f}%", file=sys.stderr, flush=True)
+
+    # ------------------------------------------------------------------ persistence
+
+    @property
+    def state_path(self) -> Path:
+        return self.s.out / "world_state.npz"
+
+    def save_state(self) -> None:
+        """Write the run's state (maps, poses, metrics, members, events) atomically, as plain arrays + JSON."""
+        w = self.world
+        meta = {"format": "fleet-world-state-v1", "map_shape": list(w.shape), "seed": self.s.seed,
+                "max_steps": self.max_steps, "events": self.events, "rejected": dict(self.rejected),
+                "sent": self.sent, "received": self.received, "wall_s": self.wall_before + time.monotonic()
+                - self.t_start, "members": [{"robot": m.robot, "index": m.index, "policy": m.policy,
+                                             "uses_shared": m.uses_shared, "pid": m.pid}
+                                            for m in self.members.values()]}
+        self.s.out.mkdir(parents=True, exist_ok=True)
+        tmp = self.state_path.with_name("world_state.tmp.npz")
+        with tmp.open("wb") as f:
+            np.savez(f, meta=np.array(json.dumps(meta)), **w.state())
+        tmp.replace(self.state_path)
+        self.saved_step = w.steps
+
+    def load_state(self, path: Path) -> None:
+        """Continue from a saved state: the world, its members, its events and counters."""
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+            meta = json.loads(str(arrays.pop("meta")))
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+            raise MapError(f"{path}: not a readable world state ({type(exc).__name__}: {exc})") from None
+        if meta.get("format") != "fleet-world-state-v1" or tuple(meta["map_shape"]) != self.truth.shape:
+            raise MapError(f"{path}: not a world state for this map {self.truth.shape}")
+        try:
+            self.world = World.restore(self.truth, arrays, WorldConfig(self.s.sensor_range, self.s.fusion_period),
+                                       track_changes=True)
+        except (KeyError, ValueError) as exc:
+            raise MapError(f"{path}: inconsistent world state ({exc})") from None
+        for d in meta["members"]:
+            self._admit(msg.Hello(d["robot"], d["policy"], d["uses_shared"], None, d["pid"]), d["index"])
+        self.events, self.rejected = meta["events"], Counter(meta["rejected"])
+        self.sent, self.received, self.wall_before = meta["sent"], meta["received"], meta["wall_s"]
+        self.max_steps = meta["max_steps"]
+        self.saved_step = self.world.steps
+        self._event("world restarted", -1)
+
+    def await_members(self) -> None:
+        """After a restart: robots whose liveliness token does not come back in time are gone."""
+        deadline = time.monotonic() + self.s.rejoin_grace_s
+        while time.monotonic() < deadline and not all(m.robot in self.tokens for m in self.live()):
+            self.pump(0.05)
+        for m in self.live():
+            if m.robot not in self.tokens:
+                self.world.remove(m.index)
+                self._event("died", m.robot)
+
+    def maybe_save(self) -> None:
+        if self.s.state_every and self.world.steps - self.saved_step >= self.s.state_every:
+            self.save_state()
 
     # ------------------------------------------------------------------ membership
 
@@ -337,6 +405,7 @@ class WorldNode:
                     continue
                 return self.finished() or "no_reachable_frontier"
             w.end_step()
+            self.maybe_save()
             self.status()
         return reason
 
@@ -371,6 +440,7 @@ class WorldNode:
             if time.monotonic() >= next_step:
                 next_step += self.s.tick_s
                 w.end_step()
+                self.maybe_save()
                 self.admit_joiners()
                 self.status()
                 idle = all(m.last_action is not None and m.last_action.move is None for m in self.live())
@@ -386,7 +456,8 @@ class WorldNode:
         metrics = w.metrics.summary()
         now = time.monotonic()
         metrics.update({"reason": reason, "completed": reason == "coverage", "steps": w.steps,
-                        "wall_s": now - self.t_start, "startup_s": self.t_start - self.t0, "clock": self.s.clock,
+                        "wall_s": self.wall_before + now - self.t_start, "startup_s": self.t_start - self.t0,
+                        "clock": self.s.clock,
                         "map": self.s.map,
                         "map_name": self.truth.name, "map_shape": list(self.truth.shape), "seed": self.s.seed,
                         "policy": self.s.policy or ",".join(sorted({m.policy for m in self.members.values()})),
@@ -420,7 +491,12 @@ class WorldNode:
     def run(self) -> dict:
         """The whole run: wait for robots, explore, tell everyone, write and publish results."""
         try:
-            self.wait_for_robots()
+            if self.s.resume is not None:
+                self.load_state(self.s.resume)
+                self.t_start = time.monotonic()
+                self.await_members()
+            else:
+                self.wait_for_robots()
         except KeyboardInterrupt:
             metrics = {"reason": "stopped", "completed": False, "coverage": 0.0, "steps": 0, "robots": [],
                        "events": self.events, "rejected": dict(self.rejected), "note": "stopped before every "
@@ -429,7 +505,8 @@ class WorldNode:
             report.write_metrics(self.s.out, metrics)
             self.node.put(msg.key(self.s.run, "world", "result"), msg.Result(metrics))
             return metrics
-        self.t_start = time.monotonic()
+        if self.s.resume is None:
+            self.t_start = time.monotonic()
         try:
             reason = self.run_lockstep() if self.s.clock == "lockstep" else self.run_realtime()
         except KeyboardInterrupt:

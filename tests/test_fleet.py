@@ -268,3 +268,31 @@ def test_robot_process_imports_no_torch() -> None:
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == "False"
+
+
+def test_world_killed_and_restarted_from_its_saved_state(tmp_path: Path, room_yaml: Path) -> None:
+    out = tmp_path / "wr"
+    p = fleet("up", "--map", str(room_yaml), "--starts", *STARTS, "--kill", "world@0.5", "--out", str(out), "--json",
+              "--no-plot", "--quiet")
+    assert p.returncode == 0, p.stderr
+    r = last_json(p)
+    assert r["reason"] == "coverage" and r["coverage"] >= 0.98
+    (restart,) = r["world_restarts"]
+    assert restart["signal"] == "SIGKILL" and restart["coverage"] >= 0.5
+    event = next(e for e in r["events"] if e["event"] == "world restarted")
+    assert 0 < event["step"] < r["steps"]  # resumed from a state saved before the crash, then went on
+    with (out / "coverage.csv").open() as f:
+        steps = [int(row["step"]) for row in csv.DictReader(f)]
+    assert steps == list(range(r["steps"] + 1))  # the metrics include the part before the crash
+    names = {x["name"]: x for x in r["processes"]}
+    assert names["world"]["signal"] == "SIGKILL" and names["world-1"]["exit_code"] == 0
+    assert names["robot-0"]["exit_code"] == 0 and names["robot-1"]["exit_code"] == 0  # they waited for it
+    assert_no_orphans(r)
+
+
+def test_corrupt_world_state_is_a_clear_error(tmp_path: Path, room_yaml: Path) -> None:
+    bad = tmp_path / "world_state.npz"
+    bad.write_bytes(b"PK\x03\x04 truncated")
+    p = fleet("world", "--run", "ws", "--map", str(room_yaml), "--robots", "2", "--resume", str(bad),
+              "--listen", f"tcp/127.0.0.1:{free_port()}", "--out", str(tmp_path / "o"), timeout=60)
+    assert p.returncode == 2 and "not a readable world state" in p.stderr and "Traceback" not in p.stderr

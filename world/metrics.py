@@ -78,6 +78,29 @@ class MetricsTracker:
                 self.reached[th] = {"distance": d, "step": step, "robot0_moves": int(self.moves[0]),
                                     "overlap": self.overlap}
 
+    def state(self) -> dict[str, np.ndarray]:
+        """Everything needed to continue counting, as plain arrays (see :meth:`restore`)."""
+        reached = np.array([[th, v["distance"], v["step"], v["robot0_moves"], v["overlap"]]
+                            for th, v in sorted(self.reached.items())], dtype=np.float64).reshape(-1, 5)
+        return {"m_seen_self": np.packbits(self._seen_self, axis=1), "m_seen_any": np.packbits(self._seen_any),
+                "m_cells_observed": self.cells_observed, "m_known": np.array(self.known),
+                "m_distance": self.distance, "m_moves": self.moves,
+                "m_curve": np.asarray(self.curve, dtype=np.float64).reshape(-1, 3), "m_reached": reached}
+
+    def restore(self, a: dict[str, np.ndarray]) -> None:
+        """Continue from :meth:`state` (the tracker must have been made for the same map and robot count)."""
+        cells = self._seen_any.size
+        self._seen_self = np.unpackbits(a["m_seen_self"], axis=1, count=cells).astype(bool)
+        self._seen_any = np.unpackbits(a["m_seen_any"], count=cells).astype(bool)
+        self.n = self._seen_self.shape[0]
+        self.cells_observed = a["m_cells_observed"].astype(np.int64)
+        self.known = int(a["m_known"])
+        self.distance = a["m_distance"].astype(np.float64)
+        self.moves = a["m_moves"].astype(np.int64)
+        self.curve = [(int(s), float(d), float(c)) for s, d, c in a["m_curve"]]
+        self.reached = {float(th): {"distance": float(d), "step": int(st), "robot0_moves": int(m0), "overlap": float(o)}
+                        for th, d, st, m0, o in a["m_reached"]}
+
     def observed_mask(self, u: int) -> np.ndarray:
         """Flat mask of the cells robot ``u`` observed itself."""
         return self._seen_self[u]

@@ -100,6 +100,43 @@ class World:
             self._fuse()
         self.metrics.record(self.steps)
 
+    def state(self) -> dict[str, np.ndarray]:
+        """The world's state as plain arrays (for :meth:`restore`): maps, poses, trails, metrics.
+
+        Taken between steps; cells sensed but not yet fused are included.
+        """
+        lengths = np.array([len(t) for t in self.trails], dtype=np.int64)
+        pending = [np.concatenate(p) if p else np.zeros(0, np.int64) for p in self._pending]
+        return {"local": self.local, "fused": self.fused, "poses": np.asarray(self.poses, dtype=np.int64),
+                "trail_lengths": lengths, "trails": np.concatenate([np.asarray(t, np.int64) for t in self.trails]),
+                "alive": self.alive, "map_version": self.map_version, "steps": np.array(self.steps),
+                "pending_lengths": np.array([p.size for p in pending], np.int64),
+                "pending": np.concatenate(pending) if pending else np.zeros(0, np.int64), **self.metrics.state()}
+
+    @staticmethod
+    def restore(truth: GroundTruth, a: dict[str, np.ndarray], config: WorldConfig | None = None,
+                track_changes: bool = False) -> World:
+        """A world that continues from :meth:`state`. With ``track_changes``, each robot is served its
+        whole local map again on its first tick (a robot process may hold a different map by then)."""
+        poses = [(int(r), int(c)) for r, c in a["poses"]]
+        if a["local"].shape[1:] != truth.shape or a["fused"].shape != truth.shape:
+            raise ValueError(f"saved maps of shape {a['fused'].shape} do not fit the map {truth.shape}")
+        w = World(truth, poses[:1], config, track_changes)  # mid-run, two robots may share a cell
+        w.n, w.poses = len(poses), poses
+        w.local = a["local"].astype(np.uint8).copy()
+        w.fused = a["fused"].astype(np.uint8).copy()
+        cuts = np.cumsum(a["trail_lengths"])[:-1]
+        w.trails = [[(int(r), int(c)) for r, c in t] for t in np.split(a["trails"], cuts)]
+        w.alive = a["alive"].astype(bool).copy()
+        w.map_version = a["map_version"].astype(np.int64).copy()
+        w.steps = int(a["steps"])
+        w._pending = [[p] for p in np.split(a["pending"], np.cumsum(a["pending_lengths"])[:-1])]
+        w.metrics.restore(a)
+        w._sensed_out = [[] for _ in range(w.n)]
+        w._fused_out = [[np.flatnonzero(w.local[u].ravel() != UNKNOWN)] if track_changes else []
+                        for u in range(w.n)]
+        return w
+
     def flush(self) -> None:
         """Fuse what the robots sensed since the last fusion (at the end of a free-running run)."""
         if self.config.fusion_period:
