@@ -119,7 +119,10 @@ class Arena:
                 rid = int(item.key.rsplit("/", 1)[-1])
                 (self.robot_tokens.add if item.alive else self.robot_tokens.discard)(rid)
             elif item.tag == "ack":
-                self.acked = max(self.acked, msg.decode(item.payload, msg.Ack).seqs.get(self.s.arena, -1))
+                acked = msg.decode(item.payload, msg.Ack).seqs.get(self.s.arena, -1)
+                if acked >= self.seq:
+                    raise msg.MessageError("ack of a transition not sent yet")
+                self.acked = max(self.acked, acked)
             elif item.tag == "control":
                 if msg.decode(item.payload, msg.Control).command == "stop":
                     self.stop = True
@@ -271,7 +274,7 @@ def run_arena(s: ArenaSettings, connect: list[str], logs: Path | None) -> int:
     arena_id = s.arena
     local = f"tcp/127.0.0.1:{free_port()}"
     try:
-        node = Node(make_config("router", listen=[local], connect=connect))
+        node = Node(make_config("router", listen=[local], connect=connect), block=True)
     except ConnectionError as exc:
         print(f"fleet arena: error: {exc}", file=sys.stderr)
         return 3
@@ -290,7 +293,8 @@ def run_arena(s: ArenaSettings, connect: list[str], logs: Path | None) -> int:
         print(f"fleet arena {arena_id}: {s.robots} robots (pids {[r.pid for r in robots]}), "
               f"trainer at {' '.join(connect)}", file=sys.stderr, flush=True)
         why = arena.run()
-        print(f"fleet arena {arena_id}: stopped after {arena.episode} episodes: {why}", file=sys.stderr, flush=True)
+        print(f"fleet arena {arena_id}: stopped after {arena.episode} episodes: {why}; "
+              f"{arena.rejected} bad messages rejected", file=sys.stderr, flush=True)
         return 0 if "said stop" in why else 1
     except KeyboardInterrupt:
         return 130

@@ -69,3 +69,49 @@ def payloads(run: str, robots: int, shape: tuple[int, int], rng: np.random.Gener
         add("replay", sniffed[0][1], only=[sniffed[0][0]])
     add("truncated", m.encode(m.Status(1, 0.5, 1.0, [0], 1.0))[:-4])
     return out
+
+
+TRAINING_KINDS = ("random_bytes", "wrong_shape", "wrong_version", "oversized", "bad_values", "bad_dims",
+                  "forged_id", "tampered_weights", "replay", "truncated")
+
+
+def training_payloads(run: str, arenas: list[int], robots: int, rng: np.random.Generator,
+                      sniffed: list[tuple[str, bytes]] = ()) -> list[tuple[str, str, bytes]]:
+    """One round of bad messages for every key of a distributed training run (``sniffed``: real transitions)."""
+    keys = [m.key(run, "train", k) for k in ("ack", "control")]
+    for a in arenas:
+        keys += [m.key(run, "train", "transition", a), m.key(run, "train", "episode", a)]
+        keys += [m.key(f"{run}-a{a}", "robot", u, k) for u in range(robots) for k in ("decide", "plan")]
+    keys += [m.key(run, "train", "weights", u) for u in range(robots)]
+    out: list[tuple[str, str, bytes]] = []
+
+    def add(kind: str, payload: bytes, only: list[str] | None = None) -> None:
+        for k in only or keys:
+            out.append((kind, k, payload))
+
+    add("random_bytes", rng.bytes(int(rng.integers(1, 200))))
+    add("wrong_shape", _pack({"v": m.SCHEMA_VERSION, "t": "transition", "obs": 5}))
+    add("wrong_version", _pack({"v": 0, "t": "ack", "updates": 1, "seqs": []}))
+    add("oversized", b"\xdd\xff\xff\xff\xff")
+    add("truncated", m.encode(m.Ack(3, {0: 1}))[:-2])
+    n, d, sd = robots, 6, 8
+    good = m.Transition(arenas[0], 0, 0, 0, np.zeros((n, d)), np.zeros(sd), np.zeros(n), np.zeros(n),
+                        np.zeros((n, d)), np.zeros(sd), False, [0] * n)
+    raw = msgpack.unpackb(m.encode(good))
+    tkeys = [m.key(run, "train", "transition", a) for a in arenas]
+    add("bad_values", _pack(raw | {"rewards": np.array([np.nan] * n, "<f4").tobytes()}), only=tkeys)
+    add("bad_dims", m.encode(good), only=tkeys)  # well formed, but not this trainer's observation size
+    add("bad_dims", _pack(raw | {"obs": raw["obs"][:-4]}), only=tkeys)
+    if len(arenas) > 1:  # an arena's transition on another arena's key
+        add("forged_id", m.encode(good), only=[tkeys[1]])
+    w = m.weights_message(1, 0, "maddpg", 4, [np.ones((4, 66)), np.ones((1, 4))], [np.zeros(4), np.zeros(1)])
+    tampered = msgpack.unpackb(m.encode(w))
+    tampered["layers"][0][1] = bytes(len(tampered["layers"][0][1]))
+    add("tampered_weights", _pack(tampered), only=[m.key(run, "train", "weights", u) for u in range(robots)])
+    for a in arenas:
+        for u in range(robots):
+            add("forged_id", m.encode(m.Plan(0, (u + 1) % robots, 0, 0.0, np.zeros(0, np.int64), 0)),
+                only=[m.key(f"{run}-a{a}", "robot", u, "plan")])
+    for key, payload in sniffed:
+        add("replay", payload, only=[key])  # a real transition again: already learned from
+    return out

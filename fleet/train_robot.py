@@ -12,6 +12,7 @@ the pending decision.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import sys
@@ -134,13 +135,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--world-timeout", type=float, default=30.0)
     a = p.parse_args(argv)
     try:
-        node = Node(make_config("client", connect=a.connect))
+        node = Node(make_config("client", connect=a.connect), block=True)
     except ConnectionError as exc:
         print(f"robot {a.robot}: {exc}", file=sys.stderr)
         return 3
     signal.signal(signal.SIGTERM, _interrupt)
     try:
-        return TrainingRobot(node, a.run, a.arena_run, a.robot, a.seed, a.world_timeout).loop()
+        robot = TrainingRobot(node, a.run, a.arena_run, a.robot, a.seed, a.world_timeout)
+        code = robot.loop()
+        print(json.dumps({"robot": a.robot, "decisions": robot.decisions, "weights_version": robot.version,
+                          "rejected": robot.rejected}), flush=True)
+        return code
     except KeyboardInterrupt:
         return 130
     finally:

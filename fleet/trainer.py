@@ -37,6 +37,7 @@ from fleet import messages as msg
 from fleet.launcher import python_module, reap
 from fleet.transport import Item, Node, make_config
 
+MAX_GAP = 1000  # transitions an arena may seem to skip (lost messages) before a jump counts as forged
 DIST_FIELDS = TRAIN_FIELDS[:-1] + ["arena", "transitions", "updates", "policy_lag_mean", "policy_lag_max", "wall_s"]
 
 
@@ -127,6 +128,8 @@ class TrainerNode:
         if t.seq < st.next_seq:
             st.out_of_order += 1
             raise msg.MessageError("replayed or reordered transition")
+        if t.seq > st.next_seq + MAX_GAP:  # an arena never skips that many: a forged sequence number
+            raise msg.MessageError("transition sequence number jumps ahead")
         st.missing += t.seq - st.next_seq
         st.next_seq = t.seq + 1
         st.transitions += 1
@@ -204,7 +207,7 @@ def serve(tn_args: dict, listen: list[str], connect: list[str], arenas: int, are
     ``tn_args`` are :class:`TrainerNode`'s arguments (cfg, eval_env, run, out, ...).
     Arenas on other hosts join with ``fleet arena --connect`` at any time.
     """
-    node = Node(make_config("router", listen=listen, connect=connect))
+    node = Node(make_config("router", listen=listen, connect=connect), block=True)
     procs: list[subprocess.Popen] = []
     try:
         tn = TrainerNode(node=node, **tn_args)

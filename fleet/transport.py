@@ -103,7 +103,10 @@ class Inbox:
 class Node:
     """One process's Zenoh session: subscriptions into an :class:`Inbox`, puts, tokens, queries."""
 
-    def __init__(self, config: zenoh.Config) -> None:
+    def __init__(self, config: zenoh.Config, block: bool = False) -> None:
+        """``block``: on a congested link, puts wait instead of dropping (for data that must arrive,
+        such as training transitions and weights: a flood of other traffic cannot push it out)."""
+        self.block = block
         try:
             self.session = zenoh.open(config)
         except zenoh.ZError as exc:
@@ -146,7 +149,9 @@ class Node:
         """Publish on ``key_expr`` through a publisher declared once per key (much cheaper per put)."""
         pub = self._publishers.get(key_expr)
         if pub is None:
-            pub = self._publishers[key_expr] = self.session.declare_publisher(key_expr, express=True)
+            cc = zenoh.CongestionControl.BLOCK if self.block else zenoh.CongestionControl.DEFAULT
+            pub = self._publishers[key_expr] = self.session.declare_publisher(key_expr, express=True,
+                                                                              congestion_control=cc)
             self._entities.append(pub)
         pub.put(payload)
 

@@ -254,3 +254,43 @@ def test_trainer_and_arenas_in_two_namespaces(tmp_path: Path, room_yaml: Path) -
                 p.wait()
         subprocess.run(["ip", "netns", "del", a], capture_output=True)
         subprocess.run(["ip", "netns", "del", b], capture_output=True)
+
+
+def test_training_survives_malformed_traffic_on_every_key(tmp_path: Path, room_yaml: Path) -> None:
+    from fleet import fuzzing
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "fuzz"
+    proc = subprocess.Popen([*FLEET, "train", "--distributed", "--arenas", "1", "--listen", ep,
+                             *env_args(room_yaml, "fz"), "--episodes", "6", "--eval-every", "3", "--out", str(out),
+                             "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rng = np.random.default_rng(0)
+    kinds: set[str] = set()
+    sniffed: list[tuple[str, bytes]] = []
+    try:
+        with Node(make_config("client", connect=[ep])) as node:
+            node.subscribe(m.key("fz", "train", "transition", "*"), "sniff")
+            while proc.poll() is None:
+                while (item := node.inbox.get(timeout=0)) is not None:
+                    sniffed = [*sniffed[-2:], (item.key, item.payload)]
+                for kind, key, payload in fuzzing.training_payloads("fz", [0], 2, rng, sniffed):
+                    node.put_raw(key, payload)
+                    kinds.add(kind)
+                time.sleep(0.02)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert kinds >= set(fuzzing.TRAINING_KINDS) - {"forged_id"} | {"replay"}
+    assert [int(r["episode"]) for r in rows(out)] == list(range(1, 7))  # training went on as normal
+    s = json.loads((out / "trainer.json").read_text())
+    assert s["rejected"] > 0 and s["arenas"]["0"]["out_of_order"] > 0  # replays counted and dropped
+    assert s["updates"] == s["transitions"] - 49  # nothing bad reached the buffer
+    assert all(p["exit_code"] == 0 for p in s["arena_processes"])
+    arena_log = (out / "logs" / "arena0.log").read_text()
+    assert "bad messages rejected" in arena_log and " 0 bad messages" not in arena_log
+    for u in range(2):
+        stats = json.loads((out / "logs" / f"arena0-robot{u}.log").read_text().strip().splitlines()[-1])
+        assert stats["rejected"] > 0 and stats["decisions"] > 0
