@@ -414,3 +414,28 @@ def test_coverage_grows_to_one_on_a_sweep() -> None:
     assert s["d98"] is not None and s["d90"] <= s["d98"] <= 25.0
     assert s["explore_bench_robot0_moves_98"] == round(s["d98"])  # straight moves only
     assert math.isclose(s["distance"], 25.0)
+
+
+def test_world_state_round_trip_continues_identically(tmp_path) -> None:
+    from agents.explore import Explorer
+    from agents.policies import make_policy
+    from world.maps import load_map, random_starts
+
+    truth = load_map("office")
+    w1 = World(truth, random_starts(truth, 3, np.random.default_rng(4)), WorldConfig(35, 2))
+    explorer = Explorer(w1, [make_policy("greedy") for _ in range(3)])
+    for _ in range(61):  # an odd step with fusion every 2: unfused cells are part of the state
+        explorer.step()
+    np.savez(tmp_path / "s.npz", **w1.state())
+    with np.load(tmp_path / "s.npz", allow_pickle=False) as z:
+        w2 = World.restore(truth, {k: z[k] for k in z.files}, WorldConfig(35, 2))
+    for _ in range(80):  # the same moves on both: the same maps and metrics
+        before = list(w1.poses)
+        explorer.step()
+        for u in range(3):
+            if w1.poses[u] != before[u]:
+                w2.move(u, w1.poses[u])
+        w2.end_step()
+    assert w2.metrics.summary() == w1.metrics.summary()
+    assert (w2.fused == w1.fused).all() and (w2.local == w1.local).all() and w2.trails == w1.trails
+    assert w2.metrics.curve == w1.metrics.curve
