@@ -123,6 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--kill", action="append", default=[], metavar="ID@WHEN",
                    help="SIGKILL robot ID (or the world: world@0.5, restarted from its saved state) when coverage "
                         "reaches WHEN (0.4) or after WHEN seconds (20s); repeatable")
+    u.add_argument("--dashboard", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve a live web dashboard on 127.0.0.1:PORT (default 8765)")
     u.add_argument("--run", default="", help="run name (default: a fresh unique one)")
     u.add_argument("--listen", nargs="+", default=[],
                    help="endpoints for the embedded router (default tcp/127.0.0.1:<free port>)")
@@ -209,6 +211,11 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--quiet", action="store_true")
     rp.set_defaults(func=cmd_replay)
 
+    wa = sub.add_parser("watch", help="a live web dashboard of a running fleet (on this or another host)",
+                        formatter_class=fmt)
+    add_watch_arguments(wa)
+    wa.set_defaults(func=lambda args: _module_main("fleet.dashboard", args))
+
     sc = sub.add_parser("secure", help="write a self-signed TLS set and credentials for testing secured fleets",
                         formatter_class=fmt)
     sc.add_argument("dir", type=Path, help="folder to write ca.pem, node.pem/key, users.txt, security.yaml into")
@@ -220,6 +227,15 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("maps", help="list the bundled maps")
     m.set_defaults(func=cmd_maps)
     return p
+
+
+def add_watch_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``fleet watch`` (the dashboard process)."""
+    p.add_argument("--run", required=True, help="the fleet's run name")
+    p.add_argument("--connect", nargs="+", required=True, help="the fleet's Zenoh endpoints")
+    p.add_argument("--host", default="127.0.0.1", help="address to serve on (loopback by default)")
+    p.add_argument("--port", type=int, default=8765)
+    p.add_argument("--token", default=None, help="the kill/add token (default: a fresh random one)")
 
 
 def add_training_arguments(p: argparse.ArgumentParser) -> None:
@@ -374,7 +390,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         robot_args += ["--weights", str(args.weights)]
     launch = Launch(robots=args.robots, policy=args.policy, out=out, world_args=world_args, robot_args=robot_args,
                     speeds=args.speeds, run=args.run, listen=args.listen, connect=args.connect, kills=kills,
-                    quiet=args.quiet, timeout_s=args.timeout)
+                    quiet=args.quiet, timeout_s=args.timeout, dashboard_port=args.dashboard)
     try:
         code, metrics = up(launch)
     except RuntimeError as exc:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -98,6 +99,7 @@ class Launch:
     quiet: bool = False
     timeout_s: float = 0.0
     world_restarts: int = 3  # times the world process is restarted from its saved state after dying
+    dashboard_port: int | None = None
 
 
 def python_module(module: str, *args: str) -> list[str]:
@@ -170,6 +172,12 @@ class Fleet:
                                                    "--robot", str(u),
                                                    "--policy", la.policy, "--speed", str(speed), *la.robot_args),
                        robot=u)
+        if la.dashboard_port is not None:
+            token = secrets.token_urlsafe(12)
+            self.spawn("dashboard", python_module("fleet.dashboard", "--run", self.run, "--connect", *self.endpoints,
+                                                  "--port", str(la.dashboard_port), "--token", token))
+            print(f"fleet: dashboard on http://127.0.0.1:{la.dashboard_port}/?token={token} "
+                  f"(the token guards kill and add)", file=sys.stderr, flush=True)
         self.write_info()
 
     def write_info(self) -> None:

@@ -1,0 +1,239 @@
+"""A live web dashboard of a running fleet: one page, fed over a websocket from Zenoh.
+
+The server (aiohttp: a small, well-kept async HTTP and websocket library) joins the
+fleet as one more Zenoh client. It fetches the fused map once (the world's
+queryable), then follows the robots' actions (moves, goals, map deltas), the
+world's status and the robots' liveliness tokens. Every websocket client gets the
+whole map once and then, ten times a second, only the cells that changed, the
+robots' poses, goals and new trajectory cells, frontier clusters (once a second),
+coverage and distance, each robot's liveness and message rate, and fault events.
+
+Killing a robot and adding one (the same operations as ``fleet kill`` and
+``fleet join``) are POST requests guarded by a token printed on the terminal.
+
+    fleet watch --connect tcp/HOST:PORT --run NAME [--port 8765]
+    fleet up ... --dashboard [PORT]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import base64
+import secrets
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from aiohttp import WSMsgType, web
+
+from agents.frontiers import detect_frontiers
+from fleet import messages as msg
+from fleet.transport import Node, make_config
+
+PAGE = Path(__file__).with_name("dashboard.html")
+
+
+class Feed:
+    """What the dashboard knows of the fleet, built only from Zenoh messages."""
+
+    def __init__(self, node: Node, run: str) -> None:
+        self.node, self.run = node, run
+        self.map: np.ndarray | None = None
+        self.changed: list[np.ndarray] = []
+        self.poses: dict[int, tuple[int, int]] = {}
+        self.goals: dict[int, tuple[int, int] | None] = {}
+        self.new_trail: dict[int, list[tuple[int, int]]] = {}
+        self.alive: set[int] = set()
+        self.counts: dict[int, int] = {}
+        self.rates: dict[int, float] = {}
+        self.rate_t = time.monotonic()
+        self.status: msg.Status | None = None
+        self.history: list[tuple[float, float, float]] = []  # (elapsed s, coverage, distance)
+        self.events: list[dict] = []
+        self.frontiers: list[list[int]] = []
+        self.frontier_t = 0.0
+        self.rejected = 0
+        node.subscribe(msg.key(run, "robot", "*", "action"), "action")
+        node.subscribe(msg.key(run, "world", "status"), "status")
+        node.watch_liveliness(msg.key(run, "alive", "robot", "*"), "alive")
+
+    def fetch_map(self) -> bool:
+        raw = self.node.query(msg.key(self.run, "world", "map"), timeout=2.0)
+        if raw is None:
+            return False
+        snap = msg.decode(raw, msg.MapSnapshot)
+        self.map = np.frombuffer(snap.cells, dtype=np.uint8).reshape(snap.shape).copy()
+        return True
+
+    def poll(self) -> None:
+        """Apply everything that arrived."""
+        while (item := self.node.inbox.get(timeout=0)) is not None:
+            try:
+                if item.tag == "action":
+                    self._on_action(msg.decode(item.payload, msg.Action, n_cells=None if self.map is None
+                                               else self.map.size, shape=None if self.map is None else
+                                               self.map.shape))
+                elif item.tag == "status":
+                    st = msg.decode(item.payload, msg.Status)
+                    self.status = st
+                    self.history.append((round(st.elapsed_s, 2), st.coverage, st.distance))
+                elif item.tag == "alive":
+                    rid = int(item.key.rsplit("/", 1)[-1])
+                    (self.alive.add if item.alive else self.alive.discard)(rid)
+                    self.events.append({"t": round(time.monotonic(), 2), "robot": rid,
+                                        "event": "up" if item.alive else "gone"})
+            except (msg.MessageError, ValueError):
+                self.rejected += 1
+        now = time.monotonic()
+        if now - self.rate_t >= 1.0:
+            self.rates = {r: c / (now - self.rate_t) for r, c in self.counts.items()}
+            self.counts, self.rate_t = {}, now
+
+    def _on_action(self, a: msg.Action) -> None:
+        self.counts[a.robot] = self.counts.get(a.robot, 0) + 1
+        if a.move is not None:
+            self.poses[a.robot] = a.move
+            self.new_trail.setdefault(a.robot, []).append(a.move)
+        self.goals[a.robot] = a.goal
+        if self.map is not None and len(a.delta):
+            flat = self.map.reshape(-1)
+            fresh = a.delta.index[flat[a.delta.index] != a.delta.state]
+            flat[a.delta.index] = a.delta.state
+            self.changed.append(fresh)
+
+    def init_frame(self) -> dict:
+        h, w = self.map.shape
+        return {"type": "init", "run": self.run, "shape": [h, w], "map": base64.b64encode(self.map.tobytes()).decode()}
+
+    def update_frame(self) -> dict:
+        """What changed since the last update (the cells as flat indices and states)."""
+        cells = np.unique(np.concatenate(self.changed)) if self.changed else np.zeros(0, np.int64)
+        self.changed = []
+        now = time.monotonic()
+        if self.map is not None and now - self.frontier_t > 1.0:
+            fr = detect_frontiers(self.map)
+            self.frontiers = [[int(r), int(c), int(n)] for (r, c), n in zip(fr.representatives, fr.sizes, strict=True)]
+            self.frontier_t = now
+        trail, self.new_trail = self.new_trail, {}
+        st = self.status
+        return {"type": "update", "cells": cells.tolist(),
+                "states": self.map.reshape(-1)[cells].tolist() if self.map is not None else [],
+                "robots": [{"id": r, "pose": list(p), "goal": None if self.goals.get(r) is None else
+                            list(self.goals[r]), "alive": r in self.alive, "rate": round(self.rates.get(r, 0.0), 1),
+                            "trail": [list(c) for c in trail.get(r, [])]} for r, p in sorted(self.poses.items())],
+                "frontiers": self.frontiers,
+                "status": None if st is None else {"step": st.step, "coverage": st.coverage,
+                                                    "distance": st.distance, "elapsed_s": st.elapsed_s,
+                                                    "done": st.done, "reason": st.reason, "alive": st.alive},
+                "events": self.events[-20:]}
+
+
+class Dashboard:
+    """The aiohttp application: the page, the websocket, and the guarded kill/join actions."""
+
+    def __init__(self, feed: Feed, connect: list[str], token: str, period_s: float = 0.1) -> None:
+        self.feed, self.connect, self.token, self.period_s = feed, connect, token, period_s
+        self.sockets: set[web.WebSocketResponse] = set()
+        self.joiners: list[subprocess.Popen] = []
+        self.app = web.Application()
+        self.app.add_routes([web.get("/", self.page), web.get("/ws", self.websocket),
+                             web.post("/api/kill/{robot}", self.kill), web.post("/api/join", self.join)])
+        self.app.on_startup.append(self._start)
+        self.app.on_cleanup.append(self._stop)
+
+    async def page(self, request: web.Request) -> web.Response:
+        return web.Response(text=PAGE.read_text(), content_type="text/html")
+
+    def _authorized(self, request: web.Request) -> bool:
+        return secrets.compare_digest(request.headers.get("X-Fleet-Token", request.query.get("token", "")),
+                                      self.token)
+
+    async def kill(self, request: web.Request) -> web.Response:
+        if not self._authorized(request):
+            return web.json_response({"error": "bad or missing token"}, status=403)
+        try:
+            rid = int(request.match_info["robot"])
+        except ValueError:
+            return web.json_response({"error": "robot must be an integer"}, status=400)
+        if rid not in self.feed.alive:
+            return web.json_response({"error": f"robot {rid} is not alive"}, status=404)
+        self.feed.node.put(msg.key(self.feed.run, "control"), msg.Control("kill", rid))
+        return web.json_response({"killed": rid})
+
+    async def join(self, request: web.Request) -> web.Response:
+        if not self._authorized(request):
+            return web.json_response({"error": "bad or missing token"}, status=403)
+        p = subprocess.Popen([sys.executable, "-m", "fleet.cli", "join", "--run", self.feed.run, "--connect",
+                              *self.connect, "--seed", str(len(self.joiners))],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        self.joiners.append(p)
+        return web.json_response({"joined_pid": p.pid})
+
+    async def websocket(self, request: web.Request) -> web.WebSocketResponse:
+        ws = web.WebSocketResponse(heartbeat=10.0)
+        await ws.prepare(request)
+        while self.feed.map is None:
+            await asyncio.sleep(0.1)
+        await ws.send_json(self.feed.init_frame())
+        self.sockets.add(ws)
+        try:
+            async for m in ws:
+                if m.type == WSMsgType.ERROR:
+                    break
+        finally:
+            self.sockets.discard(ws)
+        return ws
+
+    async def _start(self, app: web.Application) -> None:
+        self._task = asyncio.create_task(self._pump())
+
+    async def _stop(self, app: web.Application) -> None:
+        self._task.cancel()
+        for p in self.joiners:
+            if p.poll() is None:
+                p.terminate()
+
+    async def _pump(self) -> None:
+        """Fetch the map, then send every client the changes ten times a second."""
+        while self.feed.map is None:
+            if not await asyncio.to_thread(self.feed.fetch_map):
+                await asyncio.sleep(0.5)
+        while True:
+            self.feed.poll()
+            frame = self.feed.update_frame()
+            for ws in list(self.sockets):
+                try:
+                    await ws.send_json(frame)
+                except (ConnectionResetError, RuntimeError):
+                    self.sockets.discard(ws)
+            await asyncio.sleep(self.period_s)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from fleet.cli import add_watch_arguments
+
+    p = argparse.ArgumentParser(prog="fleet watch", description="A live web dashboard of a running fleet.")
+    add_watch_arguments(p)
+    a = p.parse_args(argv)
+    msg.check_run_name(a.run)
+    token = a.token or secrets.token_urlsafe(12)
+    try:
+        node = Node(make_config("client", connect=a.connect))
+    except ConnectionError as exc:
+        print(f"fleet watch: error: {exc}", file=sys.stderr)
+        return 3
+    try:
+        dash = Dashboard(Feed(node, a.run), a.connect, token)
+        print(f"fleet watch: http://{a.host}:{a.port}/?token={token}  (the token guards kill and add)",
+              file=sys.stderr, flush=True)
+        web.run_app(dash.app, host=a.host, port=a.port, print=None, handle_signals=True)
+        return 0
+    finally:
+        node.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

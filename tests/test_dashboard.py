@@ -1,0 +1,75 @@
+"""The live dashboard against a real fleet: real processes, real Zenoh, a real HTTP + websocket client."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import aiohttp
+
+from fleet.transport import free_port
+
+FLEET = [sys.executable, "-m", "fleet.cli"]
+
+
+async def watch(port: int, token: str) -> dict:
+    base = f"http://127.0.0.1:{port}"
+    async with aiohttp.ClientSession() as s:
+        for _ in range(150):
+            try:
+                page = await s.get(base + "/")
+                break
+            except aiohttp.ClientError:
+                await asyncio.sleep(0.2)
+        html = await page.text()
+        async with s.ws_connect(base + "/ws") as ws:
+            init = await ws.receive_json()
+            first = last = None
+            poses: set[tuple[int, int, int]] = set()
+            for _ in range(40):
+                u = await ws.receive_json()
+                poses |= {(r["id"], *r["pose"]) for r in u["robots"]}
+                if u["status"]:
+                    first = first or u
+                    last = u
+            denied = await s.post(base + "/api/kill/1")
+            killed = await s.post(base + "/api/kill/1", headers={"X-Fleet-Token": token})
+            gone = False
+            for _ in range(100):
+                u = await ws.receive_json()
+                if any(r["id"] == 1 and not r["alive"] for r in u["robots"]):
+                    gone = True
+                    break
+        return {"page": page.status, "html": html, "init": init, "first": first, "last": last, "poses": poses,
+                "denied": denied.status, "killed": killed.status, "gone": gone}
+
+
+def test_dashboard_shows_a_live_fleet_and_kills_a_robot(tmp_path: Path) -> None:
+    ep, port, token = f"tcp/127.0.0.1:{free_port()}", free_port(), "t0ken"
+    fleet = subprocess.Popen([*FLEET, "up", "--map", "office", "--clock", "realtime", "--speeds", "20", "--run",
+                              "dashtest", "--listen", ep, "--timeout", "25", "--out", str(tmp_path / "run"), "--json",
+                              "--quiet", "--no-plot"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    dash = subprocess.Popen([*FLEET, "watch", "--run", "dashtest", "--connect", ep, "--port", str(port), "--token",
+                             token], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        seen = asyncio.run(asyncio.wait_for(watch(port, token), timeout=120))
+        out, err = fleet.communicate(timeout=120)
+    finally:
+        for p in (fleet, dash):
+            if p.poll() is None:
+                p.terminate()
+                p.wait(timeout=20)
+    assert seen["page"] == 200 and "<canvas" in seen["html"]
+    assert seen["init"]["shape"] == [250, 250]
+    assert len({p for p in seen["poses"] if p[0] == 0}) > 3  # robot 0 moved
+    assert seen["last"]["status"]["coverage"] > seen["first"]["status"]["coverage"]  # coverage rose
+    assert seen["last"]["frontiers"]
+    assert seen["denied"] == 403 and seen["killed"] == 200 and seen["gone"]
+    r = json.loads(out.strip().splitlines()[-1])
+    robot1 = next(p for p in r["processes"] if p["name"] == "robot-1")
+    assert robot1["signal"] == "SIGKILL"  # the dashboard's kill reached the robot process
+    assert any(e["event"] == "died" and e["robot"] == 1 for e in r["events"])
+    assert dash.returncode is not None
