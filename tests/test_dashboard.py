@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import aiohttp
+import pytest
 
 from fleet.transport import free_port
 
@@ -73,3 +76,77 @@ def test_dashboard_shows_a_live_fleet_and_kills_a_robot(tmp_path: Path) -> None:
     assert robot1["signal"] == "SIGKILL"  # the dashboard's kill reached the robot process
     assert any(e["event"] == "died" and e["robot"] == 1 for e in r["events"])
     assert dash.returncode is not None
+
+
+def browser_missing() -> str:
+    import shutil
+
+    try:
+        import selenium  # noqa: F401
+    except ImportError:
+        return "selenium is not installed (pip install -e '.[dev]')"
+    for exe in ("chromium", "chromedriver"):
+        if shutil.which(exe) is None:
+            return f"{exe} is not installed (Debian: apt-get install chromium chromium-driver; .ci/run does it)"
+    return ""
+
+
+@pytest.mark.skipif(bool(browser_missing()), reason=browser_missing() or "ok")
+def test_dashboard_in_a_headless_browser(tmp_path: Path) -> None:
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    ep, port, token = f"tcp/127.0.0.1:{free_port()}", free_port(), "br0wser"
+    fleet = subprocess.Popen([*FLEET, "up", "--map", "office", "--robots", "3", "--clock", "realtime", "--speeds",
+                              "15", "--run", "browsertest", "--listen", ep, "--timeout", "30", "--out",
+                              str(tmp_path / "run"), "--json", "--quiet", "--no-plot"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    dash = subprocess.Popen([*FLEET, "watch", "--run", "browsertest", "--connect", ep, "--port", str(port),
+                             "--token", token], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    opts = webdriver.ChromeOptions()
+    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--window-size=1100,720"):
+        opts.add_argument(arg)
+    opts.binary_location = shutil_which("chromium")
+    driver = webdriver.Chrome(service=Service(shutil_which("chromedriver")), options=opts)
+    try:
+        for _ in range(100):
+            try:
+                driver.get(f"http://127.0.0.1:{port}/?token={token}")
+                break
+            except Exception:  # the server is not up yet
+                time.sleep(0.2)
+        wait = WebDriverWait(driver, 60)
+
+        def coverage() -> float:
+            return float(driver.execute_script("return document.body.dataset.coverage || 0"))
+
+        wait.until(lambda d: coverage() > 0)
+        before = coverage()
+        wait.until(lambda d: coverage() > before + 0.02)  # coverage rises on the page
+        wait.until(lambda d: len(d.find_elements(By.CSS_SELECTOR, "button.kill")) == 3)
+        pose0 = driver.find_element(By.CSS_SELECTOR, "#robot-0 .pose").text
+        wait.until(lambda d: d.find_element(By.CSS_SELECTOR, "#robot-0 .pose").text != pose0)  # robots move
+        driver.save_screenshot(str(tmp_path / "dashboard.png"))
+        driver.find_element(By.CSS_SELECTOR, 'button.kill[data-robot="2"]').click()
+        wait.until(lambda d: len(d.find_elements(By.CSS_SELECTOR, "button.kill")) == 2)  # robot 2 shown dead
+        out, err = fleet.communicate(timeout=120)
+    finally:
+        driver.quit()
+        for p in (fleet, dash):
+            if p.poll() is None:
+                p.terminate()
+                p.wait(timeout=20)
+    r = json.loads(out.strip().splitlines()[-1])
+    assert next(p for p in r["processes"] if p["name"] == "robot-2")["signal"] == "SIGKILL"
+    assert (tmp_path / "dashboard.png").stat().st_size > 10_000
+    shot = Path(os.environ.get("FLEET_DASHBOARD_SCREENSHOT", ""))
+    if shot.name:  # how the README's screenshot is made
+        shot.write_bytes((tmp_path / "dashboard.png").read_bytes())
+
+
+def shutil_which(name: str) -> str:
+    import shutil
+
+    return shutil.which(name) or name
