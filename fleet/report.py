@@ -133,6 +133,9 @@ def plot_training(csv_path: Path, path: Path, title: str = "") -> Path:
     k = max(1, len(rew) // 50)
     if len(rew) >= k:
         run = np.convolve(rew, np.ones(k) / k, mode="valid")
+        spread = np.sqrt(np.maximum(np.convolve(rew**2, np.ones(k) / k, mode="valid") - run**2, 0.0))
+        ax.fill_between(ep[k - 1:], run - spread, run + spread, color=colour(0), alpha=0.18, lw=0,
+                        label=f"± 1 std over {k} episodes")
         ax.plot(ep[k - 1:], run, color=colour(0), lw=1.5, label=f"running mean ({k} episodes)")
     ev = [(int(r["episode"]), float(r["eval_reward"]), float(r["eval_reward_std"] or 0)) for r in rows
           if r.get("eval_reward")]
