@@ -363,7 +363,12 @@ def cmd_join(args: argparse.Namespace) -> int:
 
 
 def cmd_up(args: argparse.Namespace) -> int:
+    import signal
+
     from fleet.launcher import KillRule, Launch, up
+
+    # SIGTERM stops the fleet the way Ctrl-C does (results written, every child reaped), never orphans it.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
 
     try:
         kills = [KillRule.parse(k) for k in args.kill]

@@ -157,11 +157,12 @@ def test_join_and_kill_from_another_terminal(tmp_path: Path, room_yaml: Path) ->
     assert_no_orphans(r)
 
 
-def test_ctrl_c_stops_the_fleet_and_writes_results(tmp_path: Path, room_yaml: Path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_ctrl_c_stops_the_fleet_and_writes_results(tmp_path: Path, room_yaml: Path, sig: signal.Signals) -> None:
     proc, out = start_background_fleet(tmp_path, room_yaml)
     try:
         wait_for_status(out, lambda st: st.coverage > 0.05)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         stdout, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
