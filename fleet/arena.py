@@ -193,19 +193,19 @@ class Arena:
     def run_episode(self) -> msg.EpisodeEnd:
         env = self.env
         t0 = time.perf_counter()
-        env.reset()
-        n = env.config.n_robots
-        obs = np.stack([env.observe(u) for u in range(n)])
+        obs_d, _ = env.reset()
+        agents = env.possible_agents
+        obs = np.stack([obs_d[a] for a in agents])
         state = env.state()
-        total = np.zeros(n)
+        total = np.zeros(len(agents))
         while True:
             self.wait_for_trainer()
             plans = self.ask()
             cols = env.world.shape[1]
             paths = [np.stack(np.divmod(p.path, cols), axis=1) if p.path.size else None for p in plans]
-            _, rew, term, trunc, _ = env.advance(paths)
-            r = np.array([rew[a] for a in env.possible_agents], np.float32)
-            next_obs = np.stack([env.observe(u) for u in range(n)])
+            obs_d, rew, term, trunc, _ = env.advance(paths)
+            r = np.array([rew[a] for a in agents], np.float32)
+            next_obs = np.stack([obs_d[a] for a in agents])
             next_state = env.state()
             terminated = any(term.values())
             self.node.put(msg.key(self.s.run, "train", "transition", self.s.arena),
@@ -243,9 +243,6 @@ class Arena:
                           msg.Decide(self.episode, 0, 0, u, shape, (0, 0), msg.Cells.empty(), 1, 1, 1, 0.0, True))
 
 
-def _interrupt(*_: object) -> None:
-    raise KeyboardInterrupt
-
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="fleet arena", description="One training arena: a world and its robots.")
@@ -278,7 +275,7 @@ def run_arena(s: ArenaSettings, connect: list[str], logs: Path | None) -> int:
     except ConnectionError as exc:
         print(f"fleet arena: error: {exc}", file=sys.stderr)
         return 3
-    signal.signal(signal.SIGTERM, _interrupt)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM leaves like Ctrl-C
     robots: list[subprocess.Popen] = []
     try:
         arena = Arena(s, node)
@@ -294,7 +291,7 @@ def run_arena(s: ArenaSettings, connect: list[str], logs: Path | None) -> int:
               f"trainer at {' '.join(connect)}", file=sys.stderr, flush=True)
         why = arena.run()
         print(f"fleet arena {arena_id}: stopped after {arena.episode} episodes: {why}; "
-              f"{arena.rejected} bad messages rejected", file=sys.stderr, flush=True)
+              f"{arena.rejected} bad messages rejected, {arena.ack_timeouts} ack timeouts", file=sys.stderr, flush=True)
         return 0 if "said stop" in why else 1
     except KeyboardInterrupt:
         return 130

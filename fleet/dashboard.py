@@ -51,7 +51,6 @@ class Feed:
         self.rates: dict[int, float] = {}
         self.rate_t = time.monotonic()
         self.status: msg.Status | None = None
-        self.history: list[tuple[float, float, float]] = []  # (elapsed s, coverage, distance)
         self.events: list[dict] = []
         self.frontiers: list[list[int]] = []
         self.frontier_t = 0.0
@@ -77,9 +76,7 @@ class Feed:
                                                else self.map.size, shape=None if self.map is None else
                                                self.map.shape))
                 elif item.tag == "status":
-                    st = msg.decode(item.payload, msg.Status)
-                    self.status = st
-                    self.history.append((round(st.elapsed_s, 2), st.coverage, st.distance))
+                    self.status = msg.decode(item.payload, msg.Status)
                 elif item.tag == "alive":
                     rid = int(item.key.rsplit("/", 1)[-1])
                     (self.alive.add if item.alive else self.alive.discard)(rid)

@@ -192,9 +192,6 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", help="learned policies: folder of actor_<u>.npz files (or one file)")
 
 
-def _interrupt(*_: object) -> None:
-    raise KeyboardInterrupt  # SIGTERM: leave through the same clean path as Ctrl-C
-
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="fleet-robot", description="One robot process of a fleet.")
@@ -206,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConnectionError as exc:
         print(f"robot {a.robot}: {exc}", file=sys.stderr)
         return 3
-    signal.signal(signal.SIGTERM, _interrupt)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM leaves like Ctrl-C
     try:
         robot = RobotNode(node, a.run, a.robot, a.policy, start=a.start, speed=a.speed,
                           min_frontier=a.min_frontier, redecide_distance=a.redecide_distance,

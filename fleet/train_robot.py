@@ -121,9 +121,6 @@ class TrainingRobot:
                     self.actor, self.version = None, -1
 
 
-def _interrupt(*_: object) -> None:
-    raise KeyboardInterrupt  # SIGTERM: leave through the same clean path as Ctrl-C
-
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="fleet-train-robot", description="One robot process of a training arena.")
@@ -139,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConnectionError as exc:
         print(f"robot {a.robot}: {exc}", file=sys.stderr)
         return 3
-    signal.signal(signal.SIGTERM, _interrupt)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM leaves like Ctrl-C
     try:
         robot = TrainingRobot(node, a.run, a.arena_run, a.robot, a.seed, a.world_timeout)
         code = robot.loop()

@@ -51,7 +51,6 @@ class ArenaStats:
     missing: int = 0
     episodes: int = 0
     lags: list[int] = field(default_factory=list)
-    alive: bool = True
 
 
 class TrainerNode:
@@ -70,9 +69,7 @@ class TrainerNode:
         self.weights_every = weights_every
         self.arenas: dict[int, ArenaStats] = {}
         self.rejected = 0
-        self.received = 0
         self.published_at = -1.0
-        self.published_version = -1
         self.losses: list[dict[str, float]] = []
         self.events: list[dict] = []
         self.t0 = time.perf_counter()
@@ -91,17 +88,15 @@ class TrainerNode:
             actor = ln.actor.to_numpy()
             self.node.put(msg.key(self.run, "train", "weights", u), msg.weights_message(
                 self.version, u, self.cfg.algo, self.eval_env.config.obs_size, actor.weights, actor.biases))
-        self.published_at, self.published_version = time.monotonic(), self.version
+        self.published_at = time.monotonic()
 
     # ------------------------------------------------------------------ messages
 
     def _handle(self, item: Item, progress: Callable[[int, dict], None] | None) -> None:
-        self.received += 1
         try:
             if item.tag == "arena":
                 aid = int(item.key.rsplit("/", 1)[-1])
-                st = self.arenas.setdefault(aid, ArenaStats())
-                st.alive = bool(item.alive)
+                self.arenas.setdefault(aid, ArenaStats())
                 self.events.append({"event": "arena up" if item.alive else "arena gone", "arena": aid,
                                     "episode": self.trainer.episode, "wall_s": time.perf_counter() - self.t0})
                 if item.alive:
