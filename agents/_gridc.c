@@ -30,10 +30,10 @@ static int is_frontier(const uint8_t *known, int64_t h, int64_t w, int64_t r, in
  * `seed`, skipping dropped cells. Visited cells are flagged in `mark` and listed in
  * `visited`; returns their count. */
 static int64_t frontier_cluster(const uint8_t *known, int64_t h, int64_t w, int64_t seed, int64_t limit,
-                                const uint8_t *dropped, uint8_t *mark, int64_t *visited) {
+                                const uint8_t *dropped, uint8_t *mark, int32_t *visited) {
     int64_t head = 0, tail = 1;
     mark[seed] = 1;
-    visited[0] = seed;
+    visited[0] = (int32_t)seed;
     while (head < tail && tail < limit) {
         int64_t u = visited[head++], r = u / w, c = u % w;
         for (int j = 0; j < 8; j++) {
@@ -42,7 +42,7 @@ static int64_t frontier_cluster(const uint8_t *known, int64_t h, int64_t w, int6
             int64_t v = rr * w + cc;
             if (!mark[v] && !dropped[v] && tail < limit && is_frontier(known, h, w, rr, cc)) {
                 mark[v] = 1;
-                visited[tail++] = v;
+                visited[tail++] = (int32_t)v;
             }
         }
     }
@@ -55,25 +55,33 @@ static int64_t frontier_cluster(const uint8_t *known, int64_t h, int64_t w, int6
  * returns it, else the nearest frontier cell of any size, else -1; with 0 it settles every
  * reachable cell and returns -1. `dist` must be all inf and done/dropped/mark all 0 on entry;
  * counts[0] = cells touched (listed in `touched`), counts[1] = cells dropped (in `visited`),
- * so the caller can reset the buffers cheaply. Queues need room for 4 * h * w + 1 entries. */
+ * so the caller can reset the buffers cheaply. Queue entries are (cell, parent) pairs of int32:
+ * an entry's key, parent's distance + the edge length, is recomputed from the settled parent
+ * (exactly the value pushed), which takes half the memory of storing it. Each queue needs
+ * room for 4 * h * w + 1 entries; maps must have fewer than 2^31 cells. */
+static inline double entry_key(const double *dist, const int32_t *q, double edge) {
+    return q[1] < 0 ? 0.0 : dist[q[1]] + edge;
+}
+
 int64_t fx_dijkstra(const uint8_t *known, int64_t h, int64_t w, int64_t sr, int64_t sc, int64_t min_cluster,
-                    double *dist, uint8_t *done, uint8_t *dropped, uint8_t *mark, int64_t *visited,
-                    int64_t *touched, double *sd, int64_t *si, double *gd, int64_t *gi, int64_t *counts) {
+                    double *dist, uint8_t *done, uint8_t *dropped, uint8_t *mark, int32_t *visited,
+                    int32_t *touched, int32_t *sq, int32_t *gq, int64_t *counts) {
     int64_t n = h * w, start = sr * w + sc;
     int64_t s_head = 0, s_tail = 1, g_head = 0, g_tail = 0, n_touched = 1, n_dropped = 0, fallback = -1;
     dist[start] = 0.0;
-    touched[0] = start;
-    sd[0] = 0.0;
-    si[0] = start;
+    touched[0] = (int32_t)start;
+    sq[0] = (int32_t)start;
+    sq[1] = -1;
     while (s_head < s_tail || g_head < g_tail) {
         double d;
         int64_t u;
-        if (g_head == g_tail || (s_head < s_tail && sd[s_head] <= gd[g_head])) {
-            d = sd[s_head];
-            u = si[s_head++];
+        if (g_head == g_tail ||
+            (s_head < s_tail && entry_key(dist, sq + 2 * s_head, 1.0) <= entry_key(dist, gq + 2 * g_head, SQRT2))) {
+            d = entry_key(dist, sq + 2 * s_head, 1.0);
+            u = sq[2 * s_head++];
         } else {
-            d = gd[g_head];
-            u = gi[g_head++];
+            d = entry_key(dist, gq + 2 * g_head, SQRT2);
+            u = gq[2 * g_head++];
         }
         if (done[u]) continue; /* a stale entry: settled at a shorter distance */
         done[u] = 1;
@@ -89,15 +97,11 @@ int64_t fx_dijkstra(const uint8_t *known, int64_t h, int64_t w, int64_t sr, int6
             if (DIAG[j] && (known[r * w + cc] != 0 || known[rr * w + c] != 0)) continue;
             double nd = d + (DIAG[j] ? SQRT2 : 1.0);
             if (nd < dist[v]) {
-                if (isinf(dist[v])) touched[n_touched++] = v;
+                if (isinf(dist[v])) touched[n_touched++] = (int32_t)v;
                 dist[v] = nd;
-                if (DIAG[j]) {
-                    gd[g_tail] = nd;
-                    gi[g_tail++] = v;
-                } else {
-                    sd[s_tail] = nd;
-                    si[s_tail++] = v;
-                }
+                int32_t *q = DIAG[j] ? gq + 2 * g_tail++ : sq + 2 * s_tail++;
+                q[0] = (int32_t)v;
+                q[1] = (int32_t)u;
             }
         }
         if (near_unknown && min_cluster > 0 && u != start && !dropped[u]) {
@@ -123,8 +127,8 @@ int64_t fx_dijkstra(const uint8_t *known, int64_t h, int64_t w, int64_t sr, int6
     return fallback;
 }
 
-void fx_reset(double *dist, uint8_t *done, uint8_t *dropped, const int64_t *touched, int64_t n_touched,
-              const int64_t *visited, int64_t n_dropped) {
+void fx_reset(double *dist, uint8_t *done, uint8_t *dropped, const int32_t *touched, int64_t n_touched,
+              const int32_t *visited, int64_t n_dropped) {
     for (int64_t i = 0; i < n_touched; i++) {
         dist[touched[i]] = INFINITY;
         done[touched[i]] = 0;
@@ -168,15 +172,16 @@ int64_t fx_descend(const double *dist, const uint8_t *known, int64_t h, int64_t 
 /* 8-connected labelling of the set cells of `mask` (h, w): `cells` gets their flat indices
  * in raster order and `ids` their cluster ids (numbered in raster order of each cluster's
  * first cell, as scipy.ndimage.label). `label` is scratch of h * w entries set to -1,
- * `stack` scratch of h * w entries. Returns the number of set cells. */
-int64_t fx_label(const uint8_t *mask, int64_t h, int64_t w, int64_t *label, int64_t *stack, int64_t *cells,
-                 int64_t *ids) {
-    int64_t k = 0, count = 0;
+ * `stack` scratch of h * w entries (int32: fewer than 2^31 cells). Returns the number of set cells. */
+int64_t fx_label(const uint8_t *mask, int64_t h, int64_t w, int32_t *label, int32_t *stack, int32_t *cells,
+                 int32_t *ids) {
+    int32_t k = 0;
+    int64_t count = 0;
     for (int64_t s = 0; s < h * w; s++) {
         if (!mask[s] || label[s] >= 0) continue;
         int64_t top = 1;
         label[s] = k;
-        stack[0] = s;
+        stack[0] = (int32_t)s;
         while (top > 0) {
             int64_t u = stack[--top], y = u / w, x = u % w;
             count++;
@@ -185,7 +190,7 @@ int64_t fx_label(const uint8_t *mask, int64_t h, int64_t w, int64_t *label, int6
                     int64_t v = yy * w + xx;
                     if (mask[v] && label[v] < 0) {
                         label[v] = k;
-                        stack[top++] = v;
+                        stack[top++] = (int32_t)v;
                     }
                 }
         }
@@ -194,7 +199,7 @@ int64_t fx_label(const uint8_t *mask, int64_t h, int64_t w, int64_t *label, int6
     int64_t i = 0;
     for (int64_t s = 0; s < h * w; s++)
         if (label[s] >= 0) {
-            cells[i] = s;
+            cells[i] = (int32_t)s;
             ids[i++] = label[s];
         }
     return count;

@@ -19,7 +19,7 @@ if _spec is None or _spec.origin is None:
 lib = ctypes.CDLL(_spec.origin)
 
 _P, _I = ctypes.c_void_p, ctypes.c_int64
-lib.fx_dijkstra.argtypes = [_P, _I, _I, _I, _I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P, _P]
+lib.fx_dijkstra.argtypes = [_P, _I, _I, _I, _I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _P]
 lib.fx_dijkstra.restype = _I
 lib.fx_reset.argtypes = [_P, _P, _P, _P, _I, _P, _I]
 lib.fx_reset.restype = None

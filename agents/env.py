@@ -37,7 +37,7 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from agents.navigation import cell_of, path_to, survey
-from agents.observation import encode_map, observation_vector, select_frontier
+from agents.observation import DIRECTION_WEIGHT, encode_map, observation_vector, select_frontier
 from world.grid import Cell
 from world.maps import GroundTruth, random_starts
 from world.sim import InvalidMove, World, WorldConfig
@@ -55,18 +55,18 @@ class EnvConfig:
     target_coverage: float = 0.98
     penalty: float = 1.0
     min_frontier: int = 5
-    tie_rad: float = 1e-6
+    direction_weight: float = DIRECTION_WEIGHT
     starts: tuple[Cell, ...] | None = None
 
 
 def plan_path(known: np.ndarray, pose: Cell, action: float, min_frontier: int = 5,
-              tie_rad: float = 1e-6) -> np.ndarray | None:
+              direction_weight: float = DIRECTION_WEIGHT) -> np.ndarray | None:
     """The path (k, 2) from ``pose`` to the frontier that direction ``action`` selects; ``None`` if none.
 
     The one rule both the in-process environment and a distributed robot process use.
     """
     s = survey(known, pose, min_frontier)
-    k = select_frontier(s, pose, action, tie_rad)
+    k = select_frontier(s, pose, action, direction_weight)
     return None if k is None else path_to(s, cell_of(int(s.cluster_goal[k]), known.shape))
 
 
@@ -131,7 +131,8 @@ class ExplorationEnv(ParallelEnv):
     def plan(self, u: int, action: float) -> np.ndarray | None:
         """Robot u's path for direction ``action`` on its own local map (see :func:`plan_path`)."""
         w = self.world
-        return plan_path(w.local_map(u), w.poses[u], action, self.config.min_frontier, self.config.tie_rad)
+        return plan_path(w.local_map(u), w.poses[u], action, self.config.min_frontier,
+                         self.config.direction_weight)
 
     def step(self, actions: dict[str, np.ndarray]):
         return self.advance([self.plan(u, float(np.asarray(actions[a]).reshape(-1)[0]))

@@ -66,12 +66,12 @@ def _label(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     h, w = mask.shape
     m = np.ascontiguousarray(mask, dtype=np.uint8)
-    label = np.full(h * w, -1, dtype=np.int64)
-    stack = np.empty(h * w, dtype=np.int64)
-    cells = np.empty(h * w, dtype=np.int64)
-    ids = np.empty(h * w, dtype=np.int64)
+    label = np.full(h * w, -1, dtype=np.int32)  # int32 scratch: half the memory on a large map
+    stack = np.empty(h * w, dtype=np.int32)
+    cells = np.empty(h * w, dtype=np.int32)
+    ids = np.empty(h * w, dtype=np.int32)
     n = lib.fx_label(ptr(m), h, w, ptr(label), ptr(stack), ptr(cells), ptr(ids))
-    return cells[:n], ids[:n]
+    return cells[:n].astype(np.int64), ids[:n].astype(np.int64)
 
 
 def frontier_mask(known: np.ndarray) -> np.ndarray:

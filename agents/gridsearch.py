@@ -21,23 +21,28 @@ from world.grid import Cell
 
 
 class _Workspace:
-    """Search buffers for one map size, reused across searches (reset after each)."""
+    """Search buffers for one map size, reused across searches (reset after each).
+
+    Indices are int32 (maps of up to 2^31 cells) and queue entries (cell, parent) pairs:
+    on a 1000x1000 map this halves a robot's peak memory for a search.
+    """
 
     def __init__(self, shape: tuple[int, int]) -> None:
         n = shape[0] * shape[1]
+        if n >= 2**31:
+            raise ValueError(f"map of {n} cells: the search supports fewer than 2^31")
         self.dist = np.full(n, np.inf)
         self.done = np.zeros(n, dtype=np.uint8)
         self.dropped = np.zeros(n, dtype=np.uint8)
         self.mark = np.zeros(n, dtype=np.uint8)
-        self.visited = np.empty(n, dtype=np.int64)
-        self.touched = np.empty(n, dtype=np.int64)
-        # Each settled cell pushes at most 4 neighbours into each of the two queues.
-        self.qd = np.empty((2, 4 * n + 1))
-        self.qi = np.empty((2, 4 * n + 1), dtype=np.int64)
+        self.visited = np.empty(n, dtype=np.int32)
+        self.touched = np.empty(n, dtype=np.int32)
+        # Each settled cell pushes at most 4 neighbours into each of the two queues. np.empty
+        # maps pages lazily: only the entries a search writes become resident.
+        self.queues = np.empty((2, 2 * (4 * n + 1)), dtype=np.int32)
         self.counts = np.zeros(2, dtype=np.int64)
         self._ptrs = [ptr(a) for a in (self.dist, self.done, self.dropped, self.mark, self.visited, self.touched)]
-        self._queues = [self.qd[0].ctypes.data, self.qi[0].ctypes.data, self.qd[1].ctypes.data,
-                        self.qi[1].ctypes.data, ptr(self.counts)]
+        self._queues = [self.queues[0].ctypes.data, self.queues[1].ctypes.data, ptr(self.counts)]
 
     def run(self, known: np.ndarray, start: Cell, min_cluster: int) -> int:
         h, w = known.shape

@@ -52,11 +52,21 @@ def angle_gap(a: np.ndarray, b: float) -> np.ndarray:
     return np.abs((a - b + np.pi) % (2 * np.pi) - np.pi)
 
 
-def select_frontier(s: Survey, pose: Cell, action: float, tie_rad: float = 1e-6) -> int | None:
-    """The cluster index an action's direction selects: closest bearing, then lowest path cost."""
+DIRECTION_WEIGHT = 10.0  # cells of path cost per radian of bearing gap
+
+
+def select_frontier(s: Survey, pose: Cell, action: float, direction_weight: float = DIRECTION_WEIGHT) -> int | None:
+    """The cluster index an action's direction selects: the least ``path cost + direction_weight * bearing gap``.
+
+    The gap (radians, 0..pi) is between the action and the bearing from the robot to the
+    cluster's nearest cell. With weight 0 every action picks the nearest frontier; as
+    the weight grows the rule tends to "closest bearing". The default, 10 cells per
+    radian, lets a direction win over a frontier up to 31 cells nearer that lies the
+    other way: a pure bearing rule sends robots on long detours to the last small
+    frontiers. Ties go to the lowest cluster id.
+    """
     if len(s) == 0:
         return None
     goals = np.stack([np.asarray(cell_of(int(g), s.known.shape)) for g in s.cluster_goal])
     gap = angle_gap(bearing(pose, goals), float(action))
-    near = np.flatnonzero(gap <= gap.min() + tie_rad)
-    return int(near[np.argmin(s.cluster_cost[near])])
+    return int(np.argmin(s.cluster_cost + direction_weight * gap))

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.env import EnvConfig, ExplorationEnv
+from agents.observation import DIRECTION_WEIGHT
 from fleet import messages as msg
 from fleet.launcher import python_module, reap
 from fleet.transport import Item, Node, free_port, make_config
@@ -55,6 +56,7 @@ class ArenaSettings:
     obs_size: int = 24
     max_steps: int = 100
     max_moves: int = 10
+    direction_weight: float = DIRECTION_WEIGHT
     noise_rate: float = 0.1
     trainer_timeout_s: float = 120.0
     startup_timeout_s: float = 60.0
@@ -68,7 +70,8 @@ class ArenaSettings:
 
     def env_config(self) -> EnvConfig:
         return EnvConfig(n_robots=self.robots, obs_size=self.obs_size, max_steps=self.max_steps,
-                         max_moves=self.max_moves, starts=tuple(self.starts) if self.starts else None)
+                         max_moves=self.max_moves, direction_weight=self.direction_weight,
+                         starts=tuple(self.starts) if self.starts else None)
 
 
 class Arena:
@@ -177,7 +180,8 @@ class Arena:
             self.node.put(msg.key(self.s.arena_run, "robot", u, "decide"),
                           msg.Decide(self.episode, self.env.steps, self.decide_seq, u, w.shape, w.poses[u],
                                      msg.Cells(cells, truth[cells]), self.s.obs_size, self.env.config.min_frontier,
-                                     self.s.max_moves, self.s.noise_rate * np.pi))
+                                     self.s.max_moves, self.s.noise_rate * np.pi,
+                                     direction_weight=self.s.direction_weight))
         deadline = time.monotonic() + self.s.plan_timeout_s
         while len(self.plans) < w.n:
             if self.stop:
@@ -251,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
     arena_id = a.arena if a.arena is not None else secrets.randbelow(2**31)
     s = ArenaSettings(msg.check_run_name(a.run), arena_id, a.map, a.generated, a.robots,
                       list(a.starts) if a.starts else None, a.seed, a.obs_size, a.max_steps, a.max_moves,
-                      trainer_timeout_s=a.trainer_timeout)
+                      a.direction_weight, trainer_timeout_s=a.trainer_timeout)
     return run_arena(s, a.connect, a.logs)
 
 

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.explore import ExploreConfig, Explorer
+from agents.observation import DIRECTION_WEIGHT
 from agents.policies import POLICIES, make_policy
 from fleet import report
 from world.grid import Cell
@@ -38,6 +39,13 @@ def positive_int(text: str) -> int:
     v = int(text)
     if v < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return v
+
+
+def nonnegative_float(text: str) -> float:
+    v = float(text)
+    if not v >= 0.0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text}")
     return v
 
 
@@ -250,13 +258,16 @@ def add_training_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--obs-size", type=positive_int, default=24, help="pooled observation size (cells a side)")
     p.add_argument("--max-steps", type=positive_int, default=100, help="decisions per episode before truncation")
     p.add_argument("--max-moves", type=positive_int, default=10, help="cells moved per decision at most")
+    p.add_argument("--direction-weight", type=nonnegative_float, default=DIRECTION_WEIGHT,
+                   help="action -> frontier rule: path cost (cells) per radian between the action and a frontier's "
+                        "bearing (0: always the nearest frontier)")
 
 
 def training_arguments(args: argparse.Namespace) -> list[str]:
     """:func:`add_training_arguments`'s values as command-line words, for spawning arenas."""
     words = ["--map", *args.map, "--generated", str(args.generated), "--robots", str(args.robots),
              "--seed", str(args.seed), "--obs-size", str(args.obs_size), "--max-steps", str(args.max_steps),
-             "--max-moves", str(args.max_moves)]
+             "--max-moves", str(args.max_moves), "--direction-weight", str(args.direction_weight)]
     if args.starts:
         words += ["--starts", *(f"{r},{c}" for r, c in args.starts)]
     return words
@@ -419,7 +430,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         for truth in maps:
             check_starts(truth, list(args.starts))
     env_cfg = EnvConfig(n_robots=args.robots, obs_size=args.obs_size, max_steps=args.max_steps,
-                        max_moves=args.max_moves, starts=tuple(args.starts) if args.starts else None)
+                        max_moves=args.max_moves, direction_weight=args.direction_weight,
+                        starts=tuple(args.starts) if args.starts else None)
     eval_env = ExplorationEnv(maps, env_cfg, seed=args.seed + 1)
     cfg = Config(algo=args.algo, episodes=args.episodes, seed=args.seed, eval_every=args.eval_every)
     out = args.out or Path("runs") / f"train-{args.algo}-s{args.seed}"

@@ -40,6 +40,7 @@ import msgpack
 import numpy as np
 
 from agents.actor_numpy import weights_digest
+from agents.observation import DIRECTION_WEIGHT
 from world.grid import Cell
 
 SCHEMA_VERSION = 1
@@ -212,6 +213,7 @@ class Decide:
     max_moves: int
     noise: float
     done: bool = False
+    direction_weight: float = DIRECTION_WEIGHT  # the action -> frontier rule's weight (agents.observation)
 
 
 @dataclass(frozen=True)
@@ -322,7 +324,7 @@ def encode(msg: object) -> bytes:
         body = {"t": "decide", "episode": msg.episode, "step": msg.step, "seq": msg.seq, "robot": msg.robot,
                 "shape": list(msg.shape), "pose": _cell(msg.pose), "cells": msg.cells.pack(),
                 "obs_size": msg.obs_size, "min_frontier": msg.min_frontier, "max_moves": msg.max_moves,
-                "noise": msg.noise, "done": msg.done}
+                "noise": msg.noise, "done": msg.done, "direction_weight": msg.direction_weight}
     elif isinstance(msg, Plan):
         body = {"t": "plan", "seq": msg.seq, "robot": msg.robot, "episode": msg.episode, "action": msg.action,
                 "path": np.asarray(msg.path, "<u4").tobytes(), "weights_version": msg.weights_version}
@@ -525,7 +527,7 @@ def _decide(f: _Fields, n_cells, shape) -> Decide:
     return Decide(f.int("episode"), f.int("step"), f.int("seq"), f.int("robot", 0, MAX_ROBOTS - 1), shape,
                   f.cell("pose", shape), Cells.unpack(f.obj["cells"], shape[0] * shape[1]),
                   f.int("obs_size", 1, 1024), f.int("min_frontier", 1, 1 << 20), f.int("max_moves", 1, 1 << 20),
-                  f.float("noise", 0.0, 100.0), f.bool("done"))
+                  f.float("noise", 0.0, 100.0), f.bool("done"), f.float("direction_weight", 0.0, 1e6))
 
 
 def _plan(f: _Fields, n_cells, shape) -> Plan:

@@ -178,7 +178,8 @@ class TrainerNode:
                 self.step(progress)
         finally:  # Ctrl-C too: keep what was learned
             self.trainer.checkpoint(self.out / "checkpoint.pt")
-            export_actors(self.trainer, self.out, {"obs_size": self.eval_env.config.obs_size})
+            export_actors(self.trainer, self.out, {"obs_size": self.eval_env.config.obs_size,
+                                                       "direction_weight": self.eval_env.config.direction_weight})
             self.node.put(msg.key(self.run, "train", "control"), msg.Control("stop"))
         return self.summary()
 

@@ -102,12 +102,21 @@ def test_angle_rule_picks_the_cluster_in_that_direction() -> None:
     assert angle_gap(np.array([3.1]), -3.1)[0] == pytest.approx(2 * math.pi - 6.2)
 
 
-def test_angle_rule_ties_go_to_the_lower_path_cost() -> None:
-    known = np.full((15, 30), UNKNOWN, dtype=np.uint8)
-    known[5:10, 2:28] = FREE
-    s = survey(known, (7, 15), 1)
-    k = select_frontier(s, (7, 15), math.pi / 2, tie_rad=10.0)  # every cluster ties
-    assert s.cluster_cost[k] == s.cluster_cost.min()
+def test_angle_rule_trades_bearing_against_path_cost() -> None:
+    known = np.full((21, 60), UNKNOWN, dtype=np.uint8)
+    known[10, :] = FREE  # a corridor: one frontier at each end
+    known[9, :] = OCCUPIED
+    known[11, :] = OCCUPIED
+    known[10, 0] = known[10, 59] = UNKNOWN
+    pose = (10, 6)  # 5 cells from the west end, 52 from the east end
+    s = survey(known, pose, 1)
+    assert len(s) == 2
+    west, east = sorted(range(2), key=lambda k: int(s.cluster_goal[k]) % 60)
+    assert select_frontier(s, pose, 0.0, direction_weight=0.0) == west  # weight 0: the nearest, whatever the action
+    assert select_frontier(s, pose, 0.0, direction_weight=1000.0) == east  # a large weight: the bearing decides
+    # The default, 10 cells per radian: heading east is worth pi * 10 = 31 cells, not the 47-cell detour.
+    assert select_frontier(s, pose, 0.0) == west
+    assert select_frontier(s, (10, 40), math.pi) == west  # 39 vs 18 cells: the direction wins
 
 
 def test_numpy_actor_matches_torch(tmp_path: Path) -> None:

@@ -30,7 +30,7 @@ SAMPLES = [
     m.Control("kill", 2),
     m.MapSnapshot(SHAPE, bytes(N), 4),
     m.Result({"coverage": 0.98, "robots": [{"id": 0}]}),
-    m.Decide(2, 5, 99, 1, SHAPE, (3, 4), cells([7, 8], [0, 1]), 24, 5, 10, 0.314, False),
+    m.Decide(2, 5, 99, 1, SHAPE, (3, 4), cells([7, 8], [0, 1]), 24, 5, 10, 0.314, False, 25.0),
     m.Plan(99, 1, 2, -1.25, np.array([94, 95, 96], dtype=np.int64), 40),
     m.Transition(3, 17, 2, 5, np.arange(20, dtype=np.float32).reshape(2, 10), np.ones(12, np.float32),
                  np.array([0.5, -3.0], np.float32), np.array([10.0, -1.0], np.float32),

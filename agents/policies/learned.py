@@ -12,7 +12,7 @@ from pathlib import Path
 
 from agents.actor_numpy import NumpyActor
 from agents.navigation import cell_of, survey
-from agents.observation import observation_vector, select_frontier
+from agents.observation import DIRECTION_WEIGHT, observation_vector, select_frontier
 from agents.policies.base import Decision, Observation, Policy
 
 TRAINED = Path(__file__).resolve().parents[1] / "trained"
@@ -33,6 +33,7 @@ class Learned(Policy):
             path = files[robot % len(files)]
         self.actor = NumpyActor.load(path)
         self.obs_size = int(self.actor.meta.get("obs_size", 24))
+        self.direction_weight = float(self.actor.meta.get("direction_weight", DIRECTION_WEIGHT))
         expected = 4 * self.obs_size**2 + 2
         if self.actor.obs_dim != expected:
             raise ValueError(f"{path}: actor takes {self.actor.obs_dim} inputs, obs_size {self.obs_size} "
@@ -43,7 +44,7 @@ class Learned(Policy):
     def decide(self, obs: Observation) -> Decision | None:
         s = survey(obs.known, obs.pose, self.min_frontier_size)
         action = float(self.actor(observation_vector(obs.known, obs.pose, self.obs_size))[0])
-        k = select_frontier(s, obs.pose, action)
+        k = select_frontier(s, obs.pose, action, self.direction_weight)
         if k is None:
             return None
         return self.go_to(s, cell_of(int(s.cluster_goal[k]), obs.known.shape))
