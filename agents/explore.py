@@ -70,8 +70,9 @@ class Explorer:
         w = self.world
         if not self.brains[u].policy.uses_shared:
             return Observation(u, w.poses[u], w.local_map(u))
-        mates = {v: w.poses[v] for v in range(w.n) if v != u and w.alive[v]}
-        claimed = {v: b.goal for v, b in enumerate(self.brains) if v != u and w.alive[v] and b.goal is not None}
+        heard = [v for v in range(w.n) if v != u and w.alive[v] and w.linked(u, v)]
+        mates = {v: w.poses[v] for v in heard}
+        claimed = {v: self.brains[v].goal for v in heard if self.brains[v].goal is not None}
         return Observation(u, w.poses[u], w.local_map(u), mates, claimed)
 
     def step(self) -> bool:

@@ -49,6 +49,13 @@ def nonnegative_float(text: str) -> float:
     return v
 
 
+def probability(text: str) -> float:
+    v = float(text)
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text}")
+    return v
+
+
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """Options shared by every command that runs an exploration."""
     p.add_argument("--map", default=DEFAULT_MAP,
@@ -60,6 +67,10 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, help="output folder (default runs/<map>-<policy>-s<seed>)")
     p.add_argument("--sensor-range", type=positive_int, default=DEFAULT_RANGE, help="sensor range in cells")
     p.add_argument("--fusion-period", type=int, default=1, help="steps between map fusions (0: never)")
+    p.add_argument("--comm-range", type=nonnegative_float, default=0.0,
+                   help="degraded links: robots farther apart (cells) exchange no maps (0: unlimited)")
+    p.add_argument("--drop-rate", type=probability, default=0.0,
+                   help="degraded links: probability that a robot's link fails for one fusion round")
     p.add_argument("--target-coverage", type=float, default=0.98, help="coverage that ends the run")
     p.add_argument("--max-steps", type=int, default=0, help="step limit (0: derived from the map size)")
     p.add_argument("--keep-largest", action="store_true",
@@ -98,6 +109,7 @@ def world_settings(args: argparse.Namespace):
     out = args.out or Path("runs") / f"{msg_run}"
     return WorldSettings(run=msg_run, map=args.map, robots=args.robots, out=out, starts=args.starts, seed=args.seed,
                          clock=args.clock, sensor_range=args.sensor_range, fusion_period=args.fusion_period,
+                         comm_range=args.comm_range, drop_rate=args.drop_rate,
                          target_coverage=args.target_coverage, max_steps=args.max_steps, tick_s=args.tick,
                          startup_timeout_s=args.startup_timeout, keep_largest=args.keep_largest,
                          plot=not args.no_plot, policy=args.policy_name, state_every=args.state_every,
@@ -393,6 +405,7 @@ def cmd_up(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / f"{truth.name}-{args.policy}-s{args.seed}-up"
     world_args = ["--map", str(args.map), "--seed", str(args.seed), "--clock", args.clock,
                   "--sensor-range", str(args.sensor_range), "--fusion-period", str(args.fusion_period),
+                  "--comm-range", str(args.comm_range), "--drop-rate", str(args.drop_rate),
                   "--target-coverage", str(args.target_coverage), "--max-steps", str(args.max_steps),
                   "--tick", str(args.tick)]
     if args.starts:
@@ -569,7 +582,8 @@ def cmd_explore(args: argparse.Namespace) -> int:
     out = args.out or Path("runs") / f"{truth.name}-{args.policy}-s{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
 
-    world = World(truth, starts, WorldConfig(args.sensor_range, args.fusion_period))
+    world = World(truth, starts, WorldConfig(args.sensor_range, args.fusion_period, args.comm_range, args.drop_rate,
+                                             args.seed))
     policies = [make_policy(args.policy, min_frontier_size=args.min_frontier, robot=u, weights=args.weights)
                 for u in range(len(starts))]
     config = ExploreConfig(args.target_coverage, args.max_steps, args.redecide_distance)
@@ -580,7 +594,7 @@ def cmd_explore(args: argparse.Namespace) -> int:
     metrics.update({"map": str(args.map), "map_name": truth.name, "map_shape": list(truth.shape),
                     "policy": args.policy, "seed": args.seed, "starts": [list(s) for s in starts],
                     "sensor_range": args.sensor_range, "fusion_period": args.fusion_period,
-                    "resolution": truth.resolution})
+                    "comm_range": args.comm_range, "drop_rate": args.drop_rate, "resolution": truth.resolution})
     report.write_metrics(out, metrics)
     report.write_trajectories(out, result.trails)
     report.write_curve(out, result.curve)

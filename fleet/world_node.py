@@ -57,6 +57,8 @@ class WorldSettings:
     clock: str = "lockstep"
     sensor_range: int = DEFAULT_RANGE
     fusion_period: int = 1
+    comm_range: float = 0.0
+    drop_rate: float = 0.0
     target_coverage: float = 0.98
     max_steps: int = 0
     tick_s: float = 0.02
@@ -68,6 +70,9 @@ class WorldSettings:
     state_every: int = 25  # steps between state saves (0: never)
     resume: Path | None = None
     rejoin_grace_s: float = 10.0  # after a restart: how long robots have to show they are still alive
+
+    def world_config(self) -> WorldConfig:
+        return WorldConfig(self.sensor_range, self.fusion_period, self.comm_range, self.drop_rate, self.seed)
 
 
 @dataclass
@@ -254,8 +259,7 @@ class WorldNode:
         if meta.get("format") != "fleet-world-state-v1" or tuple(meta["map_shape"]) != self.truth.shape:
             raise MapError(f"{path}: not a world state for this map {self.truth.shape}")
         try:
-            self.world = World.restore(self.truth, arrays, WorldConfig(self.s.sensor_range, self.s.fusion_period),
-                                       track_changes=True)
+            self.world = World.restore(self.truth, arrays, self.s.world_config(), track_changes=True)
         except (KeyError, ValueError) as exc:
             raise MapError(f"{path}: inconsistent world state ({exc})") from None
         for d in meta["members"]:
@@ -297,8 +301,7 @@ class WorldNode:
         hellos = sorted((h for h in self.pending_joins if h.robot in wanted), key=lambda h: h.robot)
         self.pending_joins = [h for h in self.pending_joins if h.robot not in wanted]
         starts = [h.start or self.starts[h.robot] for h in hellos]
-        config = WorldConfig(self.s.sensor_range, self.s.fusion_period)
-        self.world = World(self.truth, starts, config, track_changes=True)
+        self.world = World(self.truth, starts, self.s.world_config(), track_changes=True)
         for i, h in enumerate(hellos):
             self._admit(h, i)
         self.max_steps = self.s.max_steps or default_max_steps(self.world)
@@ -334,7 +337,7 @@ class WorldNode:
         claimed: dict[int, Cell] = {}
         if m.uses_shared:
             for o in self.live():
-                if o.robot != m.robot:
+                if o.robot != m.robot and w.linked(m.index, o.index):
                     mates[o.robot] = w.poses[o.index]
                     if o.last_action is not None and o.last_action.goal is not None:
                         claimed[o.robot] = o.last_action.goal
@@ -462,7 +465,8 @@ class WorldNode:
                         "map_name": self.truth.name, "map_shape": list(self.truth.shape), "seed": self.s.seed,
                         "policy": self.s.policy or ",".join(sorted({m.policy for m in self.members.values()})),
                         "starts": [list(t[0]) for t in w.trails], "sensor_range": self.s.sensor_range,
-                        "fusion_period": self.s.fusion_period, "resolution": self.truth.resolution,
+                        "fusion_period": self.s.fusion_period, "comm_range": self.s.comm_range,
+                        "drop_rate": self.s.drop_rate, "resolution": self.truth.resolution,
                         "events": self.events, "rejected": dict(self.rejected),
                         "rejected_total": sum(self.rejected.values()), "inbox_dropped": self.node.inbox.dropped,
                         "messages_sent": self.sent, "messages_received": self.received})

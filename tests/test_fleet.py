@@ -46,9 +46,10 @@ def trajectories(path: Path) -> list[tuple[str, ...]]:
 COMPARED = ("coverage", "d90", "d98", "overlap", "steps", "distance", "explore_bench_robot0_moves_98", "decisions")
 
 
-@pytest.mark.parametrize("policy", ["greedy", "cost_function"])
-def test_lockstep_equals_in_process(tmp_path: Path, room_yaml: Path, policy: str) -> None:
-    common = ["--map", str(room_yaml), "--starts", *STARTS, "--policy", policy, "--json", "--no-plot"]
+@pytest.mark.parametrize(("policy", "links"), [("greedy", []), ("cost_function", []),
+                                               ("cost_function", ["--comm-range", "60", "--drop-rate", "0.2"])])
+def test_lockstep_equals_in_process(tmp_path: Path, room_yaml: Path, policy: str, links: list[str]) -> None:
+    common = ["--map", str(room_yaml), "--starts", *STARTS, "--policy", policy, "--json", "--no-plot", *links]
     ex = fleet("explore", *common, "--out", str(tmp_path / "explore"))
     up = fleet("up", *common, "--out", str(tmp_path / "up"), "--quiet")
     assert ex.returncode == 0, ex.stderr

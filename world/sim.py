@@ -4,6 +4,14 @@ The world moves robots one 8-connected cell at a time (it refuses any other move
 senses at every cell a robot enters, keeps each robot's local map, and fuses the
 maps every ``fusion_period`` steps (1 = every step, as in the paper). It decides
 nothing: choosing goals and paths is the job of ``agents``.
+
+Degraded links (off by default): with ``comm_range`` > 0, robots exchange maps only
+with robots within that many cells (straight-line distance), directly or through
+a chain of robots in range; with ``drop_rate`` > 0, each robot's link fails for a
+whole fusion round with that probability (drawn from ``link_seed``, the step and
+the robot id: the same seed gives the same outages). Each group of linked robots
+merges its members' local maps; what a robot missed reaches it when it is linked
+again. The fused map (what anyone knows: coverage, D90/D98) is unaffected.
 """
 
 from __future__ import annotations
@@ -11,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse.csgraph import connected_components
 
 from world.grid import UNKNOWN, Cell, is_valid_move, step_length
 from world.maps import GroundTruth, check_starts
@@ -24,6 +33,13 @@ class WorldConfig:
 
     sensor_range: int = DEFAULT_RANGE
     fusion_period: int = 1  # steps between map fusions; 0 never fuses
+    comm_range: float = 0.0  # cells; robots farther apart do not exchange maps (0: unlimited)
+    drop_rate: float = 0.0  # probability that a robot's link fails for one fusion round
+    link_seed: int = 0
+
+    @property
+    def degraded(self) -> bool:
+        return self.comm_range > 0 or self.drop_rate > 0
 
 
 class InvalidMove(ValueError):
@@ -38,6 +54,8 @@ class World:
         self.config = config or WorldConfig()
         if self.config.fusion_period < 0:
             raise ValueError("fusion_period must be >= 0")
+        if not 0.0 <= self.config.drop_rate <= 1.0 or not self.config.comm_range >= 0:
+            raise ValueError("drop_rate must be in [0, 1] and comm_range >= 0")
         check_starts(truth, starts)
         self.truth = truth
         self.n = len(starts)
@@ -59,6 +77,7 @@ class World:
         self.track_changes = track_changes
         self._sensed_out: list[list[np.ndarray]] = [[] for _ in range(self.n)]
         self._fused_out: list[list[np.ndarray]] = [[] for _ in range(self.n)]
+        self.groups = np.zeros(self.n, dtype=np.int64)  # link group of each robot at the last fusion
         for u in range(self.n):
             self._sense(u)
         if self.config.fusion_period:
@@ -130,6 +149,7 @@ class World:
         w.alive = a["alive"].astype(bool).copy()
         w.map_version = a["map_version"].astype(np.int64).copy()
         w.steps = int(a["steps"])
+        w.groups = w.link_groups()
         w._pending = [[p] for p in np.split(a["pending"], np.cumsum(a["pending_lengths"])[:-1])]
         w.metrics.restore(a)
         w._sensed_out = [[] for _ in range(w.n)]
@@ -156,6 +176,7 @@ class World:
         self.trails.append([self.poses[u]])
         self.alive = np.append(self.alive, True)
         self.map_version = np.append(self.map_version, 0)
+        self.groups = np.append(self.groups, self.groups.max() + 1)  # linked from the next fusion on
         self.metrics.add_robot()
         for lst in (self._pending, self._sensed_out, self._fused_out):
             lst.append([])
@@ -163,6 +184,27 @@ class World:
         self._fused_out[u].append(np.flatnonzero(self.fused.ravel() != UNKNOWN))
         self._sense(u)
         return u
+
+    def linked(self, u: int, v: int) -> bool:
+        """Whether robots ``u`` and ``v`` could talk at the last fusion (always, without degraded links)."""
+        return not self.config.degraded or bool(self.groups[u] == self.groups[v])
+
+    def link_groups(self) -> np.ndarray:
+        """Group id per robot for this fusion round: linked robots share one; dead or cut-off robots are alone."""
+        cfg = self.config
+        n = self.n
+        up = self.alive.copy()
+        if cfg.drop_rate > 0:
+            up &= np.array([np.random.default_rng([cfg.link_seed, self.steps, u]).random() >= cfg.drop_rate
+                            for u in range(n)], dtype=bool)
+        pos = np.asarray(self.poses, dtype=float)
+        near = np.ones((n, n), dtype=bool)
+        if cfg.comm_range > 0:
+            near = ((pos[:, None, :] - pos[None, :, :]) ** 2).sum(-1) <= cfg.comm_range**2
+        near &= up[:, None] & up[None, :]
+        np.fill_diagonal(near, True)
+        _, groups = connected_components(near, directed=False)
+        return groups.astype(np.int64)
 
     def drain_changes(self, u: int) -> tuple[np.ndarray, np.ndarray]:
         """Cells robot ``u``'s map gained since the last call: (own sensing, fusion), flat indices."""
@@ -188,6 +230,12 @@ class World:
         """Share every robot's new cells with the fused map and with every local map."""
         batches = [b for pending in self._pending for b in pending]
         self._pending = [[] for _ in range(self.n)]
+        if self.config.degraded:
+            if batches:
+                new = np.concatenate(batches)
+                self.fused.reshape(-1)[new] = self._truth_flat[new]
+            self._fuse_groups()
+            return
         if not batches:
             return
         new = np.concatenate(batches)
@@ -200,3 +248,22 @@ class World:
             for u in range(self.n):
                 self._fused_out[u].append(new[gained[u]])
         local[:, new] = values
+
+    def _fuse_groups(self) -> None:
+        """Degraded links: each group of linked robots merges its members' whole local maps."""
+        self.groups = self.link_groups()
+        local = self.local.reshape(self.n, -1)
+        for g in np.unique(self.groups):
+            members = np.flatnonzero(self.groups == g)
+            if members.size < 2:
+                continue
+            # Known values agree with the truth and UNKNOWN (2) is the largest state: the
+            # element-wise minimum is everything any member knows.
+            merged = local[members].min(axis=0)
+            for u in members:
+                gained = np.flatnonzero(local[u] != merged)
+                if gained.size:
+                    local[u, gained] = merged[gained]
+                    self.map_version[u] += 1
+                    if self.track_changes:
+                        self._fused_out[u].append(gained)
