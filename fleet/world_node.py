@@ -26,6 +26,7 @@ import argparse
 import json
 import secrets
 import sys
+import threading
 import time
 import zipfile
 from collections import Counter
@@ -122,6 +123,7 @@ class WorldNode:
         self.received = 0
         self.wall_before = 0.0  # wall time of the run before a restart
         self.saved_step = 0
+        self._saver: threading.Thread | None = None
         self.max_steps = settings.max_steps
         run = settings.run
         node.subscribe(msg.key(run, "robot", "*", "action"), "action")
@@ -233,7 +235,11 @@ class WorldNode:
         return self.s.out / "world_state.npz"
 
     def save_state(self) -> None:
-        """Write the run's state (maps, poses, metrics, members, events) atomically, as plain arrays + JSON."""
+        """Write the run's state (maps, poses, metrics, members, events) atomically, as plain arrays + JSON.
+
+        The arrays are copied here and written by a background thread, so the loop that
+        answers robots is not held up by the file (tens of ms for 32 robots on 1000x1000).
+        """
         w = self.world
         meta = {"format": "fleet-world-state-v1", "map_shape": list(w.shape), "seed": self.s.seed,
                 "max_steps": self.max_steps, "events": self.events, "rejected": dict(self.rejected),
@@ -241,12 +247,24 @@ class WorldNode:
                 - self.t_start, "members": [{"robot": m.robot, "index": m.index, "policy": m.policy,
                                              "uses_shared": m.uses_shared, "pid": m.pid}
                                             for m in self.members.values()]}
+        arrays = {k: np.array(v, copy=True) for k, v in w.state().items()}
         self.s.out.mkdir(parents=True, exist_ok=True)
+        self.wait_saved()
+        self._saver = threading.Thread(target=self._write_state, args=(meta, arrays), name="state-saver", daemon=True)
+        self._saver.start()
+        self.saved_step = w.steps
+
+    def _write_state(self, meta: dict, arrays: dict[str, np.ndarray]) -> None:
         tmp = self.state_path.with_name("world_state.tmp.npz")
         with tmp.open("wb") as f:
-            np.savez(f, meta=np.array(json.dumps(meta)), **w.state())
+            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
         tmp.replace(self.state_path)
-        self.saved_step = w.steps
+
+    def wait_saved(self) -> None:
+        """Until the last state save is on disk."""
+        if self._saver is not None:
+            self._saver.join()
+            self._saver = None
 
     def load_state(self, path: Path) -> None:
         """Continue from a saved state: the world, its members, its events and counters."""
@@ -524,6 +542,7 @@ class WorldNode:
             self.send_tick(m, done=True)
         self.node.put(msg.key(self.s.run, "control"), msg.Control("stop"))
         metrics = self.results(reason)
+        self.wait_saved()
         self.write(metrics)
         self.node.put(msg.key(self.s.run, "world", "result"), msg.Result(report._jsonable(metrics)))
         return metrics
