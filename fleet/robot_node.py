@@ -20,6 +20,7 @@ import resource
 import signal
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -28,6 +29,21 @@ from agents.policies import POLICIES, Observation, make_policy
 from fleet import messages as msg
 from fleet.transport import Node, make_config
 from world.grid import UNKNOWN, Cell
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident memory, MB: ``VmHWM`` where Linux has it.
+
+    Not ``ru_maxrss``: Linux carries it across ``exec``, so a process spawned by a large
+    parent (the launcher) reports the parent's size.
+    """
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 class RobotNode:
@@ -124,7 +140,7 @@ class RobotNode:
                 "rejected": self.rejected, "rtt_ms_p50": float(np.percentile(steady, 50)) if steady.size else None,
                 "rtt_ms_p99": float(np.percentile(steady, 99)) if steady.size else None,
                 "rtt_ms_max": float(rtt.max()) if rtt.size else None,
-                "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+                "max_rss_mb": peak_rss_mb()}
 
     def loop(self) -> int:
         """Run until the world says done or stop; the exit code."""

@@ -45,6 +45,9 @@ def make_config(mode: str = "client", listen: Iterable[str] = (), connect: Itera
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    # No shared-memory transport: fleet messages are small, and each process would map (and
+    # count in its resident memory) a 16 MB pool.
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false" if mode == "client" else "true")
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))

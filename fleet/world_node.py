@@ -124,6 +124,7 @@ class WorldNode:
         self.wall_before = 0.0  # wall time of the run before a restart
         self.saved_step = 0
         self._saver: threading.Thread | None = None
+        self.early_hellos = 0  # hellos that came before their robot's liveliness token (ignored)
         self.max_steps = settings.max_steps
         run = settings.run
         node.subscribe(msg.key(run, "robot", "*", "action"), "action")
@@ -184,9 +185,11 @@ class WorldNode:
         if hello.robot in self.members or any(h.robot == hello.robot for h in self.pending_joins):
             return  # robots repeat their hello until the first tick
         if hello.robot not in self.tokens:
-            # A robot declares its liveliness token before it says hello (and repeats the
-            # hello), so a hello without a token is either early or not from a robot process.
-            raise msg.MessageError("hello from a robot without a liveliness token")
+            # A robot declares its liveliness token before it says hello and repeats the hello
+            # until its first tick, so a hello without a token is early (the token's news is
+            # still on its way: not an error) or not from a robot process. Either way: not yet.
+            self.early_hellos += 1
+            return
         if hello.start is not None and self.truth.cells[hello.start] != 0:
             raise msg.MessageError("hello with a start cell that is not free")
         self.pending_joins.append(hello)
@@ -486,7 +489,8 @@ class WorldNode:
                         "fusion_period": self.s.fusion_period, "comm_range": self.s.comm_range,
                         "drop_rate": self.s.drop_rate, "resolution": self.truth.resolution,
                         "events": self.events, "rejected": dict(self.rejected),
-                        "rejected_total": sum(self.rejected.values()), "inbox_dropped": self.node.inbox.dropped,
+                        "rejected_total": sum(self.rejected.values()), "early_hellos": self.early_hellos,
+                        "inbox_dropped": self.node.inbox.dropped,
                         "messages_sent": self.sent, "messages_received": self.received})
         decisions = 0
         for r in metrics["robots"]:
