@@ -132,7 +132,8 @@ class RobotNode:
 
         Round-trip percentiles leave out the first ``warmup`` ticks: the first ticks
         after the start carry every other robot's initial scan and measure the start,
-        not the steady state (``rtt_ms_max`` includes them).
+        not the steady state (``rtt_ms_max`` includes them). ``rtt_ms`` lists the steady
+        round trips themselves (the last 10000), so a benchmark can pool every robot's.
         """
         rtt = np.asarray(self.rtts) * 1e3
         steady = rtt[warmup:]
@@ -140,6 +141,7 @@ class RobotNode:
                 "rejected": self.rejected, "rtt_ms_p50": float(np.percentile(steady, 50)) if steady.size else None,
                 "rtt_ms_p99": float(np.percentile(steady, 99)) if steady.size else None,
                 "rtt_ms_max": float(rtt.max()) if rtt.size else None,
+                "rtt_ms": [round(float(v), 3) for v in steady[-10000:]],
                 "max_rss_mb": peak_rss_mb()}
 
     def loop(self) -> int:

@@ -9,9 +9,9 @@ processes, the launcher's embedded Zenoh router):
    count in every process) and its unique memory (USS, what one more robot costs);
 2. real time, every robot at ``--speed`` cells per second, for ``--window`` seconds:
    the sensing round trip each robot measures (action sent -> tick with its sensing
-   back): median of the robots' p50, worst robot's p99 (both after each robot's
-   first 10 ticks, which carry every other robot's first scan), and the worst single
-   round trip including those.
+   back): p50 and p99 of every robot's round trips pooled, the worst robot's own
+   p99 (all after each robot's first 10 ticks, which carry every other robot's first
+   scan), and the worst single round trip including those.
 
 Then the paper's setting in lock-step against the in-process run.
 
@@ -28,6 +28,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 ROOM = ROOT.parent / "shared" / "maps" / "explore-bench" / "room.yaml"
@@ -152,8 +154,8 @@ def main() -> None:
 
     print(f"greedy, seed 0; lock-step to 98%; real time at {args.speed:g} cells/s for {args.window:g} s")
     print("| map | robots | start-up s | lock-step run s | coverage | decisions/s | msgs/s at world | "
-          "RSS/robot MB | USS/robot MB | RTT p50 ms | RTT p99 ms | RTT max ms |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "RSS/robot MB | USS/robot MB | RTT p50 ms | RTT p99 ms | worst robot's p99 ms | RTT max ms |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for map_name in args.maps:
         for n in args.robots:
             m = run_fleet(map_name, n, "lockstep", [], uss=True)
@@ -162,12 +164,13 @@ def main() -> None:
             msgs = (m["messages_sent"] + m["messages_received"]) / m["wall_s"]
             rt = run_fleet(map_name, n, "realtime", ["--speeds", str(args.speed), "--timeout", str(args.window)])
             st = [s for s in rt["robot_stats"] if s["rtt_ms_p50"] is not None]
-            p50 = statistics.median(s["rtt_ms_p50"] for s in st)
-            p99 = max(s["rtt_ms_p99"] for s in st)
+            pooled = np.concatenate([s["rtt_ms"] for s in st])
+            p50, p99 = np.percentile(pooled, 50), np.percentile(pooled, 99)
+            robot_p99 = max(s["rtt_ms_p99"] for s in st)
             worst = max(s["rtt_ms_max"] for s in st)
             print(f"| {m['map_name']} | {n} | {m['startup_s']:.2f} | {m['wall_s']:.2f} | {m['coverage']:.3f} | "
                   f"{m['decisions'] / m['wall_s']:.0f} | {msgs:.0f} | {rss:.0f} | {uss:.0f} | {p50:.2f} | "
-                  f"{p99:.2f} | {worst:.0f} |", flush=True)
+                  f"{p99:.2f} | {robot_p99:.2f} | {worst:.0f} |", flush=True)
 
     lat = sorted(death_detection())
     print(f"\nrobot death seen through liveliness (SIGKILL -> token gone), {len(lat)} kills: "
