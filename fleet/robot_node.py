@@ -153,7 +153,11 @@ class RobotNode:
         got_tick = False
         world_seen_at = time.monotonic()
         world_alive = True
-        next_move = time.monotonic()
+        # Real time: robots are not synchronised. Each starts its move schedule at its own
+        # phase of the period (golden-ratio spacing by id), so a fleet does not decide, move
+        # and sense in lock-step bursts that the world and the CPUs must absorb at once.
+        phase = (self.robot * 0.6180339887) % 1.0 / self.speed if self.speed > 0 else 0.0
+        next_move = time.monotonic() + phase
         while True:
             now = time.monotonic()
             if not got_tick and now >= next_hello:
