@@ -12,8 +12,9 @@ Built on the world simulator and the navigation stack, as in the seed paper:
   robot's location.
 - **Action** of robot u: a direction a in [-pi, pi] (0 = east / +col, pi/2 = north
   / -row, counter-clockwise). The direction selects the target frontier: the
-  reachable frontier cluster whose bearing from the robot (to its nearest cell)
-  differs least from a; ties within ``tie_rad`` go to the lower path cost.
+  reachable frontier cluster with the least ``path cost + direction_weight * gap``,
+  gap the angle between a and the bearing to the cluster's nearest cell
+  (:func:`agents.observation.select_frontier`).
 - **Step**: every robot plans an optimal path (A*-equivalent, from its distance
   field) to its target and the world advances cell by cell, every robot moving
   along its path, for ``max_moves`` steps or until every robot reached its target.
