@@ -246,3 +246,18 @@ def test_learned_policy_runs_exported_actor(tmp_path: Path) -> None:
     s = survey(obs.known, obs.pose, 5)
     k = select_frontier(s, obs.pose, a)
     assert d.goal == divmod(int(s.cluster_goal[k]), obs.known.shape[1])
+
+
+def test_learned_policy_uses_the_rule_weight_its_actor_was_trained_with(tmp_path: Path) -> None:
+    env = small_env()
+    t = Trainer(Config(hidden=(16,)), 2, env.obs_dim, env.state_dim)
+    from agents.maddpg import export_actors
+
+    export_actors(t, tmp_path, {"obs_size": 8, "direction_weight": 0.0})
+    env.reset(seed=0)
+    pol = make_policy("learned", weights=tmp_path, robot=0)
+    assert pol.direction_weight == 0.0
+    obs = Observation(0, env.world.poses[0], env.world.local_map(0))
+    s = survey(obs.known, obs.pose, 5)
+    d = pol.decide(obs)  # weight 0: the nearest cluster, whatever direction the actor gives
+    assert d.goal == divmod(int(s.cluster_goal[int(np.argmin(s.cluster_cost))]), obs.known.shape[1])
