@@ -73,14 +73,15 @@ int64_t fx_dijkstra(const uint8_t *known, int64_t h, int64_t w, int64_t sr, int6
     sq[0] = (int32_t)start;
     sq[1] = -1;
     while (s_head < s_tail || g_head < g_tail) {
+        double ds = s_head < s_tail ? entry_key(dist, sq + 2 * s_head, 1.0) : INFINITY;
+        double dg = g_head < g_tail ? entry_key(dist, gq + 2 * g_head, SQRT2) : INFINITY;
         double d;
         int64_t u;
-        if (g_head == g_tail ||
-            (s_head < s_tail && entry_key(dist, sq + 2 * s_head, 1.0) <= entry_key(dist, gq + 2 * g_head, SQRT2))) {
-            d = entry_key(dist, sq + 2 * s_head, 1.0);
+        if (g_head == g_tail || (s_head < s_tail && ds <= dg)) {
+            d = ds;
             u = sq[2 * s_head++];
         } else {
-            d = entry_key(dist, gq + 2 * g_head, SQRT2);
+            d = dg;
             u = gq[2 * g_head++];
         }
         if (done[u]) continue; /* a stale entry: settled at a shorter distance */

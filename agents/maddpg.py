@@ -308,8 +308,7 @@ def evaluate_and_save(trainer: Trainer, eval_env: ExplorationEnv, out: Path) -> 
     """The periodic work: evaluate without noise, checkpoint, export the actors; the evaluation figures."""
     figures = trainer.evaluate(eval_env)
     trainer.checkpoint(out / "checkpoint.pt")
-    export_actors(trainer, out, {"obs_size": eval_env.config.obs_size,
-                                       "direction_weight": eval_env.config.direction_weight})
+    export_actors(trainer, out, actor_meta(eval_env))
     return figures
 
 
@@ -333,6 +332,11 @@ def train(cfg: Config, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path,
         if progress is not None:
             progress(trainer.episode, row)
     return trainer
+
+
+def actor_meta(env: ExplorationEnv) -> dict:
+    """What a robot running an exported actor needs to know of the environment it was trained in."""
+    return {"obs_size": env.config.obs_size, "direction_weight": env.config.direction_weight}
 
 
 def export_actors(trainer: Trainer, out: Path, extra: dict | None = None) -> list[Path]:

@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from agents.env import ExplorationEnv
-from agents.maddpg import TRAIN_FIELDS, Config, Trainer, TrainLog, evaluate_and_save, export_actors
+from agents.maddpg import TRAIN_FIELDS, Config, Trainer, TrainLog, actor_meta, evaluate_and_save, export_actors
 from fleet import messages as msg
 from fleet.launcher import python_module, reap
 from fleet.transport import Item, Node, make_config
@@ -178,8 +178,7 @@ class TrainerNode:
                 self.step(progress)
         finally:  # Ctrl-C too: keep what was learned
             self.trainer.checkpoint(self.out / "checkpoint.pt")
-            export_actors(self.trainer, self.out, {"obs_size": self.eval_env.config.obs_size,
-                                                       "direction_weight": self.eval_env.config.direction_weight})
+            export_actors(self.trainer, self.out, actor_meta(self.eval_env))
             self.node.put(msg.key(self.run, "train", "control"), msg.Control("stop"))
         return self.summary()
 

@@ -230,17 +230,14 @@ class World:
         """Share every robot's new cells with the fused map and with every local map."""
         batches = [b for pending in self._pending for b in pending]
         self._pending = [[] for _ in range(self.n)]
-        if self.config.degraded:
-            if batches:
-                new = np.concatenate(batches)
-                self.fused.reshape(-1)[new] = self._truth_flat[new]
-            self._fuse_groups()
-            return
-        if not batches:
-            return
-        new = np.concatenate(batches)
+        new = np.concatenate(batches) if batches else np.zeros(0, dtype=np.int64)
         values = self._truth_flat[new]
         self.fused.reshape(-1)[new] = values
+        if self.config.degraded:
+            self._fuse_groups()
+            return
+        if not new.size:
+            return
         local = self.local.reshape(self.n, -1)
         gained = local[:, new] == UNKNOWN
         self.map_version += gained.any(axis=1)
