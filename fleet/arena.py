@@ -224,7 +224,7 @@ class Arena:
         m = env.world.metrics.summary()
         end = msg.EpisodeEnd(self.s.arena, self.episode, float(total.mean()), m["coverage"], m["d98"], m["overlap"],
                              env.steps, time.perf_counter() - t0)
-        self.node.put(msg.key(self.s.run, "train", "episode", self.s.arena), end)
+        self.node.put(msg.key(self.s.run, "train", "transition", self.s.arena), end)  # after its last step
         self.episode += 1
         return end
 

@@ -80,7 +80,7 @@ def training_payloads(run: str, arenas: list[int], robots: int, rng: np.random.G
     """One round of bad messages for every key of a distributed training run (``sniffed``: real transitions)."""
     keys = [m.key(run, "train", k) for k in ("ack", "control")]
     for a in arenas:
-        keys += [m.key(run, "train", "transition", a), m.key(run, "train", "episode", a)]
+        keys.append(m.key(run, "train", "transition", a))
         keys += [m.key(f"{run}-a{a}", "robot", u, k) for u in range(robots) for k in ("decide", "plan")]
     keys += [m.key(run, "train", "weights", u) for u in range(robots)]
     out: list[tuple[str, str, bytes]] = []

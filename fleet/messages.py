@@ -20,8 +20,10 @@ Key expressions, all under ``fleet/<run>/``:
 Distributed training (:mod:`fleet.arena`, :mod:`fleet.trainer`) adds, under the
 training run's prefix ``fleet/<run>/``:
 
-- ``train/transition/<arena>``  arena world -> trainer: one (o, s, a, r, o', s') step
-- ``train/episode/<arena>``     arena world -> trainer: an episode's summary
+- ``train/transition/<arena>``  arena world -> trainer: one (o, s, a, r, o', s') step, and after an
+  episode's last step its summary (:class:`EpisodeEnd`). One key for both on purpose: Zenoh keeps
+  the order of one key's samples, not across keys (a small sample on one key can overtake a
+  large, fragmented one on another).
 - ``train/weights/<robot>``     trainer -> robots: versioned actor weights
 - ``train/ack``                 trainer -> arenas: the last transition it learned from, per arena
 - ``train/control``             trainer -> arenas: stop
@@ -359,9 +361,9 @@ def _f32(a: np.ndarray) -> bytes:
 
 # ----------------------------------------------------------------------------- decode
 
-def decode(raw: bytes | bytearray | memoryview, expected: type, *, n_cells: int | None = None,
+def decode(raw: bytes | bytearray | memoryview, expected: type | tuple[type, ...], *, n_cells: int | None = None,
            shape: tuple[int, int] | None = None):
-    """Decode and validate a message of type ``expected`` or raise :class:`MessageError`.
+    """Decode and validate a message of type ``expected`` (or of one of several types) or raise :class:`MessageError`.
 
     ``n_cells`` bounds cell indices; ``shape`` bounds poses. Both come from the
     receiver's own map, never from the message.
@@ -380,13 +382,13 @@ def decode(raw: bytes | bytearray | memoryview, expected: type, *, n_cells: int 
     if obj.get("v") != SCHEMA_VERSION:
         raise MessageError(f"schema version {obj.get('v')!r}, expected {SCHEMA_VERSION}")
     t = obj.get("t")
-    want = _TYPES.get(expected)
-    if t != want:
-        raise MessageError(f"message type {t!r}, expected {want!r}")
+    wanted = {_TYPES[e]: e for e in (expected if isinstance(expected, tuple) else (expected,))}
+    if t not in wanted:
+        raise MessageError(f"message type {t!r}, expected {' or '.join(map(repr, wanted))}")
     try:
-        return _DECODERS[expected](_Fields(obj), n_cells, shape)
+        return _DECODERS[wanted[t]](_Fields(obj), n_cells, shape)
     except (KeyError, TypeError) as exc:
-        raise MessageError(f"{want}: bad or missing field ({exc})") from None
+        raise MessageError(f"{t}: bad or missing field ({exc})") from None
 
 
 class _Fields:

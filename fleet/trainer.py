@@ -50,6 +50,8 @@ class ArenaStats:
     out_of_order: int = 0
     missing: int = 0
     episodes: int = 0
+    episode: int = -1  # the episode of the last transition received
+    summarized: int = -1  # the last episode whose summary was logged
     lags: list[int] = field(default_factory=list)
 
 
@@ -74,7 +76,6 @@ class TrainerNode:
         self.events: list[dict] = []
         self.t0 = time.perf_counter()
         node.subscribe(msg.key(run, "train", "transition", "*"), "transition")
-        node.subscribe(msg.key(run, "train", "episode", "*"), "episode")
         node.watch_liveliness(msg.key(run, "alive", "arena", "*"), "arena")
         node.token(msg.key(run, "alive", "trainer"))
 
@@ -101,10 +102,12 @@ class TrainerNode:
                                     "episode": self.trainer.episode, "wall_s": time.perf_counter() - self.t0})
                 if item.alive:
                     self.publish_weights()  # a newcomer's robots need weights before they can act
-            elif item.tag == "transition":
-                self._on_transition(msg.decode(item.payload, msg.Transition), item.key)
-            elif item.tag == "episode":
-                self._on_episode(msg.decode(item.payload, msg.EpisodeEnd), item.key, progress)
+            elif item.tag == "transition":  # a step, or an episode's summary after its last step
+                m = msg.decode(item.payload, (msg.Transition, msg.EpisodeEnd))
+                if isinstance(m, msg.Transition):
+                    self._on_transition(m, item.key)
+                else:
+                    self._on_episode(m, item.key, progress)
         except (msg.MessageError, ValueError):
             self.rejected += 1
 
@@ -128,6 +131,7 @@ class TrainerNode:
         st.missing += t.seq - st.next_seq
         st.next_seq = t.seq + 1
         st.transitions += 1
+        st.episode = t.episode
         st.lags.append(self.version - min(t.versions))
         tr.buffer.add(t.obs, t.state, t.actions, t.rewards, t.next_obs, t.next_state, float(t.done))
         tr.env_steps += 1
@@ -140,6 +144,9 @@ class TrainerNode:
 
     def _on_episode(self, e: msg.EpisodeEnd, key: str, progress: Callable[[int, dict], None] | None) -> None:
         st = self._arena_of(e.arena, key)
+        if e.episode != st.episode or e.episode <= st.summarized:
+            raise msg.MessageError("summary of an episode whose steps did not arrive, or a replayed one")
+        st.summarized = e.episode
         st.episodes += 1
         tr = self.trainer
         tr.episode += 1

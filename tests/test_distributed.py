@@ -169,8 +169,15 @@ def test_arena_death_new_arena_and_trainer_restart(tmp_path: Path, room_yaml: Pa
         os.kill(procs["arena0"].pid, signal.SIGKILL)
         procs["arena0"].wait()
         n = len(rows(out))
-        wait_until(lambda: len(rows(out)) >= n + 3, 120, "training to go on without arena 0")
-        assert {r["arena"] for r in rows(out)[n + 1:]} == {"1"}
+
+        def from_arena(k: str) -> int:
+            return sum(r["arena"] == k for r in rows(out)[n:])
+
+        wait_until(lambda: from_arena("1") >= 3, 120, "training to go on without arena 0")
+        late = from_arena("0")  # arena 0's episodes still in flight when it died (within its lead of 10 steps)
+        assert late <= 2
+        wait_until(lambda: from_arena("1") >= 5, 120, "more episodes from arena 1")
+        assert from_arena("0") == late  # nothing more from the dead arena
         arena(2)
         wait_until(lambda: "2" in {r["arena"] for r in rows(out)}, 120, "the new arena's first episode")
         wait_until(lambda: (out / "checkpoint.pt").exists(), 60, "a checkpoint")

@@ -105,6 +105,14 @@ def test_bad_action_rejected(name: str) -> None:
         m.decode(packed(BAD_ACTIONS[name]), m.Action, n_cells=N, shape=SHAPE)
 
 
+def test_decode_one_of_several_types() -> None:
+    """A key that carries two kinds (transitions and episode ends) decodes either, and only those."""
+    end = m.EpisodeEnd(3, 2, 812.5, 0.97, None, 0.12, 100, 2.5)
+    assert m.decode(m.encode(end), (m.Transition, m.EpisodeEnd)) == end
+    with pytest.raises(m.MessageError, match="expected 'transition' or 'episode'"):
+        m.decode(m.encode(m.Ack(1, {0: 0})), (m.Transition, m.EpisodeEnd))
+
+
 def test_not_a_map_and_garbage_rejected() -> None:
     for raw in (b"", b"\xc1", b"\xff" * 10, packed([1, 2, 3]), packed("hello"), packed(None), b"\x92\x01"):
         with pytest.raises(m.MessageError):
