@@ -150,6 +150,8 @@ def main() -> None:
     p.add_argument("--speed", type=float, default=10.0, help="real-time runs: cells per second per robot")
     p.add_argument("--window", type=float, default=20.0, help="real-time runs: seconds measured")
     p.add_argument("--repeats", type=int, default=3, help="repeats of the lock-step vs in-process comparison")
+    p.add_argument("--rtt-runs", type=int, default=1,
+                   help="real-time runs (seeds 0..K-1) whose round trips are pooled (one run holds ~1000)")
     args = p.parse_args()
 
     print(f"greedy, seed 0; lock-step to 98%; real time at {args.speed:g} cells/s for {args.window:g} s")
@@ -162,9 +164,18 @@ def main() -> None:
             rss = max(s["max_rss_mb"] for s in m["robot_stats"])
             uss = max(m["uss_mb"]) if m["uss_mb"] else float("nan")
             msgs = (m["messages_sent"] + m["messages_received"]) / m["wall_s"]
-            rt = run_fleet(map_name, n, "realtime", ["--speeds", str(args.speed), "--timeout", str(args.window)])
-            st = [s for s in rt["robot_stats"] if s["rtt_ms_p50"] is not None]
+            st, per_run = [], []
+            for seed in range(args.rtt_runs):
+                rt = run_fleet(map_name, n, "realtime", ["--speeds", str(args.speed), "--timeout", str(args.window),
+                                                         "--seed", str(seed)])
+                run_st = [s for s in rt["robot_stats"] if s["rtt_ms_p50"] is not None]
+                per_run.append(np.percentile(np.concatenate([s["rtt_ms"] for s in run_st]), 99))
+                st += run_st
             pooled = np.concatenate([s["rtt_ms"] for s in st])
+            if args.rtt_runs > 1:
+                print(f"<!-- {map_name}, {n} robots: {pooled.size} round trips in {args.rtt_runs} runs; p99 per run "
+                      f"{', '.join(f'{v:.2f}' for v in per_run)} ms; over 5 ms: {100 * (pooled > 5).mean():.2f}% -->",
+                      flush=True)
             p50, p99 = np.percentile(pooled, 50), np.percentile(pooled, 99)
             robot_p99 = max(s["rtt_ms_p99"] for s in st)
             worst = max(s["rtt_ms_max"] for s in st)
