@@ -66,6 +66,7 @@ class NumpyActor:
             arrays[f"b{i}"] = b.astype(np.float32)
         meta = dict(self.meta, format=FORMAT, layers=len(self.weights),
                     sha256=weights_digest([arrays[k] for k in sorted(arrays)]))
+        path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
         with tmp.open("wb") as f:
             np.savez(f, meta=np.array(json.dumps(meta)), **arrays)

@@ -40,7 +40,7 @@ from pettingzoo import ParallelEnv
 from agents.navigation import cell_of, path_to, survey
 from agents.observation import DIRECTION_WEIGHT, encode_map, observation_vector, select_frontier
 from world.grid import Cell
-from world.maps import GroundTruth, random_starts
+from world.maps import GroundTruth, jittered_starts, random_starts
 from world.sim import InvalidMove, World, WorldConfig
 
 
@@ -58,6 +58,7 @@ class EnvConfig:
     min_frontier: int = 5
     direction_weight: float = DIRECTION_WEIGHT
     starts: tuple[Cell, ...] | None = None
+    start_jitter: int = 0  # with fixed starts: each episode moves each start to a free cell this close
 
 
 def plan_path(known: np.ndarray, pose: Cell, action: float, min_frontier: int = 5,
@@ -121,8 +122,12 @@ class ExplorationEnv(ParallelEnv):
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         truth = self.maps[int(self.rng.integers(len(self.maps)))]
-        starts = list(self.config.starts) if self.config.starts else random_starts(truth, self.config.n_robots,
-                                                                                      self.rng)
+        if self.config.starts:
+            starts = list(self.config.starts)
+            if self.config.start_jitter:
+                starts = jittered_starts(truth, starts, int(self.rng.integers(1, 2**31)), self.config.start_jitter)
+        else:
+            starts = random_starts(truth, self.config.n_robots, self.rng)
         self.world = World(truth, starts, WorldConfig(self.config.sensor_range, 1), self.track_changes)
         self.agents = list(self.possible_agents)
         self.steps = 0

@@ -46,7 +46,7 @@ class Config:
     buffer_size: int = 3000
     batch_size: int = 50
     eval_every: int = 10
-    eval_episodes: int = 1
+    eval_episodes: int = 5  # per evaluation; with fixed starts the evaluation jitters them (see fleet train)
     hidden: tuple[int, ...] = (128, 64)
     seed: int = 0
     torch_threads: int = 1
@@ -135,6 +135,8 @@ class Trainer:
     episode: int = 0
     updates: int = 0
     env_steps: int = 0
+    best: tuple[int, float] = (1 << 30, float("inf"))  # selection_score of the best evaluation so far
+    best_episode: int = -1
 
     def __post_init__(self) -> None:
         torch.manual_seed(self.cfg.seed)
@@ -237,14 +239,16 @@ class Trainer:
         return {"eval_reward": float(np.mean(rewards)), "eval_reward_std": float(np.std(rewards)),
                 "eval_coverage": float(np.mean([r["coverage"] for r in runs])),
                 "eval_d98": _mean_or_none([r["d98"] for r in runs]),
-                "eval_overlap": float(np.mean([r["overlap"] for r in runs]))}
+                "eval_overlap": float(np.mean([r["overlap"] for r in runs])),
+                "eval_short": sum(r["d98"] is None for r in runs)}
 
     # ------------------------------------------------------------- persistence
 
     def checkpoint(self, path: Path) -> Path:
         """Everything needed to resume: networks, optimizers, counters, RNG states."""
         blob = {"format": CHECKPOINT_FORMAT, "config": json.dumps(asdict(self.cfg)),
-                "counters": {"episode": self.episode, "updates": self.updates, "env_steps": self.env_steps},
+                "counters": {"episode": self.episode, "updates": self.updates, "env_steps": self.env_steps,
+                             "best": list(self.best), "best_episode": self.best_episode},
                 "numpy_rng": json.dumps(self.rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
                 "learners": [{k: getattr(ln, k).state_dict() for k in
                               ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt")}
@@ -278,6 +282,8 @@ class Trainer:
             raise CheckpointError(f"{path}: networks do not fit this run ({exc})") from None
         c = blob["counters"]
         self.episode, self.updates, self.env_steps = int(c["episode"]), int(c["updates"]), int(c["env_steps"])
+        if "best" in c:  # checkpoints written before best-checkpoint selection have none
+            self.best, self.best_episode = (int(c["best"][0]), float(c["best"][1])), int(c["best_episode"])
         self.rng.bit_generator.state = json.loads(blob["numpy_rng"])
         torch.set_rng_state(blob["torch_rng"])
 
@@ -304,9 +310,24 @@ class TrainLog:
             f.write(",".join("" if row.get(k) is None else f"{row[k]}" for k in self.fields) + "\n")
 
 
+def selection_score(figures: dict) -> tuple[int, float]:
+    """How good an evaluation is, smaller better: evaluation runs short of 98%, then their mean D98."""
+    return int(figures["eval_short"]), figures["eval_d98"] if figures["eval_d98"] is not None else float("inf")
+
+
 def evaluate_and_save(trainer: Trainer, eval_env: ExplorationEnv, out: Path) -> dict:
-    """The periodic work: evaluate without noise, checkpoint, export the actors; the evaluation figures."""
+    """The periodic work: evaluate without noise, checkpoint, export the actors; the evaluation figures.
+
+    The actors of the best evaluation so far (:func:`selection_score`) are also kept in
+    ``out/best``: exports ten episodes apart can differ by a quarter in D98, so the last one
+    is not necessarily the one to use.
+    """
     figures = trainer.evaluate(eval_env)
+    score = selection_score(figures)
+    if score < trainer.best:
+        trainer.best, trainer.best_episode = score, trainer.episode
+        export_actors(trainer, out / "best", {**actor_meta(eval_env), "selected_by": "fewest evaluation runs "
+                                              f"short of 98%, then mean D98: {score[0]}, {score[1]:.1f}"})
     trainer.checkpoint(out / "checkpoint.pt")
     export_actors(trainer, out, actor_meta(eval_env))
     return figures

@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ from world.sensor import DEFAULT_RANGE
 from world.sim import World, WorldConfig
 
 DEFAULT_MAP = "office"
+EVAL_JITTER = 5  # cells: training evaluations move fixed starts this far, as Table I's seeds 1-4 do
 
 
 def parse_cell(text: str) -> Cell:
@@ -435,6 +437,7 @@ def cmd_up(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from agents.actor_numpy import NumpyActor
     from agents.env import EnvConfig, ExplorationEnv
     from agents.maddpg import CheckpointError, Config, train
 
@@ -445,7 +448,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     env_cfg = EnvConfig(n_robots=args.robots, obs_size=args.obs_size, max_steps=args.max_steps,
                         max_moves=args.max_moves, direction_weight=args.direction_weight,
                         starts=tuple(args.starts) if args.starts else None)
-    eval_env = ExplorationEnv(maps, env_cfg, seed=args.seed + 1)
+    # Fixed starts: evaluation moves them up to EVAL_JITTER cells (as Table I's seeds 1-4 do), so the
+    # best checkpoint (out/best) is not picked on the very episode it will be tested on.
+    eval_env = ExplorationEnv(maps, replace(env_cfg, start_jitter=EVAL_JITTER if args.starts else 0),
+                              seed=args.seed + 1)
     cfg = Config(algo=args.algo, episodes=args.episodes, seed=args.seed, eval_every=args.eval_every)
     out = args.out or Path("runs") / f"train-{args.algo}-s{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
@@ -502,6 +508,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     report.plot_training(out / "train.csv", out / "reward_curve.png", f"{args.algo.upper()}, {len(maps)} map(s)")
     print(f"trained {episodes} episodes{'; ' + done if done else ''}; actors, checkpoint, train.csv and "
           f"reward_curve.png in {out}/")
+    best = out / "best" / "actor_0.npz"
+    if best.exists():
+        print(f"best evaluation: {NumpyActor.load(best).meta.get('selected_by', '')}, "
+              f"episode {NumpyActor.load(best).meta['episode']}: actors in {best.parent}/")
     return 0
 
 

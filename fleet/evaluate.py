@@ -19,7 +19,7 @@ from agents.explore import Explorer
 from agents.policies import make_policy
 from fleet import report
 from world.grid import Cell
-from world.maps import GroundTruth, load_map, random_starts
+from world.maps import GroundTruth, jittered_starts, load_map, random_starts
 from world.sim import World
 
 PAPER_STARTS: list[Cell] = [(60, 60), (150, 150)]
@@ -37,22 +37,6 @@ class Run:
     trails: list[list[Cell]]
     curve: list[tuple[int, float, float]]
     known: np.ndarray
-
-
-def jittered_starts(truth: GroundTruth, base: list[Cell], seed: int, radius: int = 5) -> list[Cell]:
-    """``base`` for seed 0; otherwise a free cell within ``radius`` of each base cell."""
-    if seed == 0:
-        return list(base)
-    rng = np.random.default_rng(seed)
-    out: list[Cell] = []
-    for r, c in base:
-        rr, cc = np.mgrid[max(r - radius, 0): r + radius + 1, max(c - radius, 0): c + radius + 1]
-        ok = (rr < truth.shape[0]) & (cc < truth.shape[1])
-        rr, cc = rr[ok], cc[ok]
-        free = truth.cells[rr, cc] == 0
-        cand = [(int(a), int(b)) for a, b in zip(rr[free], cc[free], strict=True) if (int(a), int(b)) not in out]
-        out.append(cand[int(rng.integers(len(cand)))])
-    return out
 
 
 def run_one(truth: GroundTruth, starts: list[Cell], method: str, weights: dict[str, Path | None]) -> Run:

@@ -11,7 +11,7 @@ import torch
 
 from agents.actor_numpy import ActorFileError, NumpyActor
 from agents.env import EnvConfig, ExplorationEnv
-from agents.maddpg import CheckpointError, Config, Trainer, soft_update, train
+from agents.maddpg import CheckpointError, Config, Trainer, evaluate_and_save, soft_update, train
 from agents.navigation import survey
 from agents.networks import Actor
 from agents.observation import angle_gap, bearing, select_frontier
@@ -206,11 +206,43 @@ def test_checkpoint_round_trip_and_resume(tmp_path: Path) -> None:
     for a, b in zip(t1.learners[1].critic.parameters(), t2.learners[1].critic.parameters(), strict=True):
         assert torch.equal(a, b)
     assert t2.rng.bit_generator.state == t1.rng.bit_generator.state
+    assert (t2.best, t2.best_episode) == (t1.best, t1.best_episode) and t1.best_episode >= 1
     resumed = train(Config(episodes=3, eval_every=1, batch_size=8, hidden=(16, 8)), env, ev, tmp_path / "run",
                     resume=ckpt)
     assert resumed.episode == 3
     rows = (tmp_path / "run" / "train.csv").read_text().strip().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["1", "2", "3"]
+
+
+def test_jittered_starts_move_fixed_starts_a_little_and_by_seed() -> None:
+    env = small_env(start_jitter=2)
+    truth = env.maps[0]
+    seen = set()
+    for seed in range(6):
+        env.reset(seed=seed)
+        starts = env.world.poses
+        assert all(truth.cells[s] == FREE and max(abs(s[0] - b[0]), abs(s[1] - b[1])) <= 2
+                   for s, b in zip(starts, env.config.starts, strict=True))
+        env.reset(seed=seed)
+        assert env.world.poses == starts  # the same seed: the same starts
+        seen.add(tuple(starts))
+    assert len(seen) > 1
+
+
+def test_best_evaluation_actors_are_kept_apart(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """out/best holds the actors of the best evaluation so far: short of 98% counts first, then D98."""
+    env = small_env()
+    t = Trainer(Config(hidden=(8,)), 2, env.obs_dim, env.state_dim)
+    figures = iter([{"eval_short": 1, "eval_d98": 50.0}, {"eval_short": 0, "eval_d98": 90.0},
+                    {"eval_short": 0, "eval_d98": 120.0}, {"eval_short": 0, "eval_d98": None}])
+    monkeypatch.setattr(Trainer, "evaluate", lambda self, _env: next(figures))
+    best = []
+    for episode in (10, 20, 30, 40):
+        t.episode = episode
+        evaluate_and_save(t, env, tmp_path)
+        best.append(NumpyActor.load(tmp_path / "best" / "actor_0.npz").meta["episode"])
+    assert best == [10, 20, 20, 20] and t.best == (0, 90.0)
+    assert NumpyActor.load(tmp_path / "actor_0.npz").meta["episode"] == 40  # the latest, as before
 
 
 def test_corrupt_checkpoint_gives_clear_error(tmp_path: Path) -> None:

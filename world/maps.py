@@ -200,6 +200,22 @@ def random_starts(truth: GroundTruth, n: int, rng: np.random.Generator) -> list[
     return [(int(p // truth.shape[1]), int(p % truth.shape[1])) for p in picks]
 
 
+def jittered_starts(truth: GroundTruth, base: list[Cell], seed: int, radius: int = 5) -> list[Cell]:
+    """``base`` for seed 0; otherwise a free cell within ``radius`` of each base cell."""
+    if seed == 0:
+        return list(base)
+    rng = np.random.default_rng(seed)
+    out: list[Cell] = []
+    for r, c in base:
+        rr, cc = np.mgrid[max(r - radius, 0): r + radius + 1, max(c - radius, 0): c + radius + 1]
+        ok = (rr < truth.shape[0]) & (cc < truth.shape[1])
+        rr, cc = rr[ok], cc[ok]
+        free = truth.cells[rr, cc] == 0
+        cand = [(int(a), int(b)) for a, b in zip(rr[free], cc[free], strict=True) if (int(a), int(b)) not in out]
+        out.append(cand[int(rng.integers(len(cand)))])
+    return out
+
+
 def save_map(truth: GroundTruth, yaml_path: str | Path, image_format: str = "pgm") -> Path:
     """Write ``truth`` as a ROS map_server pair (``name.yaml`` + ``name.pgm`` or ``.png``)."""
     if image_format not in ("pgm", "png"):
