@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import subprocess
@@ -94,11 +95,14 @@ def test_eval_table1_prints_table_and_figures(tmp_path: Path, room_yaml: Path) -
 def test_train_writes_log_curve_actors_and_resumes(tmp_path: Path) -> None:
     out = tmp_path / "tr"
     common = ["train", "--map", "office", "--episodes", "2", "--max-steps", "4", "--obs-size", "8", "--out", str(out),
-              "--quiet"]
+              "--quiet", "--penalty", "2.5"]
     p = run_fleet(*common)
     assert p.returncode == 0, p.stderr
-    for name in ("train.csv", "reward_curve.png", "checkpoint.pt", "actor_0.npz", "actor_1.npz", "train_config.json"):
+    for name in ("train.csv", "reward_curve.png", "checkpoint.pt", "actor_0.npz", "actor_1.npz", "train_config.json",
+                 "best/actor_0.npz", "best/actor_1.npz"):
         assert (out / name).exists(), name
+    assert json.loads((out / "train_config.json").read_text())["env"]["penalty"] == 2.5
+    assert "best evaluation" in p.stdout
     p = run_fleet(*common[:4], "3", *common[5:], "--resume", str(out / "checkpoint.pt"))
     assert p.returncode == 0, p.stderr
     rows = (out / "train.csv").read_text().strip().splitlines()
@@ -127,3 +131,17 @@ def test_replay_renders_the_run_as_a_gif(tmp_path: Path) -> None:
     assert white[1] > 2 * white[0]  # the known free space grew over the replay
     bad = run_fleet("replay", str(tmp_path))
     assert bad.returncode != 0 and "not a run's output folder" in bad.stderr
+
+
+def test_arenas_get_the_training_environment() -> None:
+    """What `fleet train --distributed` passes its arenas parses back to the same environment."""
+    from fleet.arena import add_arena_arguments
+    from fleet.cli import add_training_arguments, training_arguments
+
+    train = argparse.ArgumentParser()
+    add_training_arguments(train)
+    t = train.parse_args(["--map", "room", "--penalty", "2.5", "--direction-weight", "4", "--starts", "3,4", "5,6"])
+    arena = argparse.ArgumentParser()
+    add_arena_arguments(arena)
+    a = arena.parse_args([*training_arguments(t), "--connect", "tcp/127.0.0.1:1"])
+    assert (a.penalty, a.direction_weight, a.starts, a.map) == (2.5, 4.0, [(3, 4), (5, 6)], ["room"])
