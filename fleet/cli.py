@@ -513,8 +513,8 @@ def cmd_train(args: argparse.Namespace) -> int:
           f"reward_curve.png in {out}/")
     best = out / "best" / "actor_0.npz"
     if best.exists():
-        print(f"best evaluation: {NumpyActor.load(best).meta.get('selected_by', '')}, "
-              f"episode {NumpyActor.load(best).meta['episode']}: actors in {best.parent}/")
+        meta = NumpyActor.load(best).meta
+        print(f"best evaluation: {meta.get('selected_by', '')}, episode {meta['episode']}: actors in {best.parent}/")
     return 0
 
 

@@ -11,7 +11,7 @@ import torch
 
 from agents.actor_numpy import ActorFileError, NumpyActor
 from agents.env import EnvConfig, ExplorationEnv
-from agents.maddpg import CheckpointError, Config, Trainer, evaluate_and_save, soft_update, train
+from agents.maddpg import CheckpointError, Config, Trainer, evaluate_and_save, export_actors, soft_update, train
 from agents.navigation import survey
 from agents.networks import Actor
 from agents.observation import angle_gap, bearing, select_frontier
@@ -264,8 +264,6 @@ def test_corrupt_checkpoint_gives_clear_error(tmp_path: Path) -> None:
 def test_learned_policy_runs_exported_actor(tmp_path: Path) -> None:
     env = small_env()
     t = Trainer(Config(hidden=(16,)), 2, env.obs_dim, env.state_dim)
-    from agents.maddpg import export_actors
-
     export_actors(t, tmp_path, {"obs_size": 8})
     env.reset(seed=0)
     pol = make_policy("learned", weights=tmp_path, robot=1)
@@ -283,8 +281,6 @@ def test_learned_policy_runs_exported_actor(tmp_path: Path) -> None:
 def test_learned_policy_uses_the_rule_weight_its_actor_was_trained_with(tmp_path: Path) -> None:
     env = small_env()
     t = Trainer(Config(hidden=(16,)), 2, env.obs_dim, env.state_dim)
-    from agents.maddpg import export_actors
-
     export_actors(t, tmp_path, {"obs_size": 8, "direction_weight": 0.0})
     env.reset(seed=0)
     pol = make_policy("learned", weights=tmp_path, robot=0)
