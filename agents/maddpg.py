@@ -26,8 +26,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from agents.actor_numpy import NumpyActor
 from agents.env import ExplorationEnv
+from agents.explore import ExploreConfig, Explorer
 from agents.networks import Actor, Critic
+from agents.policies.learned import Learned
+from world.sim import World, WorldConfig
 
 CHECKPOINT_FORMAT = "fleet-maddpg-checkpoint-v1"
 
@@ -234,8 +238,16 @@ class Trainer:
                 "actor_loss": float(np.mean([x["actor_loss"] for x in losses])) if losses else None}
 
     def evaluate(self, env: ExplorationEnv) -> dict:
-        runs = [self.run_episode(env, learn=False, seed=10_000 + i) for i in range(self.cfg.eval_episodes)]
-        rewards = [r["reward"] for r in runs]
+        """Noise-free evaluation on ``eval_episodes`` fixed seeds.
+
+        The reward comes from environment episodes (the learning curve); coverage, D98 and
+        overlap from running the same starts as ``fleet eval`` runs a shipped actor
+        (:func:`deployed_run`), so the best evaluation is picked by what Table I measures.
+        """
+        seeds = [10_000 + i for i in range(self.cfg.eval_episodes)]
+        rewards = [self.run_episode(env, learn=False, seed=s)["reward"] for s in seeds]
+        actors = [ln.actor.to_numpy(actor_meta(env)) for ln in self.learners]
+        runs = [deployed_run(env, actors, s) for s in seeds]
         return {"eval_reward": float(np.mean(rewards)), "eval_reward_std": float(np.std(rewards)),
                 "eval_coverage": float(np.mean([r["coverage"] for r in runs])),
                 "eval_d98": _mean_or_none([r["d98"] for r in runs]),
@@ -286,6 +298,21 @@ class Trainer:
             self.best, self.best_episode = (int(c["best"][0]), float(c["best"][1])), int(c["best_episode"])
         self.rng.bit_generator.state = json.loads(blob["numpy_rng"])
         torch.set_rng_state(blob["torch_rng"])
+
+
+def deployed_run(env: ExplorationEnv, actors: list[NumpyActor], seed: int) -> dict:
+    """One run of ``actors`` as a robot runs them (:class:`~agents.policies.learned.Learned` in an
+    :class:`~agents.explore.Explorer`): the map and starts of ``env.reset(seed)``, its move budget.
+
+    A robot re-decides on reaching its goal or losing it as a frontier, not every
+    ``max_moves`` cells as in a training step, so only this run shows what ``fleet eval`` will.
+    """
+    env.reset(seed=seed)
+    cfg, w = env.config, env.world
+    world = World(w.truth, list(w.poses), WorldConfig(cfg.sensor_range, 1))
+    policies = [Learned(cfg.min_frontier, actor, robot=u) for u, actor in enumerate(actors)]
+    budget = ExploreConfig(target_coverage=cfg.target_coverage, max_steps=cfg.max_steps * cfg.max_moves)
+    return Explorer(world, policies, budget).run().metrics
 
 
 def _mean_or_none(values: list[float | None]) -> float | None:

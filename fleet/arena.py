@@ -58,6 +58,7 @@ class ArenaSettings:
     max_moves: int = 10
     direction_weight: float = DIRECTION_WEIGHT
     penalty: float = 1.0
+    start_jitter: int = 0
     noise_rate: float = 0.1
     trainer_timeout_s: float = 120.0
     startup_timeout_s: float = 60.0
@@ -72,7 +73,8 @@ class ArenaSettings:
     def env_config(self) -> EnvConfig:
         return EnvConfig(n_robots=self.robots, obs_size=self.obs_size, max_steps=self.max_steps,
                          max_moves=self.max_moves, direction_weight=self.direction_weight, penalty=self.penalty,
-                         starts=tuple(self.starts) if self.starts else None)
+                         starts=tuple(self.starts) if self.starts else None,
+                         start_jitter=self.start_jitter if self.starts else 0)
 
 
 class Arena:
@@ -256,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     arena_id = a.arena if a.arena is not None else secrets.randbelow(2**31)
     s = ArenaSettings(msg.check_run_name(a.run), arena_id, a.map, a.generated, a.robots,
                       list(a.starts) if a.starts else None, a.seed, a.obs_size, a.max_steps, a.max_moves,
-                      a.direction_weight, a.penalty, trainer_timeout_s=a.trainer_timeout)
+                      a.direction_weight, a.penalty, a.start_jitter, trainer_timeout_s=a.trainer_timeout)
     return run_arena(s, a.connect, a.logs)
 
 

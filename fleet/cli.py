@@ -44,6 +44,13 @@ def positive_int(text: str) -> int:
     return v
 
 
+def nonnegative_int(text: str) -> int:
+    v = int(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text}")
+    return v
+
+
 def nonnegative_float(text: str) -> float:
     v = float(text)
     if not v >= 0.0 or v == float("inf"):
@@ -277,6 +284,9 @@ def add_training_arguments(p: argparse.ArgumentParser) -> None:
                         "bearing (0: always the nearest frontier)")
     p.add_argument("--penalty", type=nonnegative_float, default=1.0,
                    help="reward, Eq. (3): weight of the overlap penalty p (cells another robot had explored / d)")
+    p.add_argument("--start-jitter", type=nonnegative_int, default=0,
+                   help="with --starts: each training episode moves each start to a free cell this many cells close "
+                        "(a policy that does not depend on the exact start cells)")
 
 
 def training_arguments(args: argparse.Namespace) -> list[str]:
@@ -284,7 +294,7 @@ def training_arguments(args: argparse.Namespace) -> list[str]:
     words = ["--map", *args.map, "--generated", str(args.generated), "--robots", str(args.robots),
              "--seed", str(args.seed), "--obs-size", str(args.obs_size), "--max-steps", str(args.max_steps),
              "--max-moves", str(args.max_moves), "--direction-weight", str(args.direction_weight),
-             "--penalty", str(args.penalty)]
+             "--penalty", str(args.penalty), "--start-jitter", str(args.start_jitter)]
     if args.starts:
         words += ["--starts", *(f"{r},{c}" for r, c in args.starts)]
     return words
@@ -294,6 +304,8 @@ def add_learner_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--algo", choices=["maddpg", "ddpg"], default="maddpg")
     p.add_argument("--episodes", type=positive_int, default=1000)
     p.add_argument("--eval-every", type=positive_int, default=10, help="episodes between evaluations and checkpoints")
+    p.add_argument("--eval-episodes", type=positive_int, default=5,
+                   help="noise-free runs per evaluation (the best evaluation's actors are kept in OUT/best)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/train-<algo>-s<seed>)")
     p.add_argument("--resume", type=Path, help="a checkpoint.pt to continue from")
     p.add_argument("--quiet", action="store_true")
@@ -450,12 +462,14 @@ def cmd_train(args: argparse.Namespace) -> int:
             check_starts(truth, list(args.starts))
     env_cfg = EnvConfig(n_robots=args.robots, obs_size=args.obs_size, max_steps=args.max_steps,
                         max_moves=args.max_moves, direction_weight=args.direction_weight, penalty=args.penalty,
-                        starts=tuple(args.starts) if args.starts else None)
+                        starts=tuple(args.starts) if args.starts else None,
+                        start_jitter=args.start_jitter if args.starts else 0)
     # Fixed starts: evaluation moves them up to EVAL_JITTER cells (as Table I's seeds 1-4 do), so the
     # best checkpoint (out/best) is not picked on the very episode it will be tested on.
     eval_env = ExplorationEnv(maps, replace(env_cfg, start_jitter=EVAL_JITTER if args.starts else 0),
                               seed=args.seed + 1)
-    cfg = Config(algo=args.algo, episodes=args.episodes, seed=args.seed, eval_every=args.eval_every)
+    cfg = Config(algo=args.algo, episodes=args.episodes, seed=args.seed, eval_every=args.eval_every,
+                 eval_episodes=args.eval_episodes)
     out = args.out or Path("runs") / f"train-{args.algo}-s{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     (out / "train_config.json").write_text(json.dumps(

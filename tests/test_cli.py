@@ -95,13 +95,14 @@ def test_eval_table1_prints_table_and_figures(tmp_path: Path, room_yaml: Path) -
 def test_train_writes_log_curve_actors_and_resumes(tmp_path: Path) -> None:
     out = tmp_path / "tr"
     common = ["train", "--map", "office", "--episodes", "2", "--max-steps", "4", "--obs-size", "8", "--out", str(out),
-              "--quiet", "--penalty", "2.5"]
+              "--quiet", "--penalty", "2.5", "--starts", "5,5", "20,20", "--start-jitter", "2", "--eval-episodes", "2"]
     p = run_fleet(*common)
     assert p.returncode == 0, p.stderr
     for name in ("train.csv", "reward_curve.png", "checkpoint.pt", "actor_0.npz", "actor_1.npz", "train_config.json",
                  "best/actor_0.npz", "best/actor_1.npz"):
         assert (out / name).exists(), name
-    assert json.loads((out / "train_config.json").read_text())["env"]["penalty"] == 2.5
+    config = json.loads((out / "train_config.json").read_text())
+    assert (config["env"]["penalty"], config["env"]["start_jitter"], config["config"]["eval_episodes"]) == (2.5, 2, 2)
     assert "best evaluation" in p.stdout
     p = run_fleet(*common[:4], "3", *common[5:], "--resume", str(out / "checkpoint.pt"))
     assert p.returncode == 0, p.stderr
@@ -140,8 +141,9 @@ def test_arenas_get_the_training_environment() -> None:
 
     train = argparse.ArgumentParser()
     add_training_arguments(train)
-    t = train.parse_args(["--map", "room", "--penalty", "2.5", "--direction-weight", "4", "--starts", "3,4", "5,6"])
+    t = train.parse_args(["--map", "room", "--penalty", "2.5", "--direction-weight", "4", "--starts", "3,4", "5,6",
+                          "--start-jitter", "3"])
     arena = argparse.ArgumentParser()
     add_arena_arguments(arena)
     a = arena.parse_args([*training_arguments(t), "--connect", "tcp/127.0.0.1:1"])
-    assert (a.penalty, a.direction_weight, a.starts, a.map) == (2.5, 4.0, [(3, 4), (5, 6)], ["room"])
+    assert (a.penalty, a.direction_weight, a.starts, a.map, a.start_jitter) == (2.5, 4.0, [(3, 4), (5, 6)], ["room"], 3)

@@ -11,7 +11,18 @@ import torch
 
 from agents.actor_numpy import ActorFileError, NumpyActor
 from agents.env import EnvConfig, ExplorationEnv
-from agents.maddpg import CheckpointError, Config, Trainer, evaluate_and_save, export_actors, soft_update, train
+from agents.explore import Explorer
+from agents.maddpg import (
+    CheckpointError,
+    Config,
+    Trainer,
+    actor_meta,
+    deployed_run,
+    evaluate_and_save,
+    export_actors,
+    soft_update,
+    train,
+)
 from agents.navigation import survey
 from agents.networks import Actor
 from agents.observation import angle_gap, bearing, select_frontier
@@ -19,6 +30,7 @@ from agents.policies import make_policy
 from agents.policies.base import Observation
 from world.grid import FREE, OCCUPIED, UNKNOWN
 from world.maps import GroundTruth
+from world.sim import World, WorldConfig
 
 
 def open_room(h: int = 30, w: int = 40) -> GroundTruth:
@@ -227,6 +239,24 @@ def test_jittered_starts_move_fixed_starts_a_little_and_by_seed() -> None:
         assert env.world.poses == starts  # the same seed: the same starts
         seen.add(tuple(starts))
     assert len(seen) > 1
+
+
+def test_evaluation_runs_actors_as_fleet_eval_does(tmp_path: Path) -> None:
+    """The figures that pick the best actors come from the same run as `fleet eval` makes of the exported files."""
+    env = small_env(start_jitter=2)
+    t = Trainer(Config(hidden=(16,), eval_episodes=2), 2, env.obs_dim, env.state_dim)
+    export_actors(t, tmp_path, actor_meta(env))
+    actors = [ln.actor.to_numpy(actor_meta(env)) for ln in t.learners]
+    got = deployed_run(env, actors, seed=10_000)
+    env.reset(seed=10_000)
+    truth, starts = env.maps[0], list(env.world.poses)
+    world = World(truth, starts, WorldConfig(env.config.sensor_range, 1))
+    policies = [make_policy("learned", weights=tmp_path, robot=u) for u in range(2)]
+    want = Explorer(world, policies).run().metrics
+    assert (got["d98"], got["overlap"], got["coverage"]) == (want["d98"], want["overlap"], want["coverage"])
+    figures = t.evaluate(env)
+    assert figures["eval_d98"] == pytest.approx(np.mean([deployed_run(env, actors, 10_000 + i)["d98"]
+                                                         for i in range(2)]))
 
 
 def test_best_evaluation_actors_are_kept_apart(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -19,19 +19,27 @@ TRAINED = Path(__file__).resolve().parents[1] / "trained"
 
 
 class Learned(Policy):
-    """Follows a trained actor; ``weights`` is a folder of ``actor_<u>.npz`` files or one file."""
+    """Follows a trained actor.
+
+    ``weights`` is a folder of ``actor_<u>.npz`` files, one file, or an actor in memory
+    (training evaluates its actors through this very policy).
+    """
 
     name = "learned"
 
-    def __init__(self, min_frontier_size: int = 5, weights: str | Path | None = None, robot: int = 0) -> None:
+    def __init__(self, min_frontier_size: int = 5, weights: str | Path | NumpyActor | None = None,
+                 robot: int = 0) -> None:
         super().__init__(min_frontier_size)
-        path = Path(weights) if weights is not None else TRAINED / self.default_folder
-        if path.is_dir():
-            files = sorted(path.glob("actor_*.npz"))
-            if not files:
-                raise FileNotFoundError(f"{path}: no actor_<u>.npz files")
-            path = files[robot % len(files)]
-        self.actor = NumpyActor.load(path)
+        if isinstance(weights, NumpyActor):
+            self.actor, path = weights, "actor"
+        else:
+            path = Path(weights) if weights is not None else TRAINED / self.default_folder
+            if path.is_dir():
+                files = sorted(path.glob("actor_*.npz"))
+                if not files:
+                    raise FileNotFoundError(f"{path}: no actor_<u>.npz files")
+                path = files[robot % len(files)]
+            self.actor = NumpyActor.load(path)
         self.obs_size = int(self.actor.meta.get("obs_size", 24))
         self.direction_weight = float(self.actor.meta.get("direction_weight", DIRECTION_WEIGHT))
         expected = 4 * self.obs_size**2 + 2
