@@ -57,18 +57,19 @@ class EnvConfig:
     penalty: float = 1.0
     min_frontier: int = 5
     direction_weight: float = DIRECTION_WEIGHT
+    info_weight: float = 0.0  # the rule's information term (agents.observation.select_frontier)
     starts: tuple[Cell, ...] | None = None
     start_jitter: int = 0  # with fixed starts: each episode moves each start to a free cell this close
 
 
 def plan_path(known: np.ndarray, pose: Cell, action: float, min_frontier: int = 5,
-              direction_weight: float = DIRECTION_WEIGHT) -> np.ndarray | None:
+              direction_weight: float = DIRECTION_WEIGHT, info_weight: float = 0.0) -> np.ndarray | None:
     """The path (k, 2) from ``pose`` to the frontier that direction ``action`` selects; ``None`` if none.
 
     The one rule both the in-process environment and a distributed robot process use.
     """
     s = survey(known, pose, min_frontier)
-    k = select_frontier(s, pose, action, direction_weight)
+    k = select_frontier(s, pose, action, direction_weight, info_weight)
     return None if k is None else path_to(s, cell_of(int(s.cluster_goal[k]), known.shape))
 
 
@@ -138,7 +139,7 @@ class ExplorationEnv(ParallelEnv):
         """Robot u's path for direction ``action`` on its own local map (see :func:`plan_path`)."""
         w = self.world
         return plan_path(w.local_map(u), w.poses[u], action, self.config.min_frontier,
-                         self.config.direction_weight)
+                         self.config.direction_weight, self.config.info_weight)
 
     def step(self, actions: dict[str, np.ndarray]):
         return self.advance([self.plan(u, float(np.asarray(actions[a]).reshape(-1)[0]))

@@ -114,3 +114,22 @@ def detect_frontiers(known: np.ndarray) -> Frontiers:
 def _empty(shape: tuple[int, int]) -> Frontiers:
     z = np.zeros(0, dtype=np.int64)
     return Frontiers(shape, z, z, z, np.zeros((0, 2)), np.zeros((0, 2), dtype=np.int64))
+
+
+def disk(radius: int) -> np.ndarray:
+    """Boolean (2r+1, 2r+1) mask of the cells within ``radius`` of the centre."""
+    y, x = np.ogrid[-radius: radius + 1, -radius: radius + 1]
+    return y * y + x * x <= radius * radius
+
+
+def unknown_within(known: np.ndarray, cells: np.ndarray, radius: int) -> np.ndarray:
+    """Number of UNKNOWN cells of ``known`` within ``radius`` of each of ``cells`` (k, 2).
+
+    Cells beyond the map border count as known. One window slice per cell: there
+    are only a few clusters per decision.
+    """
+    unknown = np.pad(known == UNKNOWN, radius, constant_values=False)
+    mask = disk(radius)
+    side = 2 * radius + 1
+    return np.array([np.count_nonzero(unknown[r: r + side, c: c + side] & mask) for r, c in cells],
+                    dtype=float)

@@ -384,7 +384,8 @@ def train(cfg: Config, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path,
 
 def actor_meta(env: ExplorationEnv) -> dict:
     """What a robot running an exported actor needs to know of the environment it was trained in."""
-    return {"obs_size": env.config.obs_size, "direction_weight": env.config.direction_weight}
+    return {"obs_size": env.config.obs_size, "direction_weight": env.config.direction_weight,
+            "info_weight": env.config.info_weight}
 
 
 def export_actors(trainer: Trainer, out: Path, extra: dict | None = None) -> list[Path]:

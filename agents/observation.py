@@ -10,8 +10,10 @@ import math
 
 import numpy as np
 
+from agents.frontiers import unknown_within
 from agents.navigation import Survey, cell_of
 from world.grid import FREE, OCCUPIED, UNKNOWN, Cell
+from world.sensor import DEFAULT_RANGE
 
 
 def pool(mask: np.ndarray, size: int) -> np.ndarray:
@@ -55,18 +57,25 @@ def angle_gap(a: np.ndarray, b: float) -> np.ndarray:
 DIRECTION_WEIGHT = 10.0  # cells of path cost per radian of bearing gap
 
 
-def select_frontier(s: Survey, pose: Cell, action: float, direction_weight: float = DIRECTION_WEIGHT) -> int | None:
-    """The cluster index an action's direction selects: the least ``path cost + direction_weight * bearing gap``.
+def select_frontier(s: Survey, pose: Cell, action: float, direction_weight: float = DIRECTION_WEIGHT,
+                    info_weight: float = 0.0) -> int | None:
+    """The cluster index an action's direction selects: the least
+    ``path cost + direction_weight * bearing gap - info_weight * unknown cells within 35``.
 
     The gap (radians, 0..pi) is between the action and the bearing from the robot to the
     cluster's nearest cell. With weight 0 every action picks the nearest frontier; as
     the weight grows the rule tends to "closest bearing". The default, 10 cells per
     radian, lets a direction win over a frontier up to 31 cells nearer that lies the
     other way: a pure bearing rule sends robots on long detours to the last small
-    frontiers. Ties go to the lowest cluster id.
+    frontiers. ``info_weight`` (cells of path per unknown cell within the sensor range,
+    35 cells, of that nearest cell; 0 by default) adds the cost-function baseline's
+    information term, so a direction steers among frontiers already weighed by what
+    they would reveal. Ties go to the lowest cluster id.
     """
     if len(s) == 0:
         return None
     goals = np.stack([np.asarray(cell_of(int(g), s.known.shape)) for g in s.cluster_goal])
-    gap = angle_gap(bearing(pose, goals), float(action))
-    return int(np.argmin(s.cluster_cost + direction_weight * gap))
+    cost = s.cluster_cost + direction_weight * angle_gap(bearing(pose, goals), float(action))
+    if info_weight:
+        cost = cost - info_weight * unknown_within(s.known, goals, DEFAULT_RANGE)
+    return int(np.argmin(cost))

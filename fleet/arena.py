@@ -59,6 +59,7 @@ class ArenaSettings:
     direction_weight: float = DIRECTION_WEIGHT
     penalty: float = 1.0
     start_jitter: int = 0
+    info_weight: float = 0.0
     noise_rate: float = 0.1
     trainer_timeout_s: float = 120.0
     startup_timeout_s: float = 60.0
@@ -74,7 +75,7 @@ class ArenaSettings:
         return EnvConfig(n_robots=self.robots, obs_size=self.obs_size, max_steps=self.max_steps,
                          max_moves=self.max_moves, direction_weight=self.direction_weight, penalty=self.penalty,
                          starts=tuple(self.starts) if self.starts else None,
-                         start_jitter=self.start_jitter if self.starts else 0)
+                         start_jitter=self.start_jitter if self.starts else 0, info_weight=self.info_weight)
 
 
 class Arena:
@@ -184,7 +185,7 @@ class Arena:
                           msg.Decide(self.episode, self.env.steps, self.decide_seq, u, w.shape, w.poses[u],
                                      msg.Cells(cells, truth[cells]), self.s.obs_size, self.env.config.min_frontier,
                                      self.s.max_moves, self.s.noise_rate * np.pi,
-                                     direction_weight=self.s.direction_weight))
+                                     direction_weight=self.s.direction_weight, info_weight=self.s.info_weight))
         deadline = time.monotonic() + self.s.plan_timeout_s
         while len(self.plans) < w.n:
             if self.stop:
@@ -258,7 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     arena_id = a.arena if a.arena is not None else secrets.randbelow(2**31)
     s = ArenaSettings(msg.check_run_name(a.run), arena_id, a.map, a.generated, a.robots,
                       list(a.starts) if a.starts else None, a.seed, a.obs_size, a.max_steps, a.max_moves,
-                      a.direction_weight, a.penalty, a.start_jitter, trainer_timeout_s=a.trainer_timeout)
+                      a.direction_weight, a.penalty, a.start_jitter, a.info_weight,
+                      trainer_timeout_s=a.trainer_timeout)
     return run_arena(s, a.connect, a.logs)
 
 

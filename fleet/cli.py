@@ -282,6 +282,9 @@ def add_training_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--direction-weight", type=nonnegative_float, default=DIRECTION_WEIGHT,
                    help="action -> frontier rule: path cost (cells) per radian between the action and a frontier's "
                         "bearing (0: always the nearest frontier)")
+    p.add_argument("--info-weight", type=nonnegative_float, default=0.0,
+                   help="action -> frontier rule: path cost (cells) per unknown cell within the sensor range of a "
+                        "frontier (the cost-function baseline uses 0.02; 0: direction and path cost only)")
     p.add_argument("--penalty", type=nonnegative_float, default=1.0,
                    help="reward, Eq. (3): weight of the overlap penalty p (cells another robot had explored / d)")
     p.add_argument("--start-jitter", type=nonnegative_int, default=0,
@@ -294,7 +297,8 @@ def training_arguments(args: argparse.Namespace) -> list[str]:
     words = ["--map", *args.map, "--generated", str(args.generated), "--robots", str(args.robots),
              "--seed", str(args.seed), "--obs-size", str(args.obs_size), "--max-steps", str(args.max_steps),
              "--max-moves", str(args.max_moves), "--direction-weight", str(args.direction_weight),
-             "--penalty", str(args.penalty), "--start-jitter", str(args.start_jitter)]
+             "--penalty", str(args.penalty), "--start-jitter", str(args.start_jitter),
+             "--info-weight", str(args.info_weight)]
     if args.starts:
         words += ["--starts", *(f"{r},{c}" for r, c in args.starts)]
     return words
@@ -462,7 +466,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             check_starts(truth, list(args.starts))
     env_cfg = EnvConfig(n_robots=args.robots, obs_size=args.obs_size, max_steps=args.max_steps,
                         max_moves=args.max_moves, direction_weight=args.direction_weight, penalty=args.penalty,
-                        starts=tuple(args.starts) if args.starts else None,
+                        info_weight=args.info_weight, starts=tuple(args.starts) if args.starts else None,
                         start_jitter=args.start_jitter if args.starts else 0)
     # Fixed starts: evaluation moves them up to EVAL_JITTER cells (as Table I's seeds 1-4 do), so the
     # best checkpoint (out/best) is not picked on the very episode it will be tested on.

@@ -215,7 +215,8 @@ class Decide:
     max_moves: int
     noise: float
     done: bool = False
-    direction_weight: float = DIRECTION_WEIGHT  # the action -> frontier rule's weight (agents.observation)
+    direction_weight: float = DIRECTION_WEIGHT  # the action -> frontier rule's weights (agents.observation)
+    info_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -326,7 +327,8 @@ def encode(msg: object) -> bytes:
         body = {"t": "decide", "episode": msg.episode, "step": msg.step, "seq": msg.seq, "robot": msg.robot,
                 "shape": list(msg.shape), "pose": _cell(msg.pose), "cells": msg.cells.pack(),
                 "obs_size": msg.obs_size, "min_frontier": msg.min_frontier, "max_moves": msg.max_moves,
-                "noise": msg.noise, "done": msg.done, "direction_weight": msg.direction_weight}
+                "noise": msg.noise, "done": msg.done, "direction_weight": msg.direction_weight,
+                "info_weight": msg.info_weight}
     elif isinstance(msg, Plan):
         body = {"t": "plan", "seq": msg.seq, "robot": msg.robot, "episode": msg.episode, "action": msg.action,
                 "path": np.asarray(msg.path, "<u4").tobytes(), "weights_version": msg.weights_version}
@@ -529,7 +531,8 @@ def _decide(f: _Fields, n_cells, shape) -> Decide:
     return Decide(f.int("episode"), f.int("step"), f.int("seq"), f.int("robot", 0, MAX_ROBOTS - 1), shape,
                   f.cell("pose", shape), Cells.unpack(f.obj["cells"], shape[0] * shape[1]),
                   f.int("obs_size", 1, 1024), f.int("min_frontier", 1, 1 << 20), f.int("max_moves", 1, 1 << 20),
-                  f.float("noise", 0.0, 100.0), f.bool("done"), f.float("direction_weight", 0.0, 1e6))
+                  f.float("noise", 0.0, 100.0), f.bool("done"), f.float("direction_weight", 0.0, 1e6),
+                  f.float("info_weight", 0.0, 1e6))
 
 
 def _plan(f: _Fields, n_cells, shape) -> Plan:

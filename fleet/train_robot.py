@@ -71,7 +71,7 @@ class TrainingRobot:
         self.swap_weights()
         obs = observation_vector(self.local, d.pose, d.obs_size)
         action = wrap(float(self.actor(obs)[0]) + d.noise * float(self.rng.standard_normal()))
-        path = plan_path(self.local, d.pose, action, d.min_frontier, d.direction_weight)
+        path = plan_path(self.local, d.pose, action, d.min_frontier, d.direction_weight, d.info_weight)
         cols = d.shape[1]
         flat = np.zeros(0, np.int64) if path is None else path[: d.max_moves + 1, 0] * cols + path[: d.max_moves + 1, 1]
         self.node.put(msg.key(self.arena_run, "robot", self.robot, "plan"),

@@ -142,8 +142,9 @@ def test_arenas_get_the_training_environment() -> None:
     train = argparse.ArgumentParser()
     add_training_arguments(train)
     t = train.parse_args(["--map", "room", "--penalty", "2.5", "--direction-weight", "4", "--starts", "3,4", "5,6",
-                          "--start-jitter", "3"])
+                          "--start-jitter", "3", "--info-weight", "0.02"])
     arena = argparse.ArgumentParser()
     add_arena_arguments(arena)
     a = arena.parse_args([*training_arguments(t), "--connect", "tcp/127.0.0.1:1"])
-    assert (a.penalty, a.direction_weight, a.starts, a.map, a.start_jitter) == (2.5, 4.0, [(3, 4), (5, 6)], ["room"], 3)
+    assert (a.penalty, a.direction_weight, a.starts, a.map, a.start_jitter, a.info_weight) == (
+        2.5, 4.0, [(3, 4), (5, 6)], ["room"], 3, 0.02)

@@ -12,6 +12,7 @@ import torch
 from agents.actor_numpy import ActorFileError, NumpyActor
 from agents.env import EnvConfig, ExplorationEnv
 from agents.explore import Explorer
+from agents.frontiers import unknown_within
 from agents.maddpg import (
     CheckpointError,
     Config,
@@ -129,6 +130,23 @@ def test_angle_rule_trades_bearing_against_path_cost() -> None:
     # The default, 10 cells per radian: heading east is worth pi * 10 = 31 cells, not the 47-cell detour.
     assert select_frontier(s, pose, 0.0) == west
     assert select_frontier(s, (10, 40), math.pi) == west  # 39 vs 18 cells: the direction wins
+
+
+def test_rule_information_term_prefers_the_frontier_that_reveals_more() -> None:
+    known = np.full((21, 60), UNKNOWN, dtype=np.uint8)
+    known[:, :30] = OCCUPIED  # the west is walled in: little left to see beyond the west end
+    known[10, :] = FREE
+    known[9, :] = OCCUPIED
+    known[11, :] = OCCUPIED
+    known[10, 0] = known[10, 59] = UNKNOWN
+    pose = (10, 20)  # 19 cells from the west end, 38 from the east end
+    s = survey(known, pose, 1)
+    west, east = sorted(range(2), key=lambda k: int(s.cluster_goal[k]) % 60)
+    assert select_frontier(s, pose, math.pi / 2, direction_weight=0.0) == west
+    assert select_frontier(s, pose, math.pi / 2, direction_weight=0.0, info_weight=0.1) == east
+    goals = np.array([divmod(int(g), 60) for g in s.cluster_goal])
+    info = unknown_within(known, goals, 35)
+    assert 0.1 * (info[east] - info[west]) > float(s.cluster_cost[east] - s.cluster_cost[west])  # worth the detour
 
 
 def test_numpy_actor_matches_torch(tmp_path: Path) -> None:
@@ -314,7 +332,9 @@ def test_learned_policy_uses_the_rule_weight_its_actor_was_trained_with(tmp_path
     export_actors(t, tmp_path, {"obs_size": 8, "direction_weight": 0.0})
     env.reset(seed=0)
     pol = make_policy("learned", weights=tmp_path, robot=0)
-    assert pol.direction_weight == 0.0
+    assert (pol.direction_weight, pol.info_weight) == (0.0, 0.0)  # actors exported before the information term: 0
+    export_actors(t, tmp_path / "info", {"obs_size": 8, "direction_weight": 0.0, "info_weight": 0.5})
+    assert make_policy("learned", weights=tmp_path / "info", robot=0).info_weight == 0.5
     obs = Observation(0, env.world.poses[0], env.world.local_map(0))
     s = survey(obs.known, obs.pose, 5)
     d = pol.decide(obs)  # weight 0: the nearest cluster, whatever direction the actor gives

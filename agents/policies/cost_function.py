@@ -4,30 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from agents.frontiers import unknown_within
 from agents.navigation import survey
 from agents.policies.base import Decision, Observation, Policy
 from agents.policies.coordinated import goal_cells, visibility_loss
-from world.grid import UNKNOWN
 from world.sensor import DEFAULT_RANGE
-
-
-def disk(radius: int) -> np.ndarray:
-    """Boolean (2r+1, 2r+1) mask of the cells within ``radius`` of the centre."""
-    y, x = np.ogrid[-radius: radius + 1, -radius: radius + 1]
-    return y * y + x * x <= radius * radius
-
-
-def unknown_within(known: np.ndarray, cells: np.ndarray, radius: int) -> np.ndarray:
-    """Number of UNKNOWN cells of ``known`` within ``radius`` of each of ``cells`` (k, 2).
-
-    Cells beyond the map border count as known. One window slice per cell: there
-    are only a few clusters per decision.
-    """
-    unknown = np.pad(known == UNKNOWN, radius, constant_values=False)
-    mask = disk(radius)
-    side = 2 * radius + 1
-    return np.array([np.count_nonzero(unknown[r: r + side, c: c + side] & mask) for r, c in cells],
-                    dtype=float)
 
 
 class CostFunction(Policy):

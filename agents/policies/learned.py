@@ -42,6 +42,7 @@ class Learned(Policy):
             self.actor = NumpyActor.load(path)
         self.obs_size = int(self.actor.meta.get("obs_size", 24))
         self.direction_weight = float(self.actor.meta.get("direction_weight", DIRECTION_WEIGHT))
+        self.info_weight = float(self.actor.meta.get("info_weight", 0.0))
         expected = 4 * self.obs_size**2 + 2
         if self.actor.obs_dim != expected:
             raise ValueError(f"{path}: actor takes {self.actor.obs_dim} inputs, obs_size {self.obs_size} "
@@ -52,7 +53,7 @@ class Learned(Policy):
     def decide(self, obs: Observation) -> Decision | None:
         s = survey(obs.known, obs.pose, self.min_frontier_size)
         action = float(self.actor(observation_vector(obs.known, obs.pose, self.obs_size))[0])
-        k = select_frontier(s, obs.pose, action, self.direction_weight)
+        k = select_frontier(s, obs.pose, action, self.direction_weight, self.info_weight)
         if k is None:
             return None
         return self.go_to(s, cell_of(int(s.cluster_goal[k]), obs.known.shape))
