@@ -107,11 +107,10 @@ def test_realtime_robots_at_different_speeds(tmp_path: Path, room_yaml: Path) ->
     assert_no_orphans(r)
 
 
-def start_background_fleet(tmp_path: Path, room_yaml: Path, *extra: str,
-                           speed: int = 40) -> tuple[subprocess.Popen, Path]:
+def start_background_fleet(tmp_path: Path, room_yaml: Path, *extra: str) -> tuple[subprocess.Popen, Path]:
     out = tmp_path / "bg"
     proc = subprocess.Popen([*FLEET, "up", "--map", str(room_yaml), "--robots", "2", "--clock", "realtime",
-                             "--speeds", str(speed), "--out", str(out), "--json", "--no-plot", "--quiet", *extra],
+                             "--speeds", "40", "--out", str(out), "--json", "--no-plot", "--quiet", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     while not (out / "fleet.json").exists():
@@ -161,8 +160,7 @@ def test_join_and_kill_from_another_terminal(tmp_path: Path, room_yaml: Path) ->
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
 def test_ctrl_c_stops_the_fleet_and_writes_results(tmp_path: Path, room_yaml: Path, sig: signal.Signals) -> None:
-    # 10 cells/s: the whole run would take over a minute, so a loaded machine cannot finish it before the signal.
-    proc, out = start_background_fleet(tmp_path, room_yaml, speed=10)
+    proc, out = start_background_fleet(tmp_path, room_yaml)
     try:
         wait_for_status(out, lambda st: st.coverage > 0.05)
         proc.send_signal(sig)
