@@ -160,7 +160,13 @@ def test_join_and_kill_from_another_terminal(tmp_path: Path, room_yaml: Path) ->
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
 def test_ctrl_c_stops_the_fleet_and_writes_results(tmp_path: Path, room_yaml: Path, sig: signal.Signals) -> None:
-    proc, out = start_background_fleet(tmp_path, room_yaml)
+    # A shell starts background jobs with SIGINT ignored, and a child inherits that (Python then never raises
+    # KeyboardInterrupt): give the fleet a default disposition, as a terminal would, however pytest was started.
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc, out = start_background_fleet(tmp_path, room_yaml)
+    finally:
+        signal.signal(signal.SIGINT, before)
     try:
         wait_for_status(out, lambda st: st.coverage > 0.05)
         proc.send_signal(sig)
