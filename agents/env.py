@@ -122,18 +122,22 @@ class ExplorationEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self.rng = np.random.default_rng(seed)
-        truth = self.maps[int(self.rng.integers(len(self.maps)))]
-        if self.config.starts:
-            starts = list(self.config.starts)
-            if self.config.start_jitter:
-                starts = jittered_starts(truth, starts, int(self.rng.integers(1, 2**31)), self.config.start_jitter)
-        else:
-            starts = random_starts(truth, self.config.n_robots, self.rng)
+        truth, starts = self.draw(self.rng)
         self.world = World(truth, starts, WorldConfig(self.config.sensor_range, 1), self.track_changes)
         self.agents = list(self.possible_agents)
         self.steps = 0
         infos = {a: {} for a in self.agents}
         return self._observations(), infos
+
+    def draw(self, rng: np.random.Generator) -> tuple[GroundTruth, list[Cell]]:
+        """An episode's map and start cells, as :meth:`reset` draws them from ``rng``."""
+        truth = self.maps[int(rng.integers(len(self.maps)))]
+        if not self.config.starts:
+            return truth, random_starts(truth, self.config.n_robots, rng)
+        starts = list(self.config.starts)
+        if self.config.start_jitter:
+            starts = jittered_starts(truth, starts, int(rng.integers(1, 2**31)), self.config.start_jitter)
+        return truth, starts
 
     def plan(self, u: int, action: float) -> np.ndarray | None:
         """Robot u's path for direction ``action`` on its own local map (see :func:`plan_path`)."""

@@ -307,9 +307,9 @@ def deployed_run(env: ExplorationEnv, actors: list[NumpyActor], seed: int) -> di
     A robot re-decides on reaching its goal or losing it as a frontier, not every
     ``max_moves`` cells as in a training step, so only this run shows what ``fleet eval`` will.
     """
-    env.reset(seed=seed)
-    cfg, w = env.config, env.world
-    world = World(w.truth, list(w.poses), WorldConfig(cfg.sensor_range, 1))
+    cfg = env.config
+    truth, starts = env.draw(np.random.default_rng(seed))
+    world = World(truth, starts, WorldConfig(cfg.sensor_range, 1))
     policies = [Learned(cfg.min_frontier, actor, robot=u) for u, actor in enumerate(actors)]
     budget = ExploreConfig(target_coverage=cfg.target_coverage, max_steps=cfg.max_steps * cfg.max_moves)
     return Explorer(world, policies, budget).run().metrics

@@ -75,7 +75,7 @@ class ArenaSettings:
         return EnvConfig(n_robots=self.robots, obs_size=self.obs_size, max_steps=self.max_steps,
                          max_moves=self.max_moves, direction_weight=self.direction_weight, penalty=self.penalty,
                          starts=tuple(self.starts) if self.starts else None,
-                         start_jitter=self.start_jitter if self.starts else 0, info_weight=self.info_weight)
+                         start_jitter=self.start_jitter, info_weight=self.info_weight)
 
 
 class Arena:

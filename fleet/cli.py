@@ -467,11 +467,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     env_cfg = EnvConfig(n_robots=args.robots, obs_size=args.obs_size, max_steps=args.max_steps,
                         max_moves=args.max_moves, direction_weight=args.direction_weight, penalty=args.penalty,
                         info_weight=args.info_weight, starts=tuple(args.starts) if args.starts else None,
-                        start_jitter=args.start_jitter if args.starts else 0)
+                        start_jitter=args.start_jitter)
     # Fixed starts: evaluation moves them up to EVAL_JITTER cells (as Table I's seeds 1-4 do), so the
     # best checkpoint (out/best) is not picked on the very episode it will be tested on.
-    eval_env = ExplorationEnv(maps, replace(env_cfg, start_jitter=EVAL_JITTER if args.starts else 0),
-                              seed=args.seed + 1)
+    eval_env = ExplorationEnv(maps, replace(env_cfg, start_jitter=EVAL_JITTER), seed=args.seed + 1)
     cfg = Config(algo=args.algo, episodes=args.episodes, seed=args.seed, eval_every=args.eval_every,
                  eval_episodes=args.eval_episodes)
     out = args.out or Path("runs") / f"train-{args.algo}-s{args.seed}"
