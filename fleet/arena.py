@@ -259,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
     arena_id = a.arena if a.arena is not None else secrets.randbelow(2**31)
     s = ArenaSettings(msg.check_run_name(a.run), arena_id, a.map, a.generated, a.robots,
                       list(a.starts) if a.starts else None, a.seed, a.obs_size, a.max_steps, a.max_moves,
-                      a.direction_weight, a.penalty, a.start_jitter, a.info_weight,
+                      a.direction_weight, a.penalty, a.start_jitter, a.info_weight, a.noise_rate,
                       trainer_timeout_s=a.trainer_timeout)
     return run_arena(s, a.connect, a.logs)
 

@@ -25,6 +25,7 @@ from world.sensor import DEFAULT_RANGE
 from world.sim import World, WorldConfig
 
 DEFAULT_MAP = "office"
+NOISE_RATE = 0.1  # the paper's; agents.maddpg.Config.noise_rate (not imported here: it needs torch)
 EVAL_JITTER = 5  # cells: training evaluations move fixed starts this far, as Table I's seeds 1-4 do
 
 
@@ -55,6 +56,13 @@ def nonnegative_float(text: str) -> float:
     v = float(text)
     if not v >= 0.0 or v == float("inf"):
         raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text}")
+    return v
+
+
+def positive_float(text: str) -> float:
+    v = nonnegative_float(text)
+    if v == 0.0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
     return v
 
 
@@ -290,6 +298,8 @@ def add_training_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--start-jitter", type=nonnegative_int, default=0,
                    help="with --starts: each training episode moves each start to a free cell this many cells close "
                         "(a policy that does not depend on the exact start cells)")
+    p.add_argument("--noise-rate", type=nonnegative_float, default=NOISE_RATE,
+                   help="exploration noise: the action plus this times pi times a standard normal")
 
 
 def training_arguments(args: argparse.Namespace) -> list[str]:
@@ -298,7 +308,7 @@ def training_arguments(args: argparse.Namespace) -> list[str]:
              "--seed", str(args.seed), "--obs-size", str(args.obs_size), "--max-steps", str(args.max_steps),
              "--max-moves", str(args.max_moves), "--direction-weight", str(args.direction_weight),
              "--penalty", str(args.penalty), "--start-jitter", str(args.start_jitter),
-             "--info-weight", str(args.info_weight)]
+             "--info-weight", str(args.info_weight), "--noise-rate", str(args.noise_rate)]
     if args.starts:
         words += ["--starts", *(f"{r},{c}" for r, c in args.starts)]
     return words
@@ -310,6 +320,12 @@ def add_learner_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--eval-every", type=positive_int, default=10, help="episodes between evaluations and checkpoints")
     p.add_argument("--eval-episodes", type=positive_int, default=5,
                    help="noise-free runs per evaluation (the best evaluation's actors are kept in OUT/best)")
+    # Hyperparameters: None means agents.maddpg.Config's default, the paper's (0.95, 0.6, 5e-5, 5e-5).
+    p.add_argument("--gamma", type=probability, help="discount of the return (default: the paper's 0.95)")
+    p.add_argument("--tau", type=probability, help="soft target update as in Algorithm 1: "
+                   "target = tau * online + (1 - tau) * target (default: the paper's 0.6)")
+    p.add_argument("--lr-actor", type=positive_float, help="actor learning rate (default: the paper's 5e-5)")
+    p.add_argument("--lr-critic", type=positive_float, help="critic learning rate (default: the paper's 5e-5)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/train-<algo>-s<seed>)")
     p.add_argument("--resume", type=Path, help="a checkpoint.pt to continue from")
     p.add_argument("--quiet", action="store_true")
@@ -471,8 +487,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     # Fixed starts: evaluation moves them up to EVAL_JITTER cells (as Table I's seeds 1-4 do), so the
     # best checkpoint (out/best) is not picked on the very episode it will be tested on.
     eval_env = ExplorationEnv(maps, replace(env_cfg, start_jitter=EVAL_JITTER), seed=args.seed + 1)
+    hyper = {k: getattr(args, k) for k in ("gamma", "tau", "lr_actor", "lr_critic")
+             if getattr(args, k) is not None}
     cfg = Config(algo=args.algo, episodes=args.episodes, seed=args.seed, eval_every=args.eval_every,
-                 eval_episodes=args.eval_episodes)
+                 eval_episodes=args.eval_episodes, noise_rate=args.noise_rate, **hyper)
     out = args.out or Path("runs") / f"train-{args.algo}-s{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     (out / "train_config.json").write_text(json.dumps(

@@ -95,7 +95,8 @@ def test_eval_table1_prints_table_and_figures(tmp_path: Path, room_yaml: Path) -
 def test_train_writes_log_curve_actors_and_resumes(tmp_path: Path) -> None:
     out = tmp_path / "tr"
     common = ["train", "--map", "office", "--episodes", "2", "--max-steps", "4", "--obs-size", "8", "--out", str(out),
-              "--quiet", "--penalty", "2.5", "--starts", "5,5", "20,20", "--start-jitter", "2", "--eval-episodes", "2"]
+              "--quiet", "--penalty", "2.5", "--starts", "5,5", "20,20", "--start-jitter", "2", "--eval-episodes", "2",
+              "--gamma", "0.99", "--tau", "0.05", "--lr-actor", "1e-4", "--noise-rate", "0.2"]
     p = run_fleet(*common)
     assert p.returncode == 0, p.stderr
     for name in ("train.csv", "reward_curve.png", "checkpoint.pt", "actor_0.npz", "actor_1.npz", "train_config.json",
@@ -103,6 +104,8 @@ def test_train_writes_log_curve_actors_and_resumes(tmp_path: Path) -> None:
         assert (out / name).exists(), name
     config = json.loads((out / "train_config.json").read_text())
     assert (config["env"]["penalty"], config["env"]["start_jitter"], config["config"]["eval_episodes"]) == (2.5, 2, 2)
+    hyper = [config["config"][k] for k in ("gamma", "tau", "lr_actor", "lr_critic", "noise_rate")]
+    assert hyper == [0.99, 0.05, 1e-4, 5e-5, 0.2]  # lr_critic: the paper's default
     assert "best evaluation" in p.stdout
     p = run_fleet(*common[:4], "3", *common[5:], "--resume", str(out / "checkpoint.pt"))
     assert p.returncode == 0, p.stderr
@@ -142,9 +145,17 @@ def test_arenas_get_the_training_environment() -> None:
     train = argparse.ArgumentParser()
     add_training_arguments(train)
     t = train.parse_args(["--map", "room", "--penalty", "2.5", "--direction-weight", "4", "--starts", "3,4", "5,6",
-                          "--start-jitter", "3", "--info-weight", "0.02"])
+                          "--start-jitter", "3", "--info-weight", "0.02", "--noise-rate", "0.2"])
     arena = argparse.ArgumentParser()
     add_arena_arguments(arena)
     a = arena.parse_args([*training_arguments(t), "--connect", "tcp/127.0.0.1:1"])
-    assert (a.penalty, a.direction_weight, a.starts, a.map, a.start_jitter, a.info_weight) == (
-        2.5, 4.0, [(3, 4), (5, 6)], ["room"], 3, 0.02)
+    assert (a.penalty, a.direction_weight, a.starts, a.map, a.start_jitter, a.info_weight, a.noise_rate) == (
+        2.5, 4.0, [(3, 4), (5, 6)], ["room"], 3, 0.02, 0.2)
+
+
+def test_noise_rate_default_is_the_learners() -> None:
+    """The CLI's torch-free copy of the paper's noise rate agrees with the learner's default."""
+    from agents.maddpg import Config
+    from fleet.cli import NOISE_RATE
+
+    assert Config().noise_rate == NOISE_RATE
