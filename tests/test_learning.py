@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +32,7 @@ from agents.observation import angle_gap, bearing, select_frontier
 from agents.policies import make_policy
 from agents.policies.base import Observation
 from world.grid import FREE, OCCUPIED, UNKNOWN
-from world.maps import GroundTruth
+from world.maps import GroundTruth, load_map
 from world.sim import World, WorldConfig
 
 
@@ -275,6 +277,20 @@ def test_evaluation_runs_actors_as_fleet_eval_does(tmp_path: Path) -> None:
     figures = t.evaluate(env)
     assert figures["eval_d98"] == pytest.approx(np.mean([deployed_run(env, actors, 10_000 + i)["d98"]
                                                          for i in range(2)]))
+
+
+def test_validate_actors_script_runs_the_shipped_actors_as_deployed(room_yaml: Path) -> None:
+    """scripts/validate_actors.py's figures are deployed runs from the paper's starts, jittered, seeds 20000+."""
+    root = Path(__file__).resolve().parents[1]
+    folder = root / "agents" / "trained" / "maddpg"
+    p = subprocess.run([sys.executable, str(root / "scripts" / "validate_actors.py"), str(folder), "--runs", "2",
+                        "--map", str(room_yaml)], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    env = ExplorationEnv([load_map(room_yaml)], EnvConfig(starts=((60, 60), (150, 150)), start_jitter=5))
+    actors = [NumpyActor.load(folder / f"actor_{u}.npz") for u in range(2)]
+    d98 = np.mean([deployed_run(env, actors, 20_000 + i)["d98"] for i in range(2)])
+    row = next(line for line in p.stdout.splitlines() if line.startswith(f"| {folder} |"))
+    assert f"| 0 | {d98:.1f} ± " in row
 
 
 def test_best_evaluation_actors_are_kept_apart(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
