@@ -30,6 +30,7 @@ import threading
 import time
 import zipfile
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -39,7 +40,7 @@ from agents.explore import default_max_steps
 from fleet import messages as msg
 from fleet import report
 from fleet.transport import Item, Node, make_config
-from world.grid import Cell
+from world.grid import Cell, is_valid_move
 from world.maps import MapError, load_map, random_starts
 from world.sensor import DEFAULT_RANGE
 from world.sim import InvalidMove, World, WorldConfig
@@ -93,6 +94,16 @@ class Member:
     last_action: msg.Action | None = None
 
 
+def _within(cells: np.ndarray, served: np.ndarray) -> bool:
+    """Whether every cell index in ``cells`` is in ``served`` (sorted): a search, not a set operation."""
+    if not cells.size:
+        return True
+    if not served.size:
+        return False
+    pos = np.minimum(np.searchsorted(served, cells), served.size - 1)
+    return bool((served[pos] == cells).all())
+
+
 class WorldNode:
     """Runs one exploration for the robot processes that connect to it."""
 
@@ -126,6 +137,7 @@ class WorldNode:
         self._saver: threading.Thread | None = None
         self.early_hellos = 0  # hellos that came before their robot's liveliness token (ignored)
         self.max_steps = settings.max_steps
+        self.last_move = 0.0  # real time: when a robot last moved (a fleet that stopped moving is done)
         run = settings.run
         node.subscribe(msg.key(run, "robot", "*", "action"), "action")
         node.subscribe(msg.key(run, "robot", "*", "hello"), "hello")
@@ -150,11 +162,16 @@ class WorldNode:
         return msg.encode(msg.Status(w.steps if w else 0, w.coverage if w else 0.0,
                                      w.metrics.total_distance if w else 0.0, ids, time.monotonic() - self.t0))
 
-    def pump(self, timeout: float) -> None:
-        """Wait up to ``timeout`` seconds for a message, then handle everything queued."""
+    def pump(self, timeout: float, after_each: Callable[[], None] | None = None) -> None:
+        """Wait up to ``timeout`` seconds for a message, then handle everything queued.
+
+        ``after_each`` runs after every message (the real-time clock answers each action at once).
+        """
         item = self.node.inbox.get(timeout=max(timeout, 0.0))
         while item is not None:
             self._handle(item)
+            if after_each is not None:
+                after_each()
             item = self.node.inbox.get(timeout=0)
 
     def _handle(self, item: Item) -> None:
@@ -203,8 +220,13 @@ class WorldNode:
             raise msg.MessageError("action from a robot that is not in the run")
         if a.seq != m.seq or m.acted:
             raise msg.MessageError("stale or replayed action")
+        # An illegal move is dropped without using up the tick: robots plan on cells they know
+        # are free, so it is forged (e.g. a sniffed action with its move changed, which may
+        # arrive before the robot's own), and the robot's real answer must still be accepted.
+        if a.move is not None and not is_valid_move(self.truth.free, self.world.poses[m.index], a.move):
+            raise msg.MessageError("illegal move: not one step to a free cell")
         m.acted = True
-        if len(a.delta) and not np.isin(a.delta.index, m.served).all():
+        if not _within(a.delta.index, m.served):
             self.rejected["action: delta holds cells the world never served"] += 1
         m.last_action = a
         self.actions[a.robot] = a
@@ -362,7 +384,7 @@ class WorldNode:
                     mates[o.robot] = w.poses[o.index]
                     if o.last_action is not None and o.last_action.goal is not None:
                         claimed[o.robot] = o.last_action.goal
-        m.served = sensed
+        m.served = np.sort(sensed)
         m.seq += 1
         m.acted = False
         tick = msg.Tick(w.steps, m.seq, m.robot, w.shape, w.poses[m.index], msg.Cells(sensed, truth[sensed]),
@@ -450,17 +472,9 @@ class WorldNode:
         for m in self.live():
             self.send_tick(m)
         next_step = time.monotonic() + self.s.tick_s
-        last_move = time.monotonic()
+        self.last_move = time.monotonic()
         while not (reason := self.finished()):
-            self.pump(max(0.0, next_step - time.monotonic()))
-            for rid, a in list(self.actions.items()):
-                m = self.members[rid]
-                del self.actions[rid]
-                if not w.alive[m.index]:
-                    continue
-                if self.apply(m, a.move):
-                    last_move = time.monotonic()
-                self.send_tick(m)
+            self.pump(max(0.0, next_step - time.monotonic()), self._answer_actions)
             if time.monotonic() >= next_step:
                 next_step += self.s.tick_s
                 w.end_step()
@@ -468,10 +482,21 @@ class WorldNode:
                 self.admit_joiners()
                 self.status()
                 idle = all(m.last_action is not None and m.last_action.move is None for m in self.live())
-                quiet_s = time.monotonic() - last_move
+                quiet_s = time.monotonic() - self.last_move
                 if idle and quiet_s > max(1.0, 20 * self.s.tick_s) and not self.pending_joins:
                     return "no_reachable_frontier"
         return reason
+
+    def _answer_actions(self) -> None:
+        """Real time: move each robot that acted and send it its next tick, at once."""
+        while self.actions:
+            rid, a = self.actions.popitem()
+            m = self.members[rid]
+            if not self.world.alive[m.index]:
+                continue
+            if self.apply(m, a.move):
+                self.last_move = time.monotonic()
+            self.send_tick(m)
 
     # ------------------------------------------------------------------ results
 

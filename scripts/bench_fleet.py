@@ -15,7 +15,11 @@ processes, the launcher's embedded Zenoh router):
 
 Then the paper's setting in lock-step against the in-process run.
 
+With ``--floor``, each real-time run is followed by the bare Zenoh round trip of the
+same shape (``scripts/bench_transport.py``): the machine's own share of the latency.
+
     python scripts/bench_fleet.py [--maps room campus] [--robots 2 4 8 16 32] [--speed 10] [--window 10]
+                                  [--rtt-runs K] [--floor]
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_transport import floor_rtts
 
 ROOT = Path(__file__).resolve().parents[1]
 ROOM = ROOT.parent / "shared" / "maps" / "explore-bench" / "room.yaml"
@@ -152,6 +157,9 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3, help="repeats of the lock-step vs in-process comparison")
     p.add_argument("--rtt-runs", type=int, default=1,
                    help="real-time runs (seeds 0..K-1) whose round trips are pooled (one run holds ~1000)")
+    p.add_argument("--floor", action="store_true",
+                   help="after each real-time run, the bare Zenoh round trip of the same shape (scripts/"
+                        "bench_transport.py): what the machine itself adds at that moment")
     args = p.parse_args()
 
     print(f"greedy, seed 0; lock-step to 98%; real time at {args.speed:g} cells/s for {args.window:g} s")
@@ -164,18 +172,26 @@ def main() -> None:
             rss = max(s["max_rss_mb"] for s in m["robot_stats"])
             uss = max(m["uss_mb"]) if m["uss_mb"] else float("nan")
             msgs = (m["messages_sent"] + m["messages_received"]) / m["wall_s"]
-            st, per_run = [], []
+            st, per_run, floor, floor_per_run = [], [], [], []
             for seed in range(args.rtt_runs):
                 rt = run_fleet(map_name, n, "realtime", ["--speeds", str(args.speed), "--timeout", str(args.window),
                                                          "--seed", str(seed)])
                 run_st = [s for s in rt["robot_stats"] if s["rtt_ms_p50"] is not None]
                 per_run.append(np.percentile(np.concatenate([s["rtt_ms"] for s in run_st]), 99))
                 st += run_st
+                if args.floor:
+                    floor.append(floor_rtts(n, args.speed, window_s=args.window))
+                    floor_per_run.append(np.percentile(floor[-1], 99))
             pooled = np.concatenate([s["rtt_ms"] for s in st])
             if args.rtt_runs > 1:
                 print(f"<!-- {map_name}, {n} robots: {pooled.size} round trips in {args.rtt_runs} runs; p99 per run "
                       f"{', '.join(f'{v:.2f}' for v in per_run)} ms; over 5 ms: {100 * (pooled > 5).mean():.2f}% -->",
                       flush=True)
+            if floor:
+                bare = np.concatenate(floor)
+                print(f"<!-- {map_name}, {n} robots: bare transport floor after each run, {bare.size} round trips: "
+                      f"p50 {np.percentile(bare, 50):.2f} ms, p99 {np.percentile(bare, 99):.2f} ms; p99 per run "
+                      f"{', '.join(f'{v:.2f}' for v in floor_per_run)} ms -->", flush=True)
             p50, p99 = np.percentile(pooled, 50), np.percentile(pooled, 99)
             robot_p99 = max(s["rtt_ms_p99"] for s in st)
             worst = max(s["rtt_ms_max"] for s in st)

@@ -75,17 +75,19 @@ class Scanner:
         self._ray_off = sensor._rays[..., 0] * wp + sensor._rays[..., 1]
         self._cell_off_padded = sensor.offsets[:, 0] * wp + sensor.offsets[:, 1]
         self._cell_off = sensor.offsets[:, 0] * truth.shape[1] + sensor.offsets[:, 1]
+        self._steps = np.arange(sensor._rays.shape[1])[None, :]
 
     def scan(self, pose: Cell) -> tuple[np.ndarray, np.ndarray]:
         """Visible cells from ``pose``: flat indices into the map and their true states."""
         r = self.sensor.range
         base = (pose[0] + r) * self._row_stride + pose[1] + r
-        clear = np.logical_and.accumulate(self._padded.take(base + self._ray_off) == FREE, axis=1)
-        seen = np.empty_like(clear)
-        seen[:, 0] = True
-        seen[:, 1:] = clear[:, :-1]
-        seen &= self.sensor._valid
-        hit = np.bincount(self.sensor._ids[seen], minlength=len(self._cell_off)) > 0
+        # A ray sees its cells up to and including the first one that is not free.
+        blocked = self._padded.take(base + self._ray_off) != FREE
+        first = blocked.argmax(axis=1)
+        first[~blocked.any(axis=1)] = blocked.shape[1]
+        seen = (self._steps <= first[:, None]) & self.sensor._valid
+        hit = np.zeros(len(self._cell_off), dtype=bool)
+        hit[self.sensor._ids[seen]] = True
         states = self._padded.take(base + self._cell_off_padded[hit])
         keep = states != UNKNOWN
         flat = pose[0] * self.shape[1] + pose[1] + self._cell_off[hit][keep]
