@@ -246,3 +246,37 @@ def test_scan_does_not_modify_the_truth() -> None:
     scanner.scan((7, 5))
     scanner.scan((1, 1))
     np.testing.assert_array_equal(truth, before)
+
+
+def reference_scan(truth: np.ndarray, pose: tuple[int, int], r: int) -> list[int]:
+    """The sensor's rule walked cell by cell in Python: each ray sees up to its first non-free cell."""
+    s = sensor(r)
+    h, w = truth.shape
+    seen: set[int] = set()
+    for ray, n in zip(s._rays, s._lengths, strict=True):
+        for dy, dx in ray[:n]:
+            y, x = pose[0] + int(dy), pose[1] + int(dx)
+            if not (0 <= y < h and 0 <= x < w) or truth[y, x] == UNKNOWN:
+                break  # the outside blocks rays and is never revealed
+            seen.add(y * w + x)
+            if truth[y, x] != FREE:
+                break
+    return sorted(seen)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_kernel_matches_a_cell_by_cell_walk(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    truth = rng.choice([FREE, OCCUPIED, UNKNOWN], size=(60, 70), p=[0.8, 0.15, 0.05]).astype(np.uint8)
+    for r in (1, 7, 35):
+        for pose in [(0, 0), (59, 69), (30, 35)] + [tuple(p) for p in rng.integers(0, 60, (5, 2))]:
+            flat, states = scan(truth, pose, r)
+            assert flat.tolist() == reference_scan(truth, pose, r)
+            np.testing.assert_array_equal(states, truth.ravel()[flat])
+
+
+def test_a_pose_outside_the_map_is_an_error() -> None:
+    scanner = sensor(5).bind(np.zeros((10, 10), dtype=np.uint8))
+    for pose in [(-1, 0), (0, 10), (10, 3)]:
+        with pytest.raises(ValueError, match="outside the map"):
+            scanner.scan(pose)
