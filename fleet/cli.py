@@ -115,6 +115,8 @@ def add_world_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy-name", default="", help="policy name for the results (informational)")
     p.add_argument("--state-every", type=int, default=25,
                    help="steps between saves of the world's state to OUT/world_state.npz (0: never)")
+    p.add_argument("--state-interval", type=float, default=0.5,
+                   help="and at least this many seconds between two saves (the first comes after --state-every steps)")
     p.add_argument("--resume", type=Path, default=None,
                    help="continue a run from a saved world state (after the world process died)")
 
@@ -130,7 +132,7 @@ def world_settings(args: argparse.Namespace):
                          target_coverage=args.target_coverage, max_steps=args.max_steps, tick_s=args.tick,
                          startup_timeout_s=args.startup_timeout, keep_largest=args.keep_largest,
                          plot=not args.no_plot, policy=args.policy_name, state_every=args.state_every,
-                         resume=args.resume)
+                         state_interval_s=args.state_interval, resume=args.resume)
 
 
 def build_parser() -> argparse.ArgumentParser:

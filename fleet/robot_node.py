@@ -63,6 +63,7 @@ class RobotNode:
         self.local: np.ndarray | None = None
         self.version = 0
         self.pose: Cell | None = None
+        self.step: int | None = None  # the world step of the last tick
         self.requested: Cell | None = None
         self.rejected = 0
         self.sent_at: float | None = None
@@ -110,6 +111,12 @@ class RobotNode:
     def on_tick(self, t: msg.Tick) -> None:
         if self.local is None or self.local.shape != t.shape:
             self.local = np.full(t.shape, UNKNOWN, dtype=np.uint8)
+        if self.step is not None and t.step < self.step:
+            # The world restarted from an older saved state and serves this robot its whole map
+            # again: start from exactly that map, or cells the world lost would never be explored.
+            self.local.fill(UNKNOWN)
+            self.brain.reset()
+        self.step = t.step
         sensed_new = self.merge(t.sensed)
         fused_new = self.merge(t.fused)
         self.version += bool(sensed_new.size or fused_new.size)

@@ -70,6 +70,7 @@ class WorldSettings:
     plot: bool = True
     policy: str = ""
     state_every: int = 25  # steps between state saves (0: never)
+    state_interval_s: float = 0.5  # and at least this long between two saves (the first comes after state_every steps)
     resume: Path | None = None
     rejoin_grace_s: float = 10.0  # after a restart: how long robots have to show they are still alive
 
@@ -135,6 +136,7 @@ class WorldNode:
         self.received = 0
         self.wall_before = 0.0  # wall time of the run before a restart
         self.saved_step = 0
+        self.saved_at = -float("inf")  # monotonic time of the last state save
         self._saver: threading.Thread | None = None
         self.early_hellos = 0  # hellos that came before their robot's liveliness token (ignored)
         self.max_steps = settings.max_steps
@@ -279,6 +281,7 @@ class WorldNode:
         self._saver = threading.Thread(target=self._write_state, args=(meta, arrays), name="state-saver", daemon=True)
         self._saver.start()
         self.saved_step = w.steps
+        self.saved_at = time.monotonic()
 
     def _write_state(self, meta: dict, arrays: dict[str, np.ndarray]) -> None:
         tmp = self.state_path.with_name("world_state.tmp.npz")
@@ -325,7 +328,10 @@ class WorldNode:
                 self._event("died", m.robot)
 
     def maybe_save(self) -> None:
-        if self.s.state_every and self.world.steps - self.saved_step >= self.s.state_every:
+        """Save every ``state_every`` steps, at most once per ``state_interval_s``: a fast lock-step run
+        would otherwise spend a sixth of its time saving."""
+        if (self.s.state_every and self.world.steps - self.saved_step >= self.s.state_every
+                and time.monotonic() - self.saved_at >= self.s.state_interval_s):
             self.save_state()
 
     # ------------------------------------------------------------------ membership
@@ -439,14 +445,14 @@ class WorldNode:
                 for m in live:  # one after another: each sees the goals claimed before it
                     self.send_tick(m)
                     self._await({m.robot})
+                moved = False
+                for m in sorted(self.live(), key=lambda m: m.index):
+                    a = self.actions.get(m.robot)
+                    moved |= self.apply(m, a.move if a else None)
             else:
                 for m in live:
                     self.send_tick(m)
-                self._await({m.robot for m in live})
-            moved = False
-            for m in sorted(self.live(), key=lambda m: m.index):
-                a = self.actions.get(m.robot)
-                moved |= self.apply(m, a.move if a else None)
+                moved = self._await_moving({m.robot for m in live})
             if not moved:
                 if self.pending_joins:
                     continue
@@ -456,7 +462,28 @@ class WorldNode:
             self.status()
         return reason
 
-    def _await(self, robots: set[int]) -> None:
+    def _await_moving(self, robots: set[int]) -> bool:
+        """Like :meth:`_await`, moving each robot as soon as its action comes; whether any moved.
+
+        For policies that read nothing of their teammates: a move changes only its own
+        robot's pose, map and counts, so the step ends exactly as if the moves were made
+        in id order after the last action, while the world works as the others decide.
+        """
+        moved = False
+        applied: set[int] = set()
+
+        def apply_new() -> None:
+            nonlocal moved
+            for rid, a in self.actions.items():
+                m = self.members[rid]
+                if rid not in applied and self.world.alive[m.index]:
+                    applied.add(rid)
+                    moved |= self.apply(m, a.move)
+
+        self._await(robots, apply_new)
+        return moved
+
+    def _await(self, robots: set[int], after_each: Callable[[], None] | None = None) -> None:
         """Pump messages until every robot in ``robots`` acted this step or died."""
         deadline = time.monotonic() + self.s.action_timeout_s
         while True:
@@ -466,7 +493,7 @@ class WorldNode:
             if time.monotonic() > deadline:
                 self.rejected["timeout: no action within the limit"] += len(waiting)
                 return
-            self.pump(0.05)
+            self.pump(0.05, after_each)
 
     def run_realtime(self) -> str:
         w = self.world

@@ -1,9 +1,12 @@
-"""The inbox between Zenoh's callback threads and a process's main loop."""
+"""The inbox between Zenoh's callback threads and a process's main loop, and the bare transport benchmark."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 from fleet.transport import Inbox, Item
 
@@ -25,3 +28,16 @@ def test_inbox_get_waits_for_a_push_from_another_thread() -> None:
     assert time.monotonic() - t0 < 4
     t0 = time.monotonic()
     assert inbox.get(timeout=0.05) is None and time.monotonic() - t0 >= 0.04
+
+
+def test_bench_transport_measures_real_round_trips() -> None:
+    """scripts/bench_transport.py: a server and client processes echo over Zenoh; round trips are real."""
+    script = Path(__file__).resolve().parents[1] / "scripts" / "bench_transport.py"
+    p = subprocess.run([sys.executable, str(script), "--clients", "2", "--rate", "20", "--window", "2", "--runs", "1"],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    line = p.stdout.strip().splitlines()[-1]
+    n = int(line.split(": ")[1].split(" round trips")[0])
+    assert 40 <= n <= 2 * 20 * 2  # 2 clients x 20 Hz x 2 s, less the first 10 of each
+    p50 = float(line.split("p50 ")[1].split(" ms")[0])
+    assert 0 < p50 < 1000
