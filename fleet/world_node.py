@@ -115,7 +115,6 @@ class WorldNode:
         self.node = node
         self.truth = load_map(settings.map, keep_largest=settings.keep_largest)
         self.n_cells = self.truth.cells.size
-        self.free = self.truth.free  # computed once: the property compares the whole map
         self.rng = np.random.default_rng(settings.seed)
         self.starts = settings.starts or random_starts(self.truth, settings.robots, self.rng)
         if len(self.starts) != settings.robots:
@@ -226,7 +225,7 @@ class WorldNode:
         # An illegal move is dropped without using up the tick: robots plan on cells they know
         # are free, so it is forged (e.g. a sniffed action with its move changed, which may
         # arrive before the robot's own), and the robot's real answer must still be accepted.
-        if a.move is not None and not is_valid_move(self.free, self.world.poses[m.index], a.move):
+        if a.move is not None and not is_valid_move(self.truth.free, self.world.poses[m.index], a.move):
             raise msg.MessageError("illegal move: not one step to a free cell")
         m.acted = True
         if not _within(a.delta.index, m.served):

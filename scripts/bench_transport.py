@@ -29,7 +29,7 @@ from fleet.transport import Node, free_port, make_config
 RUN = "bench-transport"
 
 
-def serve(endpoint: str, clients: int, window_s: float) -> None:
+def serve(endpoint: str, window_s: float) -> None:
     """Echo every client's message back on its reply key until the window ends."""
     with Node(make_config("peer", listen=[endpoint])) as node:
         node.subscribe(f"{RUN}/client/*/ping", "ping")
@@ -69,7 +69,7 @@ def floor_rtts(clients: int = 8, rate: float = 10.0, size: int = 400, window_s: 
     """Every client's round trips (ms) of one run: a server and ``clients`` client processes."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     me = [sys.executable, __file__]
-    server = subprocess.Popen([*me, "--serve", ep, "--clients", str(clients), "--window", str(window_s)])
+    server = subprocess.Popen([*me, "--serve", ep, "--window", str(window_s)])
     procs = [subprocess.Popen([*me, "--client", ep, "--id", str(c), "--rate", str(rate), "--bytes", str(size),
                                "--window", str(window_s)], stdout=subprocess.PIPE, text=True)
              for c in range(clients)]
@@ -93,7 +93,7 @@ def main() -> None:
     p.add_argument("--id", type=int, default=0, help=argparse.SUPPRESS)
     a = p.parse_args()
     if a.serve:
-        serve(a.serve, a.clients, a.window)
+        serve(a.serve, a.window)
         return
     if a.client:
         client(a.client, a.id, a.rate, a.bytes, a.window)

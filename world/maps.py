@@ -8,6 +8,7 @@ says what is wrong with which file.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -39,9 +40,12 @@ class GroundTruth:
     def shape(self) -> tuple[int, int]:
         return self.cells.shape  # type: ignore[return-value]
 
-    @property
+    @functools.cached_property
     def free(self) -> np.ndarray:
-        return self.cells == FREE
+        """Mask of free cells, computed once (read-only: every caller shares it)."""
+        mask = self.cells == FREE
+        mask.setflags(write=False)
+        return mask
 
     @property
     def explorable(self) -> np.ndarray:

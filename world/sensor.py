@@ -103,10 +103,10 @@ class Scanner:
         if not (0 <= pose[0] < self.shape[0] and 0 <= pose[1] < self.shape[1]):
             raise ValueError(f"pose {pose} is outside the map {self.shape}")
         base = (pose[0] + r) * self._row_stride + pose[1] + r
-        # A ray sees its cells up to and including the first one that is not free.
         n_cells, cell_off_padded, cell_off = self._gather_args
         hit = np.zeros(n_cells, dtype=np.uint8)
         padded, ray_off, ids, lengths, n_rays, stride = self._rays_args
+        # A ray sees its cells up to and including the first one that is not free.
         _lib.sc_rays(padded, base, ray_off, ids, lengths, n_rays, stride, FREE, hit.ctypes.data)
         flat = np.empty(n_cells, dtype=np.int64)
         states = np.empty(n_cells, dtype=np.uint8)
