@@ -19,6 +19,7 @@ import os
 import resource
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -27,7 +28,7 @@ import numpy as np
 from agents.brain import Brain
 from agents.policies import POLICIES, Observation, make_policy
 from fleet import messages as msg
-from fleet.transport import Node, make_config
+from fleet.transport import Item, Node, make_config
 from world.grid import UNKNOWN, Cell
 
 
@@ -68,7 +69,13 @@ class RobotNode:
         self.rejected = 0
         self.sent_at: float | None = None
         self.rtts: list[float] = []  # action sent -> next tick received, seconds
-        node.subscribe(msg.key(run, "robot", robot, "tick"), "tick")
+        # Ticks are handled on Zenoh's receiving thread when no pacing is needed (lock-step, or
+        # as fast as the world allows): one thread wake-up less per step. Real time paces its
+        # moves with a sleep, which must not hold up Zenoh's thread, so it goes through the inbox.
+        self.lock = threading.Lock()
+        self.exit_code: int | None = None  # set by a done tick handled on Zenoh's thread
+        self.got_tick = False
+        node.subscribe(msg.key(run, "robot", robot, "tick"), "tick", None if speed > 0 else self._tick_direct)
         node.subscribe(msg.key(run, "control"), "control")
         node.watch_liveliness(msg.key(run, "alive", "world"), "world")
         node.token(msg.key(run, "alive", "robot", robot))
@@ -107,6 +114,33 @@ class RobotNode:
         new = cells.index[flat[cells.index] == UNKNOWN]
         flat[cells.index] = cells.state
         return new
+
+    def receive_tick(self, item: Item) -> msg.Tick:
+        """Decode and check a tick (raises :class:`~fleet.messages.MessageError`); times the round trip."""
+        if self.sent_at is not None:
+            self.rtts.append(time.perf_counter() - self.sent_at)
+            self.sent_at = None
+        t = msg.decode(item.payload, msg.Tick, shape=None if self.local is None else self.local.shape)
+        if t.robot != self.robot:
+            raise msg.MessageError("tick for another robot")
+        self.got_tick = True
+        return t
+
+    def _tick_direct(self, item: Item) -> bool:
+        """A tick on Zenoh's thread: answer it at once; a done tick wakes the loop to finish."""
+        with self.lock:
+            if self.exit_code is not None:
+                return True
+            try:
+                t = self.receive_tick(item)
+            except msg.MessageError:
+                self.rejected += 1
+                return True
+            if t.done:
+                self.exit_code = 0
+                return False  # queued: the loop sees the done tick and returns
+            self.on_tick(t)
+        return True
 
     def on_tick(self, t: msg.Tick) -> None:
         if self.local is None or self.local.shape != t.shape:
@@ -152,12 +186,18 @@ class RobotNode:
                 "max_rss_mb": peak_rss_mb()}
 
     def loop(self) -> int:
-        """Run until the world says done or stop; the exit code."""
+        """Run until the world says done or stop; the exit code. No tick is handled after it returns."""
+        try:
+            return self._loop()
+        finally:
+            with self.lock:
+                self.exit_code = 0 if self.exit_code is None else self.exit_code
+
+    def _loop(self) -> int:
         self.warm_up()
         if self.join:
             self.fetch_map()
         next_hello = 0.0
-        got_tick = False
         world_seen_at = time.monotonic()
         world_alive = True
         # Real time: robots are not synchronised. Each starts its move schedule at its own
@@ -167,7 +207,7 @@ class RobotNode:
         next_move = time.monotonic() + phase
         while True:
             now = time.monotonic()
-            if not got_tick and now >= next_hello:
+            if not self.got_tick and now >= next_hello:
                 self.hello()
                 next_hello = now + 0.5
             if not world_alive and now - world_seen_at > self.world_timeout_s:
@@ -187,22 +227,18 @@ class RobotNode:
                         return 0
                     if c.command == "kill" and c.robot == self.robot:
                         os.kill(os.getpid(), signal.SIGKILL)
-                elif item.tag == "tick":
-                    if self.sent_at is not None:
-                        self.rtts.append(time.perf_counter() - self.sent_at)
-                        self.sent_at = None
-                    t = msg.decode(item.payload, msg.Tick, shape=None if self.local is None else self.local.shape)
-                    if t.robot != self.robot:
-                        raise msg.MessageError("tick for another robot")
+                elif item.tag == "tick":  # real time: one move every 1/speed seconds
+                    t = self.receive_tick(item)
                     if t.done:
                         return 0
-                    got_tick = True
-                    if self.speed > 0:  # real time: one move every 1/speed seconds
-                        time.sleep(max(0.0, next_move - time.monotonic()))
-                        next_move = max(next_move + 1.0 / self.speed, time.monotonic())
+                    time.sleep(max(0.0, next_move - time.monotonic()))
+                    next_move = max(next_move + 1.0 / self.speed, time.monotonic())
                     self.on_tick(t)
+                elif item.tag == "error":
+                    raise RuntimeError(f"robot {self.robot}: handling a tick failed:\n{item.payload.decode()}")
             except msg.MessageError:
-                self.rejected += 1
+                with self.lock:
+                    self.rejected += 1
 
 
 def add_robot_arguments(p: argparse.ArgumentParser) -> None:

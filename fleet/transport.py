@@ -14,6 +14,7 @@ import json
 import queue
 import socket
 import threading
+import traceback
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
@@ -119,11 +120,26 @@ class Node:
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._closed = False
 
-    def subscribe(self, key_expr: str, tag: str) -> None:
+    def subscribe(self, key_expr: str, tag: str, direct: Callable[[Item], bool] | None = None) -> None:
+        """Samples on ``key_expr`` go to the inbox as ``tag`` items.
+
+        ``direct`` (optional) is offered each item first, on Zenoh's receiving thread: it
+        returns ``True`` when it handled the item (saving the hand-off to the process's own
+        loop, a thread wake-up per message), ``False`` to queue it. If it raises, an
+        ``error`` item carrying the traceback is queued instead, so the process's loop
+        decides what a failure means; Zenoh's thread never sees the exception.
+        """
         inbox = self.inbox
 
         def on_sample(sample: zenoh.Sample) -> None:
-            inbox.push(Item(tag, str(sample.key_expr), sample.payload.to_bytes()))
+            item = Item(tag, str(sample.key_expr), sample.payload.to_bytes())
+            if direct is not None:
+                try:
+                    if direct(item):
+                        return
+                except BaseException:  # noqa: BLE001 - reported through the inbox, never lost
+                    item = Item("error", item.key, traceback.format_exc().encode())
+            inbox.push(item)
 
         self._entities.append(self.session.declare_subscriber(key_expr, on_sample))
 

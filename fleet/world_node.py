@@ -140,8 +140,18 @@ class WorldNode:
         self.early_hellos = 0  # hellos that came before their robot's liveliness token (ignored)
         self.max_steps = settings.max_steps
         self.last_move = 0.0  # real time: when a robot last moved (a fleet that stopped moving is done)
+        # Lock-step: the step in flight. Zenoh's thread and the main loop both advance it, under the lock.
+        self.lock = threading.RLock()
+        self.stepping = False
+        self.end_reason = ""
+        self.ordered = False
+        self.to_ask: list[int] = []
+        self.awaited: set[int] = set()
+        self.applied: set[int] = set()
+        self.moved = False
+        self.deadline = 0.0
         run = settings.run
-        node.subscribe(msg.key(run, "robot", "*", "action"), "action")
+        node.subscribe(msg.key(run, "robot", "*", "action"), "action", self._action_direct)
         node.subscribe(msg.key(run, "robot", "*", "hello"), "hello")
         node.subscribe(msg.key(run, "control"), "control")
         node.watch_liveliness(msg.key(run, "alive", "robot", "*"), "alive")
@@ -152,6 +162,10 @@ class WorldNode:
     # ------------------------------------------------------------------ messages
 
     def _snapshot(self) -> bytes:
+        with self.lock:  # queries come on Zenoh's threads
+            return self._snapshot_locked()
+
+    def _snapshot_locked(self) -> bytes:
         w = self.world
         if w is None:
             raise RuntimeError("the run has not started yet")
@@ -159,6 +173,10 @@ class WorldNode:
 
     def _members(self) -> bytes:
         """Every robot id ever in the run (for ``fleet join`` to pick a new one)."""
+        with self.lock:
+            return self._members_locked()
+
+    def _members_locked(self) -> bytes:
         ids = sorted(set(self.members) | {h.robot for h in self.pending_joins})
         w = self.world
         return msg.encode(msg.Status(w.steps if w else 0, w.coverage if w else 0.0,
@@ -171,12 +189,15 @@ class WorldNode:
         """
         item = self.node.inbox.get(timeout=max(timeout, 0.0))
         while item is not None:
-            self._handle(item)
-            if after_each is not None:
-                after_each()
+            with self.lock:
+                self._handle(item)
+                if after_each is not None:
+                    after_each()
             item = self.node.inbox.get(timeout=0)
 
     def _handle(self, item: Item) -> None:
+        if item.tag == "wake":
+            return
         self.received += 1
         try:
             if item.tag == "alive":
@@ -435,64 +456,97 @@ class WorldNode:
     # ------------------------------------------------------------------ clocks
 
     def run_lockstep(self) -> str:
-        w = self.world
-        while not (reason := self.finished()):
-            self.admit_joiners()
-            live = self.live()
-            self.actions = {}
-            if any(m.uses_shared for m in live):
-                for m in live:  # one after another: each sees the goals claimed before it
-                    self.send_tick(m)
-                    self._await({m.robot})
-                moved = False
-                for m in sorted(self.live(), key=lambda m: m.index):
-                    a = self.actions.get(m.robot)
-                    moved |= self.apply(m, a.move if a else None)
-            else:
-                for m in live:
-                    self.send_tick(m)
-                moved = self._await_moving({m.robot for m in live})
-            if not moved:
-                if self.pending_joins:
-                    continue
-                return self.finished() or "no_reachable_frontier"
-            w.end_step()
-            self.maybe_save()
-            self.status()
-        return reason
+        """One world step when every live robot has acted; why the run ended.
 
-    def _await_moving(self, robots: set[int]) -> bool:
-        """Like :meth:`_await`, moving each robot as soon as its action comes; whether any moved.
-
-        For policies that read nothing of their teammates: a move changes only its own
-        robot's pose, map and counts, so the step ends exactly as if the moves were made
-        in id order after the last action, while the world works as the others decide.
+        Actions are taken on Zenoh's receiving thread as they arrive (:meth:`_action_direct`):
+        the step that the last action completes ends, and the next one starts, right there,
+        without waking this thread. This loop handles everything else (deaths, joins, stop)
+        and the action timeout; both hold ``self.lock`` while they touch the run.
         """
-        moved = False
-        applied: set[int] = set()
+        with self.lock:
+            self._begin_step()
+        while not self.end_reason:
+            item = self.node.inbox.get(timeout=0.05)
+            with self.lock:
+                while item is not None:
+                    self._handle(item)
+                    item = self.node.inbox.get(timeout=0)
+                self._advance()
+        return self.end_reason
 
-        def apply_new() -> None:
-            nonlocal moved
+    def _action_direct(self, item: Item) -> bool:
+        """An action on Zenoh's thread: taken at once during a lock-step step, else queued."""
+        with self.lock:
+            if not self.stepping:
+                return False
+            self._handle(item)
+            self._advance()
+            if self.end_reason:
+                self.node.inbox.push(Item("wake", ""))  # the loop returns the reason
+        return True
+
+    def _begin_step(self) -> None:
+        """Start a step: admit joiners and send the ticks (all at once, or the first of an ordered round)."""
+        if reason := self.finished():
+            self.end_reason = reason
+            return
+        self.admit_joiners()
+        live = self.live()
+        self.actions, self.applied, self.moved = {}, set(), False
+        # Robots whose policy reads teammates' goals act one after another in id order, each seeing
+        # the goals claimed before it; the others act in parallel.
+        self.ordered = any(m.uses_shared for m in live)
+        self.to_ask = [m.robot for m in live]
+        self.awaited = set()
+        self.stepping = True
+        self._ask(self.to_ask[:1] if self.ordered else self.to_ask)
+
+    def _ask(self, robots: list[int]) -> None:
+        self.to_ask = [r for r in self.to_ask if r not in robots]
+        self.awaited |= set(robots)
+        self.deadline = time.monotonic() + self.s.action_timeout_s
+        for r in robots:
+            self.send_tick(self.members[r])
+
+    def _advance(self) -> None:
+        """Move robots whose actions came; when nobody is awaited any more, end the step and start the next.
+
+        In parallel mode each robot moves as soon as its action comes: a move changes only its
+        own robot's pose, map and counts, so the step ends exactly as if the moves were made in
+        id order after the last action, while the world works as the others decide.
+        """
+        if not self.stepping:
+            return
+        w = self.world
+        if not self.ordered:
             for rid, a in self.actions.items():
                 m = self.members[rid]
-                if rid not in applied and self.world.alive[m.index]:
-                    applied.add(rid)
-                    moved |= self.apply(m, a.move)
-
-        self._await(robots, apply_new)
-        return moved
-
-    def _await(self, robots: set[int], after_each: Callable[[], None] | None = None) -> None:
-        """Pump messages until every robot in ``robots`` acted this step or died."""
-        deadline = time.monotonic() + self.s.action_timeout_s
-        while True:
-            waiting = [r for r in robots if r not in self.actions and self.world.alive[self.members[r].index]]
-            if not waiting or self.stop_reason:
+                if rid not in self.applied and w.alive[m.index]:
+                    self.applied.add(rid)
+                    self.moved |= self.apply(m, a.move)
+        waiting = [r for r in self.awaited if r not in self.actions and w.alive[self.members[r].index]]
+        if waiting and not self.stop_reason:
+            if time.monotonic() <= self.deadline:
                 return
-            if time.monotonic() > deadline:
-                self.rejected["timeout: no action within the limit"] += len(waiting)
-                return
-            self.pump(0.05, after_each)
+            self.rejected["timeout: no action within the limit"] += len(waiting)
+        if self.ordered and self.to_ask and not self.stop_reason:
+            self._ask(self.to_ask[:1])
+            return
+        if self.ordered:
+            for m in sorted(self.live(), key=lambda m: m.index):
+                a = self.actions.get(m.robot)
+                self.moved |= self.apply(m, a.move if a else None)
+        self.stepping = False
+        if not self.moved:
+            if self.pending_joins:
+                self._begin_step()
+            else:
+                self.end_reason = self.finished() or "no_reachable_frontier"
+            return
+        w.end_step()
+        self.maybe_save()
+        self.status()
+        self._begin_step()
 
     def run_realtime(self) -> str:
         w = self.world
@@ -589,6 +643,8 @@ class WorldNode:
             reason = self.run_lockstep() if self.s.clock == "lockstep" else self.run_realtime()
         except KeyboardInterrupt:
             reason = "interrupted"
+        with self.lock:
+            self.stepping = False  # no action is taken on Zenoh's thread from here on
         w = self.world
         w.flush()  # realtime: moves since the last world step are in no fused map yet
         if not w.metrics.curve or w.metrics.curve[-1][1:] != (w.metrics.total_distance, w.coverage):

@@ -41,3 +41,33 @@ def test_bench_transport_measures_real_round_trips() -> None:
     assert 40 <= n <= 2 * 20 * 2  # 2 clients x 20 Hz x 2 s, less the first 10 of each
     p50 = float(line.split("p50 ")[1].split(" ms")[0])
     assert 0 < p50 < 1000
+
+
+def test_a_direct_handler_takes_samples_on_zenohs_thread_and_its_failures_reach_the_inbox() -> None:
+    """``subscribe(..., direct=f)``: ``f`` handles samples itself (True), queues them (False), or fails
+    (an ``error`` item with the traceback is queued); the session keeps delivering after a failure."""
+    from fleet.transport import Node, free_port, make_config
+
+    taken: list[bytes] = []
+
+    def direct(item: Item) -> bool:
+        if item.payload == b"boom":
+            raise RuntimeError("handler bug")
+        if item.payload == b"queue me":
+            return False
+        taken.append(item.payload)
+        return True
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with Node(make_config("peer", listen=[ep])) as rx, Node(make_config("client", connect=[ep])) as tx:
+        rx.subscribe("t/direct", "d", direct)
+        time.sleep(0.5)  # the subscription reaches the client
+        for payload in (b"one", b"boom", b"queue me", b"two"):
+            tx.put_raw("t/direct", payload)
+        queued = [rx.inbox.get(timeout=5), rx.inbox.get(timeout=5)]
+        deadline = time.monotonic() + 5
+        while len(taken) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert taken == [b"one", b"two"]
+    assert queued[0].tag == "error" and b"RuntimeError: handler bug" in queued[0].payload
+    assert (queued[1].tag, queued[1].payload) == ("d", b"queue me")

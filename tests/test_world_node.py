@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -75,3 +76,34 @@ def test_within_is_a_subset_test_on_a_sorted_set() -> None:
     assert _within(np.zeros(0, np.int64), served) and _within(np.array([20, 3]), served)
     assert not _within(np.array([4]), served) and not _within(np.array([21]), served)
     assert not _within(np.array([1]), np.zeros(0, np.int64))
+
+
+def test_a_lockstep_step_ends_on_zenohs_thread_when_the_last_action_comes(world: WorldNode) -> None:
+    """Actions taken by the direct handler move each robot as it acts; the last one ends the step
+    and sends the next ticks, with no help from the main loop."""
+    world._begin_step()
+    seqs = {u: world.members[u].seq for u in (0, 1)}
+    moves = {u: legal_step(world, u) for u in (0, 1)}
+    for u in (0, 1):
+        a = m.Action(world.members[u].seq, u, moves[u], None, m.Cells.empty(), 0)
+        assert world._action_direct(Item("action", m.key(RUN, "robot", u, "action"), m.encode(a)))
+        assert world.world.poses[u] == moves[u]
+    assert world.world.steps == 1 and world.stepping
+    assert all(world.members[u].seq == seqs[u] + 1 and not world.members[u].acted for u in (0, 1))
+
+
+def test_a_lockstep_step_times_out_on_a_silent_robot(world: WorldNode) -> None:
+    world.s.action_timeout_s = 0.05
+    world._begin_step()
+    a = m.Action(world.members[0].seq, 0, legal_step(world, 0), None, m.Cells.empty(), 0)
+    world._action_direct(Item("action", m.key(RUN, "robot", 0, "action"), m.encode(a)))
+    assert world.world.steps == 0  # robot 1 has not acted yet
+    time.sleep(0.1)
+    world._advance()
+    assert world.world.steps == 1 and world.rejected["timeout: no action within the limit"] == 1
+
+
+def test_actions_outside_a_lockstep_step_are_queued_for_the_main_loop(world: WorldNode) -> None:
+    a = m.Action(world.members[0].seq, 0, legal_step(world, 0), None, m.Cells.empty(), 0)
+    assert not world._action_direct(Item("action", m.key(RUN, "robot", 0, "action"), m.encode(a)))
+    assert world.world.steps == 0 and world.actions == {}
