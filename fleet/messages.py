@@ -91,20 +91,23 @@ class Cells:
 
     @staticmethod
     def unpack(obj: object, n_cells: int | None) -> Cells:
-        if not (isinstance(obj, list) and len(obj) == 2 and all(isinstance(b, bytes) for b in obj)):
+        """Cells from ``[index bytes, state bytes]``; ``state`` is a read-only view of the message."""
+        if not (isinstance(obj, list) and len(obj) == 2 and type(obj[0]) is bytes and type(obj[1]) is bytes):
             raise MessageError("cells must be [index bytes, state bytes]")
         raw_i, raw_s = obj
-        if len(raw_i) % 4 or len(raw_i) // 4 != len(raw_s):
+        if len(raw_i) != 4 * len(raw_s):
             raise MessageError(f"cells: {len(raw_i)} index bytes do not match {len(raw_s)} state bytes")
         if len(raw_s) > MAX_CELLS:
             raise MessageError(f"cells: {len(raw_s)} cells exceed the limit of {MAX_CELLS}")
-        index = np.frombuffer(raw_i, dtype="<u4").astype(np.int64)
-        state = np.frombuffer(raw_s, dtype=np.uint8).copy()
-        if state.size and state.max() > 2:
+        if raw_s.translate(None, _STATES):  # what is left once 0, 1 and 2 are deleted
             raise MessageError("cells: a state is not 0, 1 or 2")
+        index = np.frombuffer(raw_i, dtype="<u4")
         if n_cells is not None and index.size and index.max() >= n_cells:
             raise MessageError(f"cells: index {int(index.max())} outside a map of {n_cells} cells")
-        return Cells(index, state)
+        return Cells(index.astype(np.int64), np.frombuffer(raw_s, dtype=np.uint8))
+
+
+_STATES = bytes([0, 1, 2])
 
 
 # ----------------------------------------------------------------------------- messages

@@ -69,6 +69,7 @@ class RobotNode:
         self.rejected = 0
         self.sent_at: float | None = None
         self.rtts: list[float] = []  # action sent -> next tick received, seconds
+        self.action_key = msg.key(run, "robot", robot, "action")
         # Ticks are handled on Zenoh's receiving thread when no pacing is needed (lock-step, or
         # as fast as the world allows): one thread wake-up less per step. Real time paces its
         # moves with a sleep, which must not hold up Zenoh's thread, so it goes through the inbox.
@@ -165,7 +166,7 @@ class RobotNode:
         self.requested = move
         delta = msg.Cells(sensed_new, self.local.reshape(-1)[sensed_new])
         action = msg.Action(t.seq, self.robot, move, self.brain.goal, delta, self.brain.decisions)
-        self.node.put(msg.key(self.run, "robot", self.robot, "action"), action)
+        self.node.put(self.action_key, action)
         self.sent_at = time.perf_counter()
 
     def stats(self, warmup: int = 10) -> dict:

@@ -87,6 +87,7 @@ class Member:
     policy: str
     uses_shared: bool
     pid: int
+    tick_key: str
     served: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     # Sequence number of the last tick sent; the robot answers it once. It starts at a random
     # value so that a third party cannot blindly inject an action that would be accepted.
@@ -377,7 +378,7 @@ class WorldNode:
         self.max_steps = self.s.max_steps or default_max_steps(self.world)
 
     def _admit(self, h: msg.Hello, index: int) -> None:
-        m = Member(h.robot, index, h.policy, h.uses_shared, h.pid)
+        m = Member(h.robot, index, h.policy, h.uses_shared, h.pid, msg.key(self.s.run, "robot", h.robot, "tick"))
         self.members[h.robot] = m
         self.by_index[index] = m
 
@@ -411,12 +412,12 @@ class WorldNode:
                     mates[o.robot] = w.poses[o.index]
                     if o.last_action is not None and o.last_action.goal is not None:
                         claimed[o.robot] = o.last_action.goal
-        m.served = np.sort(sensed)
         m.seq += 1
         m.acted = False
         tick = msg.Tick(w.steps, m.seq, m.robot, w.shape, w.poses[m.index], msg.Cells(sensed, truth[sensed]),
                         msg.Cells(fused, truth[fused]), mates, claimed, done)
-        self.node.put(msg.key(self.s.run, "robot", m.robot, "tick"), tick)
+        self.node.put(m.tick_key, tick)
+        m.served = np.sort(sensed)  # after the put: the robot starts on its tick while the world sorts
         self.sent += 1
 
     def apply(self, m: Member, move: Cell | None) -> bool:

@@ -154,7 +154,7 @@ def main() -> None:
     p.add_argument("--robots", type=int, nargs="+", default=[2, 4, 8, 16, 32])
     p.add_argument("--speed", type=float, default=10.0, help="real-time runs: cells per second per robot")
     p.add_argument("--window", type=float, default=20.0, help="real-time runs: seconds measured")
-    p.add_argument("--repeats", type=int, default=3, help="repeats of the lock-step vs in-process comparison")
+    p.add_argument("--repeats", type=int, default=5, help="pairs of the lock-step vs in-process comparison")
     p.add_argument("--rtt-runs", type=int, default=1,
                    help="real-time runs (seeds 0..K-1) whose round trips are pooled (one run holds ~1000)")
     p.add_argument("--floor", action="store_true",
@@ -203,12 +203,16 @@ def main() -> None:
     print(f"\nrobot death seen through liveliness (SIGKILL -> token gone), {len(lat)} kills: "
           f"median {1e3 * statistics.median(lat):.1f} ms, max {1e3 * lat[-1]:.1f} ms")
 
+    # Fleet and in-process runs alternate, so each ratio compares two runs a second apart
+    # on this shared machine, whose speed drifts by tens of percent within the hour.
     starts = ["--starts", "60,60", "150,150"]
-    up = statistics.median(run_fleet("room", 2, "lockstep", starts)["wall_s"] for _ in range(args.repeats))
-    ex = statistics.median(explore_wall(starts) for _ in range(args.repeats))
+    pairs = [(run_fleet("room", 2, "lockstep", starts)["wall_s"], explore_wall(starts)) for _ in range(args.repeats)]
+    ratios = [up / ex for up, ex in pairs]
     warm = statistics.median(warm_explore() for _ in range(args.repeats))
-    print(f"\nroom, 2 robots at (60,60) (150,150), greedy, median of {args.repeats}: lock-step fleet run {up:.3f} s; "
-          f"'fleet explore' {ex:.3f} s (a fresh process) -> {up / ex:.1f}x; "
+    up, ex = statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs)
+    print(f"\nroom, 2 robots at (60,60) (150,150), greedy, {args.repeats} alternating pairs: lock-step fleet run "
+          f"median {up:.3f} s; 'fleet explore' (a fresh process) median {ex:.3f} s; "
+          f"ratio per pair {', '.join(f'{r:.1f}' for r in ratios)} -> median {statistics.median(ratios):.1f}x; "
           f"in-process with kernels loaded {warm:.3f} s -> {up / warm:.1f}x")
 
 

@@ -95,6 +95,7 @@ BAD_ACTIONS = {
     "delta lengths differ": good_action(delta=[b"\x00\x00\x00\x00", b""]),
     "delta index out of range": good_action(delta=[np.array([N], "<u4").tobytes(), b"\x00"]),
     "delta bad state": good_action(delta=[np.array([3], "<u4").tobytes(), b"\x07"]),
+    "delta state 3 among good ones": good_action(delta=[np.array([3, 4, 5], "<u4").tobytes(), b"\x00\x03\x02"]),
     "delta ragged bytes": good_action(delta=[b"\x00\x00\x00", b"\x00"]),
 }
 
@@ -103,6 +104,14 @@ BAD_ACTIONS = {
 def test_bad_action_rejected(name: str) -> None:
     with pytest.raises(m.MessageError):
         m.decode(packed(BAD_ACTIONS[name]), m.Action, n_cells=N, shape=SHAPE)
+
+
+def test_decoded_states_are_a_read_only_view_of_the_message() -> None:
+    a = m.decode(packed(good_action(delta=[np.array([3, 4], "<u4").tobytes(), b"\x02\x01"])), m.Action,
+                 n_cells=N, shape=SHAPE)
+    assert a.delta.state.tolist() == [2, 1] and a.delta.index.dtype == np.int64
+    with pytest.raises(ValueError):
+        a.delta.state[0] = 0
 
 
 def test_decode_one_of_several_types() -> None:
