@@ -70,13 +70,18 @@ class RobotNode:
         self.sent_at: float | None = None
         self.rtts: list[float] = []  # action sent -> next tick received, seconds
         self.action_key = msg.key(run, "robot", robot, "action")
-        # Ticks are handled on Zenoh's receiving thread when no pacing is needed (lock-step, or
-        # as fast as the world allows): one thread wake-up less per step. Real time paces its
-        # moves with a sleep, which must not hold up Zenoh's thread, so it goes through the inbox.
+        # Ticks are handled on the tick subscription's own callback thread, not handed on to the
+        # main loop: one thread wake-up less per step. In real time the pacing sleep happens there
+        # too (zenoh-python runs each subscription's callbacks on a thread of its own, so control
+        # messages and liveliness are not held up); the main loop only says hello and watches.
         self.lock = threading.Lock()
-        self.exit_code: int | None = None  # set by a done tick handled on Zenoh's thread
+        self.exit_code: int | None = None  # set by a done tick
         self.got_tick = False
-        node.subscribe(msg.key(run, "robot", robot, "tick"), "tick", None if speed > 0 else self._tick_direct)
+        # Real time: robots are not synchronised. Each starts its move schedule at its own
+        # phase of the period (golden-ratio spacing by id), so a fleet does not decide, move
+        # and sense in lock-step bursts that the world and the CPUs must absorb at once.
+        self.next_move = 0.0
+        node.subscribe(msg.key(run, "robot", robot, "tick"), "tick", self._tick_direct)
         node.subscribe(msg.key(run, "control"), "control")
         node.watch_liveliness(msg.key(run, "alive", "world"), "world")
         node.token(msg.key(run, "alive", "robot", robot))
@@ -128,7 +133,8 @@ class RobotNode:
         return t
 
     def _tick_direct(self, item: Item) -> bool:
-        """A tick on Zenoh's thread: answer it at once; a done tick wakes the loop to finish."""
+        """A tick, on its subscription's thread: answer it (in real time at the next move's time);
+        a done tick is queued to wake the loop, which then returns."""
         with self.lock:
             if self.exit_code is not None:
                 return True
@@ -139,8 +145,13 @@ class RobotNode:
                 return True
             if t.done:
                 self.exit_code = 0
-                return False  # queued: the loop sees the done tick and returns
-            self.on_tick(t)
+                return False
+        if self.speed > 0:  # real time: one move every 1/speed seconds
+            time.sleep(max(0.0, self.next_move - time.monotonic()))
+            self.next_move = max(self.next_move + 1.0 / self.speed, time.monotonic())
+        with self.lock:
+            if self.exit_code is None:
+                self.on_tick(t)
         return True
 
     def on_tick(self, t: msg.Tick) -> None:
@@ -201,12 +212,11 @@ class RobotNode:
         next_hello = 0.0
         world_seen_at = time.monotonic()
         world_alive = True
-        # Real time: robots are not synchronised. Each starts its move schedule at its own
-        # phase of the period (golden-ratio spacing by id), so a fleet does not decide, move
-        # and sense in lock-step bursts that the world and the CPUs must absorb at once.
         phase = (self.robot * 0.6180339887) % 1.0 / self.speed if self.speed > 0 else 0.0
-        next_move = time.monotonic() + phase
+        self.next_move = time.monotonic() + phase
         while True:
+            if self.exit_code is not None:
+                return self.exit_code
             now = time.monotonic()
             if not self.got_tick and now >= next_hello:
                 self.hello()
@@ -228,13 +238,6 @@ class RobotNode:
                         return 0
                     if c.command == "kill" and c.robot == self.robot:
                         os.kill(os.getpid(), signal.SIGKILL)
-                elif item.tag == "tick":  # real time: one move every 1/speed seconds
-                    t = self.receive_tick(item)
-                    if t.done:
-                        return 0
-                    time.sleep(max(0.0, next_move - time.monotonic()))
-                    next_move = max(next_move + 1.0 / self.speed, time.monotonic())
-                    self.on_tick(t)
                 elif item.tag == "error":
                     raise RuntimeError(f"robot {self.robot}: handling a tick failed:\n{item.payload.decode()}")
             except msg.MessageError:

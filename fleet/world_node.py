@@ -144,6 +144,7 @@ class WorldNode:
         # Lock-step: the step in flight. Zenoh's thread and the main loop both advance it, under the lock.
         self.lock = threading.RLock()
         self.stepping = False
+        self.answering = False  # real time: actions are answered on their subscription's thread
         self.end_reason = ""
         self.ordered = False
         self.to_ask: list[int] = []
@@ -476,8 +477,12 @@ class WorldNode:
         return self.end_reason
 
     def _action_direct(self, item: Item) -> bool:
-        """An action on Zenoh's thread: taken at once during a lock-step step, else queued."""
+        """An action on its subscription's thread: taken at once while a clock runs, else queued."""
         with self.lock:
+            if self.answering:  # real time: move the robot and send its next tick now
+                self._handle(item)
+                self._answer_actions()
+                return True
             if not self.stepping:
                 return False
             self._handle(item)
@@ -550,15 +555,24 @@ class WorldNode:
         self._begin_step()
 
     def run_realtime(self) -> str:
+        """Every robot at its own pace: each action is answered at once on its subscription's thread
+        (:meth:`_action_direct`); this loop fuses maps every ``tick_s`` and handles everything else."""
         w = self.world
-        for m in self.live():
-            self.send_tick(m)
+        with self.lock:
+            for m in self.live():
+                self.send_tick(m)
+            self.answering = True
         next_step = time.monotonic() + self.s.tick_s
         self.last_move = time.monotonic()
-        while not (reason := self.finished()):
+        while True:
+            with self.lock:
+                if reason := self.finished():
+                    return reason
             self.pump(max(0.0, next_step - time.monotonic()), self._answer_actions)
-            if time.monotonic() >= next_step:
-                next_step += self.s.tick_s
+            if time.monotonic() < next_step:
+                continue
+            next_step += self.s.tick_s
+            with self.lock:
                 w.end_step()
                 self.maybe_save()
                 self.admit_joiners()
@@ -567,7 +581,6 @@ class WorldNode:
                 quiet_s = time.monotonic() - self.last_move
                 if idle and quiet_s > max(1.0, 20 * self.s.tick_s) and not self.pending_joins:
                     return "no_reachable_frontier"
-        return reason
 
     def _answer_actions(self) -> None:
         """Real time: move each robot that acted and send it its next tick, at once."""
@@ -645,7 +658,7 @@ class WorldNode:
         except KeyboardInterrupt:
             reason = "interrupted"
         with self.lock:
-            self.stepping = False  # no action is taken on Zenoh's thread from here on
+            self.stepping = self.answering = False  # no action is taken on Zenoh's thread from here on
         w = self.world
         w.flush()  # realtime: moves since the last world step are in no fused map yet
         if not w.metrics.curve or w.metrics.curve[-1][1:] != (w.metrics.total_distance, w.coverage):

@@ -107,3 +107,11 @@ def test_actions_outside_a_lockstep_step_are_queued_for_the_main_loop(world: Wor
     a = m.Action(world.members[0].seq, 0, legal_step(world, 0), None, m.Cells.empty(), 0)
     assert not world._action_direct(Item("action", m.key(RUN, "robot", 0, "action"), m.encode(a)))
     assert world.world.steps == 0 and world.actions == {}
+
+
+def test_realtime_actions_are_answered_on_the_subscriptions_thread(world: WorldNode) -> None:
+    world.answering = True
+    seq0, step = world.members[0].seq, legal_step(world, 0)
+    a = m.Action(seq0, 0, step, None, m.Cells.empty(), 0)
+    assert world._action_direct(Item("action", m.key(RUN, "robot", 0, "action"), m.encode(a)))
+    assert world.world.poses[0] == step and world.members[0].seq == seq0 + 1 and world.actions == {}
