@@ -137,6 +137,7 @@ class WorldNode:
         self.wall_before = 0.0  # wall time of the run before a restart
         self.saved_step = 0
         self.saved_at = -float("inf")  # monotonic time of the last state save
+        self.save_cost_s = 0.0  # how long the last save held up the run (copying its arrays)
         self._saver: threading.Thread | None = None
         self.early_hellos = 0  # hellos that came before their robot's liveliness token (ignored)
         self.max_steps = settings.max_steps
@@ -290,6 +291,7 @@ class WorldNode:
         The arrays are copied here and written by a background thread, so the loop that
         answers robots is not held up by the file (tens of ms for 32 robots on 1000x1000).
         """
+        t0 = time.monotonic()
         w = self.world
         meta = {"format": "fleet-world-state-v1", "map_shape": list(w.shape), "seed": self.s.seed,
                 "max_steps": self.max_steps, "events": self.events, "rejected": dict(self.rejected),
@@ -304,6 +306,7 @@ class WorldNode:
         self._saver.start()
         self.saved_step = w.steps
         self.saved_at = time.monotonic()
+        self.save_cost_s = self.saved_at - t0
 
     def _write_state(self, meta: dict, arrays: dict[str, np.ndarray]) -> None:
         tmp = self.state_path.with_name("world_state.tmp.npz")
@@ -350,10 +353,12 @@ class WorldNode:
                 self._event("died", m.robot)
 
     def maybe_save(self) -> None:
-        """Save every ``state_every`` steps, at most once per ``state_interval_s``: a fast lock-step run
-        would otherwise spend a sixth of its time saving."""
+        """Save every ``state_every`` steps, at most once per ``state_interval_s``, and never more than 5%
+        of the time: the copy is taken while robots wait (tens of ms for 32 robots on 1000x1000), and a
+        fast lock-step run would otherwise spend a sixth of its time saving."""
+        gap = max(self.s.state_interval_s, 20 * self.save_cost_s)
         if (self.s.state_every and self.world.steps - self.saved_step >= self.s.state_every
-                and time.monotonic() - self.saved_at >= self.s.state_interval_s):
+                and time.monotonic() - self.saved_at >= gap):
             self.save_state()
 
     # ------------------------------------------------------------------ membership

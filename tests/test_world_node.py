@@ -115,3 +115,19 @@ def test_realtime_actions_are_answered_on_the_subscriptions_thread(world: WorldN
     a = m.Action(seq0, 0, step, None, m.Cells.empty(), 0)
     assert world._action_direct(Item("action", m.key(RUN, "robot", 0, "action"), m.encode(a)))
     assert world.world.poses[0] == step and world.members[0].seq == seq0 + 1 and world.actions == {}
+
+
+def test_state_saves_take_at_most_a_twentieth_of_the_time(world: WorldNode) -> None:
+    world.s.state_every, world.s.state_interval_s = 1, 0.0
+    world.world.end_step()
+    world.maybe_save()
+    world.wait_saved()
+    assert world.saved_step == 1 and world.save_cost_s > 0
+    world.save_cost_s = 1.0  # as if copying the state had held the run up for a second
+    world.world.end_step()
+    world.maybe_save()
+    assert world.saved_step == 1  # the next save waits 20 s
+    world.saved_at -= 20
+    world.maybe_save()
+    world.wait_saved()
+    assert world.saved_step == 2
