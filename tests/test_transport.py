@@ -61,7 +61,12 @@ def test_a_direct_handler_takes_samples_on_zenohs_thread_and_its_failures_reach_
     ep = f"tcp/127.0.0.1:{free_port()}"
     with Node(make_config("peer", listen=[ep])) as rx, Node(make_config("client", connect=[ep])) as tx:
         rx.subscribe("t/direct", "d", direct)
-        time.sleep(0.5)  # the subscription reaches the client
+        deadline = time.monotonic() + 10
+        while not taken and time.monotonic() < deadline:  # until the subscription has reached the client
+            tx.put_raw("t/direct", b"ready")
+            time.sleep(0.05)
+        time.sleep(0.2)  # the last probes in flight
+        taken.clear()
         for payload in (b"one", b"boom", b"queue me", b"two"):
             tx.put_raw("t/direct", payload)
         queued = [rx.inbox.get(timeout=5), rx.inbox.get(timeout=5)]
