@@ -555,9 +555,9 @@ class WorldNode:
                 self.end_reason = self.finished() or "no_reachable_frontier"
             return
         w.end_step()
+        self._begin_step()  # the next ticks first: saving and status can wait while the robots decide
         self.maybe_save()
         self.status()
-        self._begin_step()
 
     def run_realtime(self) -> str:
         """Every robot at its own pace: each action is answered at once on its subscription's thread
