@@ -77,10 +77,7 @@ class RobotNode:
         self.lock = threading.Lock()
         self.exit_code: int | None = None  # set by a done tick
         self.got_tick = False
-        # Real time: robots are not synchronised. Each starts its move schedule at its own
-        # phase of the period (golden-ratio spacing by id), so a fleet does not decide, move
-        # and sense in lock-step bursts that the world and the CPUs must absorb at once.
-        self.next_move = 0.0
+        self.next_move = 0.0  # real time: when the next move is due
         node.subscribe(msg.key(run, "robot", robot, "tick"), "tick", self._tick_direct)
         node.subscribe(msg.key(run, "control"), "control")
         node.watch_liveliness(msg.key(run, "alive", "world"), "world")
@@ -212,6 +209,9 @@ class RobotNode:
         next_hello = 0.0
         world_seen_at = time.monotonic()
         world_alive = True
+        # Real time: robots are not synchronised. Each starts its move schedule at its own
+        # phase of the period (golden-ratio spacing by id), so a fleet does not decide, move
+        # and sense in lock-step bursts that the world and the CPUs must absorb at once.
         phase = (self.robot * 0.6180339887) % 1.0 / self.speed if self.speed > 0 else 0.0
         self.next_move = time.monotonic() + phase
         while True:

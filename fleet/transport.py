@@ -123,9 +123,10 @@ class Node:
     def subscribe(self, key_expr: str, tag: str, direct: Callable[[Item], bool] | None = None) -> None:
         """Samples on ``key_expr`` go to the inbox as ``tag`` items.
 
-        ``direct`` (optional) is offered each item first, on Zenoh's receiving thread: it
-        returns ``True`` when it handled the item (saving the hand-off to the process's own
-        loop, a thread wake-up per message), ``False`` to queue it. If it raises, an
+        ``direct`` (optional) is offered each item first, on the thread zenoh-python runs this
+        subscription's callbacks on: it returns ``True`` when it handled the item (saving the
+        hand-off to the process's own loop, a thread wake-up per message), ``False`` to queue
+        it. If it raises, an
         ``error`` item carrying the traceback is queued instead, so the process's loop
         decides what a failure means; Zenoh's thread never sees the exception.
         """

@@ -142,7 +142,8 @@ class WorldNode:
         self.early_hellos = 0  # hellos that came before their robot's liveliness token (ignored)
         self.max_steps = settings.max_steps
         self.last_move = 0.0  # real time: when a robot last moved (a fleet that stopped moving is done)
-        # Lock-step: the step in flight. Zenoh's thread and the main loop both advance it, under the lock.
+        # Lock-step: the step in flight. The action subscription's thread and the main loop both advance
+        # it, under the lock.
         self.lock = threading.RLock()
         self.stepping = False
         self.answering = False  # real time: actions are answered on their subscription's thread
@@ -166,24 +167,18 @@ class WorldNode:
 
     def _snapshot(self) -> bytes:
         with self.lock:  # queries come on Zenoh's threads
-            return self._snapshot_locked()
-
-    def _snapshot_locked(self) -> bytes:
-        w = self.world
-        if w is None:
-            raise RuntimeError("the run has not started yet")
-        return msg.encode(msg.MapSnapshot(w.shape, w.fused.tobytes(), w.steps))
+            w = self.world
+            if w is None:
+                raise RuntimeError("the run has not started yet")
+            return msg.encode(msg.MapSnapshot(w.shape, w.fused.tobytes(), w.steps))
 
     def _members(self) -> bytes:
         """Every robot id ever in the run (for ``fleet join`` to pick a new one)."""
         with self.lock:
-            return self._members_locked()
-
-    def _members_locked(self) -> bytes:
-        ids = sorted(set(self.members) | {h.robot for h in self.pending_joins})
-        w = self.world
-        return msg.encode(msg.Status(w.steps if w else 0, w.coverage if w else 0.0,
-                                     w.metrics.total_distance if w else 0.0, ids, time.monotonic() - self.t0))
+            ids = sorted(set(self.members) | {h.robot for h in self.pending_joins})
+            w = self.world
+            return msg.encode(msg.Status(w.steps if w else 0, w.coverage if w else 0.0,
+                                         w.metrics.total_distance if w else 0.0, ids, time.monotonic() - self.t0))
 
     def pump(self, timeout: float, after_each: Callable[[], None] | None = None) -> None:
         """Wait up to ``timeout`` seconds for a message, then handle everything queued.
@@ -200,6 +195,10 @@ class WorldNode:
 
     def _handle(self, item: Item) -> None:
         if item.tag == "wake":
+            return
+        if item.tag == "error":  # a direct handler failed on Zenoh's side: say so, the step times out
+            print(f"world: handling a message failed:\n{item.payload.decode()}", file=sys.stderr, flush=True)
+            self.rejected["internal error (see the world's log)"] += 1
             return
         self.received += 1
         try:
@@ -465,7 +464,7 @@ class WorldNode:
     def run_lockstep(self) -> str:
         """One world step when every live robot has acted; why the run ended.
 
-        Actions are taken on Zenoh's receiving thread as they arrive (:meth:`_action_direct`):
+        Actions are taken on their subscription's thread as they arrive (:meth:`_action_direct`):
         the step that the last action completes ends, and the next one starts, right there,
         without waking this thread. This loop handles everything else (deaths, joins, stop)
         and the action timeout; both hold ``self.lock`` while they touch the run.
@@ -473,11 +472,8 @@ class WorldNode:
         with self.lock:
             self._begin_step()
         while not self.end_reason:
-            item = self.node.inbox.get(timeout=0.05)
+            self.pump(0.05)
             with self.lock:
-                while item is not None:
-                    self._handle(item)
-                    item = self.node.inbox.get(timeout=0)
                 self._advance()
         return self.end_reason
 
@@ -663,7 +659,7 @@ class WorldNode:
         except KeyboardInterrupt:
             reason = "interrupted"
         with self.lock:
-            self.stepping = self.answering = False  # no action is taken on Zenoh's thread from here on
+            self.stepping = self.answering = False  # no action is taken on its subscription's thread now
         w = self.world
         w.flush()  # realtime: moves since the last world step are in no fused map yet
         if not w.metrics.curve or w.metrics.curve[-1][1:] != (w.metrics.total_distance, w.coverage):

@@ -207,7 +207,7 @@ def main() -> None:
     # on this shared machine, whose speed drifts by tens of percent within the hour.
     starts = ["--starts", "60,60", "150,150"]
     pairs = [(run_fleet("room", 2, "lockstep", starts)["wall_s"], explore_wall(starts)) for _ in range(args.repeats)]
-    ratios = [up / ex for up, ex in pairs]
+    ratios = [fleet_s / explore_s for fleet_s, explore_s in pairs]
     warm = statistics.median(warm_explore() for _ in range(args.repeats))
     up, ex = statistics.median(p[0] for p in pairs), statistics.median(p[1] for p in pairs)
     print(f"\nroom, 2 robots at (60,60) (150,150), greedy, {args.repeats} alternating pairs: lock-step fleet run "
