@@ -385,7 +385,7 @@ def cmd_kill(args: argparse.Namespace) -> int:
         if not node.alive_tokens(key):
             print(f"fleet: robot {args.robot} is not alive in run {run}", file=sys.stderr)
             return 1
-        node.put(msg.key(run, "control"), msg.Control("kill", args.robot))
+        node.put(msg.key(run, "control"), msg.Control("kill", args.robot), must_arrive=True)
         deadline = time.monotonic() + 5.0
         while time.monotonic() < deadline:
             if not node.alive_tokens(key, timeout=0.5):

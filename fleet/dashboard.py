@@ -157,7 +157,7 @@ class Dashboard:
             return web.json_response({"error": "robot must be an integer"}, status=400)
         if rid not in self.feed.alive:
             return web.json_response({"error": f"robot {rid} is not alive"}, status=404)
-        self.feed.node.put(msg.key(self.feed.run, "control"), msg.Control("kill", rid))
+        self.feed.node.put(msg.key(self.feed.run, "control"), msg.Control("kill", rid), must_arrive=True)
         return web.json_response({"killed": rid})
 
     async def join(self, request: web.Request) -> web.Response:

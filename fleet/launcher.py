@@ -227,7 +227,7 @@ class Fleet:
             running = 0.0 if started is None else time.monotonic() - started
             if self.launch.timeout_s and running > self.launch.timeout_s:
                 self.say(f"time limit of {self.launch.timeout_s:.0f} s reached, stopping")
-                self.node.put(msg.key(self.run, "control"), msg.Control("stop"))
+                self.node.put(msg.key(self.run, "control"), msg.Control("stop"), must_arrive=True)
                 self.launch.timeout_s = 0.0
             for rule in self.launch.kills:
                 if started is not None and not rule.done and rule.due(coverage, running):
@@ -262,7 +262,7 @@ class Fleet:
 
     def stop(self) -> None:
         """Ask the world to end the run (it still writes its results)."""
-        self.node.put(msg.key(self.run, "control"), msg.Control("stop"))
+        self.node.put(msg.key(self.run, "control"), msg.Control("stop"), must_arrive=True)
 
     def reap(self, grace_s: float = 10.0) -> None:
         """Wait for every child; SIGTERM, then SIGKILL, whatever is still running."""

@@ -109,7 +109,7 @@ class RobotNode:
     def hello(self) -> None:
         p = self.brain.policy
         self.node.put(msg.key(self.run, "robot", self.robot, "hello"),
-                      msg.Hello(self.robot, p.name, p.uses_shared, self.start, os.getpid()))
+                      msg.Hello(self.robot, p.name, p.uses_shared, self.start, os.getpid()), must_arrive=True)
 
     def merge(self, cells: msg.Cells) -> np.ndarray:
         """Write cells into the local map; the indices that were unknown before."""
@@ -174,7 +174,7 @@ class RobotNode:
         self.requested = move
         delta = msg.Cells(sensed_new, self.local.reshape(-1)[sensed_new])
         action = msg.Action(t.seq, self.robot, move, self.brain.goal, delta, self.brain.decisions)
-        self.node.put(self.action_key, action)
+        self.node.put(self.action_key, action, must_arrive=True)
         self.sent_at = time.perf_counter()
 
     def stats(self, warmup: int = 10) -> dict:

@@ -117,7 +117,7 @@ class Node:
             raise ConnectionError(f"cannot open a Zenoh session: {str(exc).split(' at ')[0]}") from None
         self.inbox = Inbox()
         self._entities: list = []
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}
         self._closed = False
 
     def subscribe(self, key_expr: str, tag: str, direct: Callable[[Item], bool] | None = None) -> None:
@@ -162,16 +162,24 @@ class Node:
         replies = self.session.liveliness().get(key_expr, timeout=timeout)
         return [str(r.ok.key_expr) for r in replies if r.ok is not None]
 
-    def put(self, key_expr: str, msg: object) -> None:
-        self.put_raw(key_expr, messages.encode(msg))
+    def put(self, key_expr: str, msg: object, must_arrive: bool = False) -> None:
+        self.put_raw(key_expr, messages.encode(msg), must_arrive)
 
-    def put_raw(self, key_expr: str, payload: bytes) -> None:
-        """Publish on ``key_expr`` through a publisher declared once per key (much cheaper per put)."""
-        pub = self._publishers.get(key_expr)
+    def put_raw(self, key_expr: str, payload: bytes, must_arrive: bool = False) -> None:
+        """Publish on ``key_expr`` through a publisher declared once per key (much cheaper per put).
+
+        ``must_arrive``: a message the protocol waits for (a tick, an action, a stop). It goes
+        ahead of ordinary data (Zenoh priority ``INTERACTIVE_HIGH``) and, on a congested link,
+        waits for room instead of being dropped: a peer that forwards a flood of large messages
+        would otherwise drop it and stall a lock-step run for its action timeout.
+        """
+        pub = self._publishers.get((key_expr, must_arrive))
         if pub is None:
-            cc = zenoh.CongestionControl.BLOCK if self.block else zenoh.CongestionControl.DEFAULT
-            pub = self._publishers[key_expr] = self.session.declare_publisher(key_expr, express=True,
-                                                                              congestion_control=cc)
+            block = self.block or must_arrive
+            cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DEFAULT
+            prio = zenoh.Priority.INTERACTIVE_HIGH if must_arrive else zenoh.Priority.DEFAULT
+            pub = self.session.declare_publisher(key_expr, express=True, congestion_control=cc, priority=prio)
+            self._publishers[(key_expr, must_arrive)] = pub
             self._entities.append(pub)
         pub.put(payload)
 

@@ -421,7 +421,7 @@ class WorldNode:
         m.acted = False
         tick = msg.Tick(w.steps, m.seq, m.robot, w.shape, w.poses[m.index], msg.Cells(sensed, truth[sensed]),
                         msg.Cells(fused, truth[fused]), mates, claimed, done)
-        self.node.put(m.tick_key, tick)
+        self.node.put(m.tick_key, tick, must_arrive=True)
         m.served = np.sort(sensed)  # after the put: the robot starts on its tick while the world sorts
         self.sent += 1
 
@@ -650,7 +650,7 @@ class WorldNode:
                        f"robot came up ({len(self.pending_joins)} of {self.s.robots})"}
             self.s.out.mkdir(parents=True, exist_ok=True)
             report.write_metrics(self.s.out, metrics)
-            self.node.put(msg.key(self.s.run, "world", "result"), msg.Result(metrics))
+            self.node.put(msg.key(self.s.run, "world", "result"), msg.Result(metrics), must_arrive=True)
             return metrics
         if self.s.resume is None:
             self.t_start = time.monotonic()
@@ -667,11 +667,11 @@ class WorldNode:
         self.status(force=True, done=True, reason=reason)
         for m in self.live():
             self.send_tick(m, done=True)
-        self.node.put(msg.key(self.s.run, "control"), msg.Control("stop"))
+        self.node.put(msg.key(self.s.run, "control"), msg.Control("stop"), must_arrive=True)
         metrics = self.results(reason)
         self.wait_saved()
         self.write(metrics)
-        self.node.put(msg.key(self.s.run, "world", "result"), msg.Result(report._jsonable(metrics)))
+        self.node.put(msg.key(self.s.run, "world", "result"), msg.Result(report._jsonable(metrics)), must_arrive=True)
         return metrics
 
 

@@ -76,3 +76,45 @@ def test_a_direct_handler_takes_samples_on_zenohs_thread_and_its_failures_reach_
     assert taken == [b"one", b"two"]
     assert queued[0].tag == "error" and b"RuntimeError: handler bug" in queued[0].payload
     assert (queued[1].tag, queued[1].payload) == ("d", b"queue me")
+
+
+def test_must_arrive_puts_survive_a_flood_forwarded_by_the_same_peer() -> None:
+    """The fleet's shape: a flooder sends 64 MB messages through a router to a peer (the world),
+    which forwards them to its client (a robot) while putting its own ticks to it. Ticks put with
+    ``must_arrive`` all arrive (with Zenoh's default drop policy some are lost, as in a flaky
+    fuzz test whose lock-step run then waited 30 s for an action that was never asked for)."""
+    from fleet.transport import Node, free_port, make_config
+
+    router_ep, peer_ep = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
+    got: list[int] = []
+    with (Node(make_config("router", listen=[router_ep])),
+          Node(make_config("peer", listen=[peer_ep], connect=[router_ep])) as world,
+          Node(make_config("client", connect=[peer_ep])) as robot,
+          Node(make_config("client", connect=[router_ep])) as flooder):
+        robot.subscribe("t/robot/**", "r", direct=lambda item: got.append(int(item.payload or b"-1")) or True)
+        deadline = time.monotonic() + 10
+        while not got and time.monotonic() < deadline:  # until the subscription has reached the world
+            world.put_raw("t/robot/tick", b"-1", must_arrive=True)
+            time.sleep(0.05)
+        stop = threading.Event()
+        big = b"\0" * (64 * 1024 * 1024 + 1)
+
+        def flood() -> None:
+            while not stop.is_set():
+                flooder.put_raw("t/robot/flood", big)
+                time.sleep(0.01)
+
+        flooding = threading.Thread(target=flood)
+        flooding.start()
+        try:
+            time.sleep(0.2)
+            for i in range(1000):
+                world.put_raw("t/robot/tick", str(i).encode(), must_arrive=True)
+                time.sleep(0.001)
+        finally:
+            stop.set()
+            flooding.join()
+        deadline = time.monotonic() + 10
+        while (not got or got[-1] != 999) and time.monotonic() < deadline:
+            time.sleep(0.05)
+    assert [i for i in got if i >= 0] == list(range(1000))
