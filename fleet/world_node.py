@@ -406,6 +406,20 @@ class WorldNode:
     # ------------------------------------------------------------------ ticks
 
     def send_tick(self, m: Member, done: bool = False) -> None:
+        self.send_ticks([m], done)
+
+    def send_ticks(self, members: list[Member], done: bool = False) -> None:
+        """Each member's next tick: all are encoded first, then put, so the last robot's tick
+        does not wait for the others' puts (each wakes Zenoh's sending thread)."""
+        payloads = [msg.encode(self._tick(m, done)) for m in members]
+        for m, payload in zip(members, payloads, strict=True):
+            self.node.put_raw(m.tick_key, payload, must_arrive=True)
+        for m in members:
+            m.served = np.sort(m.served)  # after the puts: the robots start on their ticks while the world sorts
+        self.sent += len(members)
+
+    def _tick(self, m: Member, done: bool) -> msg.Tick:
+        """What ``m`` learned since its last tick (its new sensed cells are kept in ``m.served``)."""
         w = self.world
         sensed, fused = w.drain_changes(m.index)
         truth = w.truth.cells.ravel()
@@ -419,11 +433,9 @@ class WorldNode:
                         claimed[o.robot] = o.last_action.goal
         m.seq += 1
         m.acted = False
-        tick = msg.Tick(w.steps, m.seq, m.robot, w.shape, w.poses[m.index], msg.Cells(sensed, truth[sensed]),
+        m.served = sensed
+        return msg.Tick(w.steps, m.seq, m.robot, w.shape, w.poses[m.index], msg.Cells(sensed, truth[sensed]),
                         msg.Cells(fused, truth[fused]), mates, claimed, done)
-        self.node.put(m.tick_key, tick, must_arrive=True)
-        m.served = np.sort(sensed)  # after the put: the robot starts on its tick while the world sorts
-        self.sent += 1
 
     def apply(self, m: Member, move: Cell | None) -> bool:
         """Move a robot if the move is legal; ``False`` (and counted) if not."""
@@ -512,8 +524,7 @@ class WorldNode:
         self.to_ask = [r for r in self.to_ask if r not in robots]
         self.awaited |= set(robots)
         self.deadline = time.monotonic() + self.s.action_timeout_s
-        for r in robots:
-            self.send_tick(self.members[r])
+        self.send_ticks([self.members[r] for r in robots])
 
     def _advance(self) -> None:
         """Move robots whose actions came; when nobody is awaited any more, end the step and start the next.
@@ -665,8 +676,7 @@ class WorldNode:
         if not w.metrics.curve or w.metrics.curve[-1][1:] != (w.metrics.total_distance, w.coverage):
             w.metrics.record(w.steps)  # realtime: moves since the last world step count too
         self.status(force=True, done=True, reason=reason)
-        for m in self.live():
-            self.send_tick(m, done=True)
+        self.send_ticks(self.live(), done=True)
         self.node.put(msg.key(self.s.run, "control"), msg.Control("stop"), must_arrive=True)
         metrics = self.results(reason)
         self.wait_saved()
