@@ -411,15 +411,16 @@ class WorldNode:
     def send_ticks(self, members: list[Member], done: bool = False) -> None:
         """Each member's next tick: all are encoded first, then put, so the last robot's tick
         does not wait for the others' puts (each wakes Zenoh's sending thread)."""
-        payloads = [msg.encode(self._tick(m, done)) for m in members]
+        ticks = [self._tick(m, done) for m in members]
+        payloads = [msg.encode(t) for t in ticks]
         for m, payload in zip(members, payloads, strict=True):
             self.node.put_raw(m.tick_key, payload, must_arrive=True)
-        for m in members:
-            m.served = np.sort(m.served)  # after the puts: the robots start on their ticks while the world sorts
+        for m, t in zip(members, ticks, strict=True):
+            m.served = np.sort(t.sensed.index)  # after the puts: the robots start on their ticks while the world sorts
         self.sent += len(members)
 
     def _tick(self, m: Member, done: bool) -> msg.Tick:
-        """What ``m`` learned since its last tick (its new sensed cells are kept in ``m.served``)."""
+        """What ``m`` learned since its last tick (drained from the world: build it once per tick)."""
         w = self.world
         sensed, fused = w.drain_changes(m.index)
         truth = w.truth.cells.ravel()
@@ -433,7 +434,6 @@ class WorldNode:
                         claimed[o.robot] = o.last_action.goal
         m.seq += 1
         m.acted = False
-        m.served = sensed
         return msg.Tick(w.steps, m.seq, m.robot, w.shape, w.poses[m.index], msg.Cells(sensed, truth[sensed]),
                         msg.Cells(fused, truth[fused]), mates, claimed, done)
 
@@ -571,8 +571,7 @@ class WorldNode:
         (:meth:`_action_direct`); this loop fuses maps every ``tick_s`` and handles everything else."""
         w = self.world
         with self.lock:
-            for m in self.live():
-                self.send_tick(m)
+            self.send_ticks(self.live())
             self.answering = True
         next_step = time.monotonic() + self.s.tick_s
         self.last_move = time.monotonic()

@@ -91,7 +91,8 @@ def test_must_arrive_puts_survive_a_flood_forwarded_by_the_same_peer() -> None:
           Node(make_config("peer", listen=[peer_ep], connect=[router_ep])) as world,
           Node(make_config("client", connect=[peer_ep])) as robot,
           Node(make_config("client", connect=[router_ep])) as flooder):
-        robot.subscribe("t/robot/**", "r", direct=lambda item: got.append(int(item.payload or b"-1")) or True)
+        robot.subscribe("t/robot/tick", "tick", direct=lambda item: got.append(int(item.payload)) or True)
+        robot.subscribe("t/robot/flood", "flood", direct=lambda item: True)  # so the world forwards the flood
         deadline = time.monotonic() + 10
         while not got and time.monotonic() < deadline:  # until the subscription has reached the world
             world.put_raw("t/robot/tick", b"-1", must_arrive=True)
