@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import queue
 import socket
 import threading
@@ -24,6 +25,10 @@ from fleet import messages
 from fleet.security import Security, from_env
 
 DEFAULT_PORT = 7447
+# Zenoh's async runtimes with one worker thread each (Zenoh starts two for several of them). A fleet
+# runs many processes on few cores; fewer threads per process means fewer wake-ups that land on a
+# cold thread. Read when the first session opens; a ZENOH_RUNTIME already in the environment wins.
+LEAN_RUNTIME = "(" + ",".join(f"{r}:(worker_threads:1)" for r in ("app", "acc", "tx", "rx", "net")) + ")"
 
 
 def make_config(mode: str = "client", listen: Iterable[str] = (), connect: Iterable[str] = (),
@@ -111,6 +116,7 @@ class Node:
         """``block``: on a congested link, puts wait instead of dropping (for data that must arrive,
         such as training transitions and weights: a flood of other traffic cannot push it out)."""
         self.block = block
+        os.environ.setdefault("ZENOH_RUNTIME", LEAN_RUNTIME)
         try:
             self.session = zenoh.open(config)
         except zenoh.ZError as exc:

@@ -177,12 +177,16 @@ def main() -> None:
                 rt = run_fleet(map_name, n, "realtime", ["--speeds", str(args.speed), "--timeout", str(args.window),
                                                          "--seed", str(seed)])
                 run_st = [s for s in rt["robot_stats"] if s["rtt_ms_p50"] is not None]
+                if not run_st:  # many robots on a small map: the start alone can cover 98%
+                    print(f"<!-- {map_name}, {n} robots, seed {seed}: done after {rt['steps']} steps, "
+                          "no round trip to measure -->", flush=True)
+                    continue
                 per_run.append(np.percentile(np.concatenate([s["rtt_ms"] for s in run_st]), 99))
                 st += run_st
                 if args.floor:
                     floor.append(floor_rtts(n, args.speed, window_s=args.window))
                     floor_per_run.append(np.percentile(floor[-1], 99))
-            pooled = np.concatenate([s["rtt_ms"] for s in st])
+            pooled = np.concatenate([s["rtt_ms"] for s in st] or [np.full(1, np.nan)])
             if args.rtt_runs > 1:
                 print(f"<!-- {map_name}, {n} robots: {pooled.size} round trips in {args.rtt_runs} runs; p99 per run "
                       f"{', '.join(f'{v:.2f}' for v in per_run)} ms; over 5 ms: {100 * (pooled > 5).mean():.2f}% -->",
@@ -193,8 +197,8 @@ def main() -> None:
                       f"p50 {np.percentile(bare, 50):.2f} ms, p99 {np.percentile(bare, 99):.2f} ms; p99 per run "
                       f"{', '.join(f'{v:.2f}' for v in floor_per_run)} ms -->", flush=True)
             p50, p99 = np.percentile(pooled, 50), np.percentile(pooled, 99)
-            robot_p99 = max(s["rtt_ms_p99"] for s in st)
-            worst = max(s["rtt_ms_max"] for s in st)
+            robot_p99 = max((s["rtt_ms_p99"] for s in st), default=np.nan)
+            worst = max((s["rtt_ms_max"] for s in st), default=np.nan)
             print(f"| {m['map_name']} | {n} | {m['startup_s']:.2f} | {m['wall_s']:.2f} | {m['coverage']:.3f} | "
                   f"{m['decisions'] / m['wall_s']:.0f} | {msgs:.0f} | {rss:.0f} | {uss:.0f} | {p50:.2f} | "
                   f"{p99:.2f} | {robot_p99:.2f} | {worst:.0f} |", flush=True)

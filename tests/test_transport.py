@@ -119,3 +119,47 @@ def test_must_arrive_puts_survive_a_flood_forwarded_by_the_same_peer() -> None:
         while (not got or got[-1] != 999) and time.monotonic() < deadline:
             time.sleep(0.05)
     assert [i for i in got if i >= 0] == list(range(1000))
+
+
+_THREADS_SCRIPT = """
+import collections, json, os, time
+from fleet.transport import Node, free_port, make_config
+ep = f"tcp/127.0.0.1:{free_port()}"
+with Node(make_config("router", listen=[ep])) as router, Node(make_config("client", connect=[ep])) as client:
+    got = []
+    client.subscribe("t/x", "x", lambda item: got.append(item) or True)
+    time.sleep(0.3)
+    for i in range(200):
+        router.put_raw("t/x", b"%d" % i)
+        time.sleep(0.001)
+    deadline = time.monotonic() + 10
+    while len(got) < 200 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    names = collections.Counter(open(f"/proc/self/task/{t}/comm").read().strip().rsplit("-", 1)[0]
+                                for t in os.listdir("/proc/self/task"))
+    print(json.dumps({"got": len(got), "threads": names, "runtime": os.environ.get("ZENOH_RUNTIME")}))
+"""
+
+
+def _zenoh_threads(runtime: str | None) -> dict:
+    import json
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    if runtime is not None:
+        env["ZENOH_RUNTIME"] = runtime
+    p = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT], capture_output=True, text=True, env=env, timeout=60)
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def test_sessions_run_zenohs_receive_runtime_on_one_thread_unless_the_environment_says_otherwise() -> None:
+    """Node sets ZENOH_RUNTIME (one worker per runtime) before the first session opens; a user's value wins."""
+    from fleet.transport import LEAN_RUNTIME
+
+    lean = _zenoh_threads(None)
+    assert lean["got"] == 200 and lean["runtime"] == LEAN_RUNTIME
+    assert lean["threads"]["rx"] == 1  # Zenoh's own default starts two receiving threads here
+    own = _zenoh_threads("(rx:(worker_threads:2))")
+    assert own["got"] == 200 and own["runtime"] == "(rx:(worker_threads:2))"
+    assert own["threads"]["rx"] == 2
