@@ -22,7 +22,7 @@ from fleet.transport import Node, free_port, make_config
 from world.grid import FREE, OCCUPIED, UNKNOWN
 
 from .conftest import PAPER_STARTS
-from .test_fleet import netns_available, sh
+from .netns import netns_available, two_hosts
 
 FLEET = [sys.executable, "-m", "fleet.cli"]
 SHORT = ["--max-steps", "10"]
@@ -226,19 +226,8 @@ def test_one_arena_learns_like_in_process_training(tmp_path: Path, room_yaml: Pa
 
 @pytest.mark.skipif(bool(netns_available()), reason=netns_available() or "ok")
 def test_trainer_and_arenas_in_two_namespaces(tmp_path: Path, room_yaml: Path) -> None:
-    a, b = f"trainA{os.getpid()}", f"trainB{os.getpid()}"
-    va, vb = f"vta{os.getpid() % 100000}", f"vtb{os.getpid() % 100000}"
     procs: list[subprocess.Popen] = []
-    try:
-        sh("ip", "netns", "add", a)
-        sh("ip", "netns", "add", b)
-        sh("ip", "link", "add", va, "type", "veth", "peer", "name", vb)
-        sh("ip", "link", "set", va, "netns", a)
-        sh("ip", "link", "set", vb, "netns", b)
-        for ns, dev, addr in ((a, va, "10.212.0.1/24"), (b, vb, "10.212.0.2/24")):
-            sh("ip", "-n", ns, "addr", "add", addr, "dev", dev)
-            sh("ip", "-n", ns, "link", "set", dev, "up")
-            sh("ip", "-n", ns, "link", "set", "lo", "up")
+    with two_hosts("train", "10.212.0", procs) as (a, b):
         ep = "tcp/10.212.0.1:7448"
         out = tmp_path / "mh"
         env = env_args(room_yaml, "mh")
@@ -254,13 +243,6 @@ def test_trainer_and_arenas_in_two_namespaces(tmp_path: Path, room_yaml: Path) -
         for p in procs[1:]:
             assert p.wait(timeout=30) == 0
         assert {r["arena"] for r in rows(out)} == {"0", "1"}
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait()
-        subprocess.run(["ip", "netns", "del", a], capture_output=True)
-        subprocess.run(["ip", "netns", "del", b], capture_output=True)
 
 
 def test_training_survives_malformed_traffic_on_every_key(tmp_path: Path, room_yaml: Path) -> None:

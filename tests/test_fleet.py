@@ -19,6 +19,7 @@ from fleet import messages as m
 from fleet.transport import Node, free_port, make_config
 
 from .conftest import PAPER_STARTS
+from .netns import netns_available, two_hosts
 
 FLEET = [sys.executable, "-m", "fleet.cli"]
 STARTS = [f"{r},{c}" for r, c in PAPER_STARTS]
@@ -217,35 +218,10 @@ def test_malformed_traffic_on_every_key_is_dropped(tmp_path: Path, room_yaml: Pa
     assert_no_orphans(r)
 
 
-def netns_available() -> str:
-    if sys.platform != "linux" or os.geteuid() != 0:
-        return "network namespaces need root on Linux"
-    probe = subprocess.run(["ip", "netns", "add", f"fleetprobe{os.getpid()}"], capture_output=True, text=True)
-    if probe.returncode != 0:
-        return f"'ip netns add' is not permitted here: {probe.stderr.strip()}"
-    subprocess.run(["ip", "netns", "del", f"fleetprobe{os.getpid()}"], capture_output=True)
-    return ""
-
-
-def sh(*cmd: str) -> None:
-    subprocess.run(cmd, check=True, capture_output=True, text=True)
-
-
 @pytest.mark.skipif(bool(netns_available()), reason=netns_available() or "ok")
 def test_multi_host_world_and_robots_in_two_namespaces(tmp_path: Path, room_yaml: Path) -> None:
-    a, b = f"fleetA{os.getpid()}", f"fleetB{os.getpid()}"
-    va, vb = f"vfa{os.getpid() % 100000}", f"vfb{os.getpid() % 100000}"
     procs: list[subprocess.Popen] = []
-    try:
-        sh("ip", "netns", "add", a)
-        sh("ip", "netns", "add", b)
-        sh("ip", "link", "add", va, "type", "veth", "peer", "name", vb)
-        sh("ip", "link", "set", va, "netns", a)
-        sh("ip", "link", "set", vb, "netns", b)
-        for ns, dev, addr in ((a, va, "10.211.0.1/24"), (b, vb, "10.211.0.2/24")):
-            sh("ip", "-n", ns, "addr", "add", addr, "dev", dev)
-            sh("ip", "-n", ns, "link", "set", dev, "up")
-            sh("ip", "-n", ns, "link", "set", "lo", "up")
+    with two_hosts("fleet", "10.211.0", procs) as (a, b):
         ep = "tcp/10.211.0.1:7447"
         out = tmp_path / "mh"
         world = subprocess.Popen(["ip", "netns", "exec", a, *FLEET, "world", "--run", "mh", "--listen", ep,
@@ -262,13 +238,6 @@ def test_multi_host_world_and_robots_in_two_namespaces(tmp_path: Path, room_yaml
         r = json.loads((out / "metrics.json").read_text())
         assert r["reason"] == "coverage" and r["coverage"] >= 0.98
         assert len({x["pid"] for x in r["robots"]}) == 2
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-                p.wait()
-        subprocess.run(["ip", "netns", "del", a], capture_output=True)
-        subprocess.run(["ip", "netns", "del", b], capture_output=True)
 
 
 def test_robot_process_imports_no_torch() -> None:
