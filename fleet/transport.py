@@ -25,9 +25,9 @@ from fleet import messages
 from fleet.security import Security, from_env
 
 DEFAULT_PORT = 7447
-# Zenoh's async runtimes with one worker thread each (Zenoh starts two for several of them). A fleet
-# runs many processes on few cores; fewer threads per process means fewer wake-ups that land on a
-# cold thread. Read when the first session opens; a ZENOH_RUNTIME already in the environment wins.
+# Zenoh's async runtimes with one worker thread each. In practice this drops the second receiving
+# thread Zenoh starts in every process: a fleet runs many processes on few cores, and the extra
+# thread only adds wake-ups. Read when the first session opens; a ZENOH_RUNTIME already set wins.
 LEAN_RUNTIME = "(" + ",".join(f"{r}:(worker_threads:1)" for r in ("app", "acc", "tx", "rx", "net")) + ")"
 
 

@@ -186,17 +186,17 @@ def main() -> None:
                 if args.floor:
                     floor.append(floor_rtts(n, args.speed, window_s=args.window))
                     floor_per_run.append(np.percentile(floor[-1], 99))
-            pooled = np.concatenate([s["rtt_ms"] for s in st] or [np.full(1, np.nan)])
+            pooled = np.concatenate([s["rtt_ms"] for s in st]) if st else np.empty(0)
             if args.rtt_runs > 1:
+                over = 100 * (pooled > 5).sum() / max(pooled.size, 1)
                 print(f"<!-- {map_name}, {n} robots: {pooled.size} round trips in {args.rtt_runs} runs; p99 per run "
-                      f"{', '.join(f'{v:.2f}' for v in per_run)} ms; over 5 ms: {100 * (pooled > 5).mean():.2f}% -->",
-                      flush=True)
+                      f"{', '.join(f'{v:.2f}' for v in per_run)} ms; over 5 ms: {over:.2f}% -->", flush=True)
             if floor:
                 bare = np.concatenate(floor)
                 print(f"<!-- {map_name}, {n} robots: bare transport floor after each run, {bare.size} round trips: "
                       f"p50 {np.percentile(bare, 50):.2f} ms, p99 {np.percentile(bare, 99):.2f} ms; p99 per run "
                       f"{', '.join(f'{v:.2f}' for v in floor_per_run)} ms -->", flush=True)
-            p50, p99 = np.percentile(pooled, 50), np.percentile(pooled, 99)
+            p50, p99 = np.percentile(pooled, [50, 99]) if pooled.size else (np.nan, np.nan)
             robot_p99 = max((s["rtt_ms_p99"] for s in st), default=np.nan)
             worst = max((s["rtt_ms_max"] for s in st), default=np.nan)
             print(f"| {m['map_name']} | {n} | {m['startup_s']:.2f} | {m['wall_s']:.2f} | {m['coverage']:.3f} | "

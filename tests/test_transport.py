@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import os
 import subprocess
 import sys
 import threading
@@ -126,9 +128,12 @@ import collections, json, os, time
 from fleet.transport import Node, free_port, make_config
 ep = f"tcp/127.0.0.1:{free_port()}"
 with Node(make_config("router", listen=[ep])) as router, Node(make_config("client", connect=[ep])) as client:
-    got = []
-    client.subscribe("t/x", "x", lambda item: got.append(item) or True)
-    time.sleep(0.3)
+    got, probes = [], []
+    client.subscribe("t/x", "x", lambda item: (probes if item.payload == b"probe" else got).append(item) or True)
+    deadline = time.monotonic() + 10
+    while not probes and time.monotonic() < deadline:  # until the subscription has reached the router
+        router.put_raw("t/x", b"probe")
+        time.sleep(0.05)
     for i in range(200):
         router.put_raw("t/x", b"%d" % i)
         time.sleep(0.001)
@@ -142,9 +147,6 @@ with Node(make_config("router", listen=[ep])) as router, Node(make_config("clien
 
 
 def _zenoh_threads(runtime: str | None) -> dict:
-    import json
-    import os
-
     env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
     if runtime is not None:
         env["ZENOH_RUNTIME"] = runtime
