@@ -206,6 +206,27 @@ int64_t fx_label(const uint8_t *mask, int64_t h, int64_t w, int32_t *label, int3
     return count;
 }
 
+/* Counts of each cell state (0 free, 1 occupied, 2 unknown) in every (bh, bw) block of a map cut into
+ * size x size blocks (the last blocks may stick out past the map): `counts` is (3, size, size), zeroed on
+ * entry. One pass over the map: the pooled channels of a learned actor's observation. */
+void fx_pool_counts(const uint8_t *known, int64_t h, int64_t w, int64_t size, int64_t bh, int64_t bw,
+                    int32_t *counts) {
+    int64_t plane = size * size;
+    for (int64_t r = 0; r < h; r++) {
+        const uint8_t *row = known + r * w;
+        int32_t *block_row = counts + (r / bh) * size;
+        for (int64_t bc = 0; bc < size; bc++) {
+            int64_t c0 = bc * bw, c1 = c0 + bw < w ? c0 + bw : w;
+            int32_t n[3] = {0, 0, 0};
+            for (int64_t c = c0; c < c1; c++)
+                if (row[c] < 3) n[row[c]]++;
+            block_row[bc] += n[0];
+            block_row[plane + bc] += n[1];
+            block_row[2 * plane + bc] += n[2];
+        }
+    }
+}
+
 /* Steepest descent of `potential` from (r, c) over 8-connected free cells: each step moves
  * to the lowest strictly lower neighbour (ties: the first in row-major order); stops on a
  * `stop` cell, at a local minimum or after `horizon` moves. Writes the last cell to out[0..1]. */

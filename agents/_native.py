@@ -27,6 +27,8 @@ lib.fx_descend.argtypes = [_P, _P, _I, _I, _I, _I, _P, _I]
 lib.fx_descend.restype = _I
 lib.fx_label.argtypes = [_P, _I, _I, _P, _P, _P, _P]
 lib.fx_label.restype = _I
+lib.fx_pool_counts.argtypes = [_P, _I, _I, _I, _I, _I, _P]
+lib.fx_pool_counts.restype = None
 lib.fx_potential_descent.argtypes = [_P, _P, _P, _I, _I, _I, _I, _I, _P]
 lib.fx_potential_descent.restype = None
 

@@ -31,7 +31,8 @@ Built on the world simulator and the navigation stack, as in the seed paper:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from pathlib import Path
 
 import gymnasium
 import numpy as np
@@ -40,7 +41,7 @@ from pettingzoo import ParallelEnv
 from agents.navigation import cell_of, path_to, survey
 from agents.observation import DIRECTION_WEIGHT, encode_map, observation_vector, select_frontier
 from world.grid import Cell
-from world.maps import GroundTruth, jittered_starts, random_starts
+from world.maps import GroundTruth, jittered_starts, load_maps, random_starts
 from world.sim import InvalidMove, World, WorldConfig
 
 
@@ -213,3 +214,21 @@ class ExplorationEnv(ParallelEnv):
     def close(self) -> None:
         self.world = None
 
+
+
+def parallel_env(map: str | Path | GroundTruth | list = "generated", n_robots: int = 2, seed: int = 0,
+                 generated: int = 20, **config) -> ExplorationEnv:
+    """The environment, PettingZoo style: ``parallel_env(map="office", n_robots=3)``.
+
+    ``map`` takes what ``fleet train --map`` takes (bundled names, map files, folders of
+    .yaml maps, ``"generated"`` for ``generated`` seeded layouts) or loaded maps, one or a
+    list; the other keywords are :class:`EnvConfig` fields (``starts``, ``max_steps``, ...).
+    """
+    known = {f.name for f in fields(EnvConfig)}
+    unknown = sorted(set(config) - known)
+    if unknown:
+        raise TypeError(f"parallel_env: unknown settings {unknown}; EnvConfig has {sorted(known)}")
+    maps: list[GroundTruth] = []
+    for spec in map if isinstance(map, list | tuple) else [map]:
+        maps += [spec] if isinstance(spec, GroundTruth) else load_maps([str(spec)], generated, seed)
+    return ExplorationEnv(maps, EnvConfig(n_robots=n_robots, **config), seed=seed)

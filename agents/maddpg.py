@@ -19,26 +19,34 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from agents.actor_numpy import NumpyActor
 from agents.env import ExplorationEnv
 from agents.explore import ExploreConfig, Explorer
-from agents.networks import Actor, Critic
+from agents.networks import Actors, Critics
 from agents.policies.learned import Learned
+from agents.vector_env import VectorEnv
 from world.sim import World, WorldConfig
 
-CHECKPOINT_FORMAT = "fleet-maddpg-checkpoint-v1"
+CHECKPOINT_FORMAT = "fleet-maddpg-checkpoint-v2"  # v2: every robot's networks in one module
 
 
 @dataclass
 class Config:
-    """Training hyperparameters; defaults are the paper's (Section IV-C)."""
+    """Training hyperparameters; defaults are the paper's (Section IV-C) where it gives them.
+
+    The paper updates once per transition from one environment (Algorithm 1): that is
+    :meth:`paper`. The defaults step ``envs`` = 8 environments together (one batched
+    actor call for all of them, transitions stored in blocks) and make one update of
+    ``batch_size`` = 50 every 4 transitions (``utd`` = 0.25, updates per transition):
+    about 4x less gradient work per transition, which is what bounds training speed here.
+    """
 
     algo: str = "maddpg"  # or "ddpg"
     episodes: int = 1000
@@ -49,77 +57,113 @@ class Config:
     noise_rate: float = 0.1
     buffer_size: int = 3000
     batch_size: int = 50
+    utd: float = 0.25  # gradient updates per environment transition (the paper: 1)
+    envs: int = 8  # environments stepped together (vectorised; the paper: 1); their episodes interleave
     eval_every: int = 10
     eval_episodes: int = 5  # per evaluation; with fixed starts the evaluation jitters them (see fleet train)
     hidden: tuple[int, ...] = (128, 64)
     seed: int = 0
     torch_threads: int = 1
+    device: str = "cpu"  # "cpu", "cuda" or "auto" (cuda when present)
+    overlap: bool = True  # run a step's updates on a second thread while the environments step (same results)
+
+    @classmethod
+    def paper(cls, **overrides) -> Config:
+        """The paper's schedule: one environment, one update per transition (with its other defaults)."""
+        return cls(**{"utd": 1.0, "envs": 1, **overrides})
 
     def __post_init__(self) -> None:
         if self.algo not in ("maddpg", "ddpg"):
             raise ValueError(f"algo must be maddpg or ddpg, got {self.algo!r}")
+        if not self.utd > 0 or self.batch_size < 1 or self.envs < 1:
+            raise ValueError("utd must be > 0, batch_size and envs >= 1")
+        if self.device not in ("cpu", "cuda", "auto"):
+            raise ValueError(f"device must be cpu, cuda or auto, got {self.device!r}")
         self.hidden = tuple(self.hidden)
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto``: cuda when a GPU is present, else cpu; ``cuda`` without a GPU is an error."""
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("--device cuda: no CUDA device is available (torch.cuda.is_available() is False)")
+    return torch.device(name)
 
 
 class CheckpointError(ValueError):
     """A checkpoint that cannot be loaded; the message says why."""
 
 
-class ReplayBuffer:
-    """Transitions (o, s, a, r, o', s', done) in preallocated arrays, oldest overwritten first."""
+FIELDS = ("obs", "state", "actions", "rewards", "next_obs", "next_state", "done")
 
-    def __init__(self, size: int, n: int, obs_dim: int, state_dim: int) -> None:
+
+class ReplayBuffer:
+    """Transitions (o, s, a, r, o', s', done) in preallocated tensors on the training device, oldest
+    overwritten first; written in blocks of transitions, sampled without a host-side copy."""
+
+    def __init__(self, size: int, n: int, obs_dim: int, state_dim: int, device: torch.device | None = None) -> None:
         self.size, self.n, self.count, self.pos = size, n, 0, 0
-        self.obs = np.zeros((size, n, obs_dim), np.float32)
-        self.next_obs = np.zeros_like(self.obs)
-        self.state = np.zeros((size, state_dim), np.float32)
-        self.next_state = np.zeros_like(self.state)
-        self.actions = np.zeros((size, n), np.float32)
-        self.rewards = np.zeros((size, n), np.float32)
-        self.done = np.zeros(size, np.float32)
+        dev = device or torch.device("cpu")
+        shapes = {"obs": (n, obs_dim), "state": (state_dim,), "actions": (n,), "rewards": (n,),
+                  "next_obs": (n, obs_dim), "next_state": (state_dim,), "done": ()}
+        self.data = {k: torch.zeros((size, *shape), dtype=torch.float32, device=dev) for k, shape in shapes.items()}
 
     def add(self, obs, state, actions, rewards, next_obs, next_state, done) -> None:
-        i = self.pos
-        self.obs[i], self.state[i], self.actions[i], self.rewards[i] = obs, state, actions, rewards
-        self.next_obs[i], self.next_state[i], self.done[i] = next_obs, next_state, done
-        self.pos = (i + 1) % self.size
-        self.count = min(self.count + 1, self.size)
+        """One transition."""
+        self.add_block(*(np.asarray(x, np.float32)[None] for x in (obs, state, actions, rewards, next_obs,
+                                                                     next_state, done)))
+
+    def add_block(self, *block: np.ndarray) -> None:
+        """k transitions at once: each array's first axis is the transition (in ``FIELDS`` order)."""
+        k = len(block[0])
+        idx = (self.pos + np.arange(k)) % self.size
+        rows = torch.from_numpy(idx)
+        for name, values in zip(FIELDS, block, strict=True):
+            t = self.data[name]
+            t[rows.to(t.device)] = torch.as_tensor(np.asarray(values, np.float32)).to(t.device)
+        self.pos = int((self.pos + k) % self.size)
+        self.count = min(self.count + k, self.size)
 
     def sample(self, batch: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
-        idx = rng.integers(0, self.count, size=batch)
-        return {k: torch.from_numpy(getattr(self, k)[idx])
-                for k in ("obs", "state", "actions", "rewards", "next_obs", "next_state", "done")}
+        idx = torch.from_numpy(rng.integers(0, self.count, size=batch))
+        dev = self.data["obs"].device
+        idx = idx.to(dev)
+        return {k: t[idx] for k, t in self.data.items()}
 
 
 @dataclass
-class Learner:
-    """One robot's actor, critic, their targets and optimizers."""
+class Networks:
+    """Every robot's actor, critic, their targets and optimizers (one module each, robot axis first)."""
 
-    actor: Actor
-    critic: Critic
-    actor_target: Actor
-    critic_target: Critic
+    actor: Actors
+    critic: Critics
+    actor_target: Actors
+    critic_target: Critics
     actor_opt: torch.optim.Optimizer
     critic_opt: torch.optim.Optimizer
 
+    PARTS = ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt")
 
-def make_learner(cfg: Config, obs_dim: int, critic_in: int, critic_act: int) -> Learner:
-    actor, critic = Actor(obs_dim, cfg.hidden), Critic(critic_in, critic_act, cfg.hidden)
-    actor_t, critic_t = Actor(obs_dim, cfg.hidden), Critic(critic_in, critic_act, cfg.hidden)
+
+def make_networks(cfg: Config, n: int, obs_dim: int, critic_in: int, critic_act: int,
+                  device: torch.device) -> Networks:
+    actor, critic = Actors(n, obs_dim, cfg.hidden).to(device), Critics(n, critic_in, critic_act, cfg.hidden).to(device)
+    actor_t = Actors(n, obs_dim, cfg.hidden).to(device)
+    critic_t = Critics(n, critic_in, critic_act, cfg.hidden).to(device)
     actor_t.load_state_dict(actor.state_dict())
     critic_t.load_state_dict(critic.state_dict())
-    # fused: one C++ kernel per step for all parameters (a training step 27% faster than foreach here,
-    # which was 3x faster than the default per-parameter loop).
-    return Learner(actor, critic, actor_t, critic_t,
-                   torch.optim.Adam(actor.parameters(), lr=cfg.lr_actor, fused=True),
-                   torch.optim.Adam(critic.parameters(), lr=cfg.lr_critic, fused=True))
+    # fused: one kernel per step for all parameters (foreach on CUDA would do too).
+    fused = device.type in ("cpu", "cuda")
+    return Networks(actor, critic, actor_t, critic_t,
+                    torch.optim.Adam(actor.parameters(), lr=cfg.lr_actor, fused=fused),
+                    torch.optim.Adam(critic.parameters(), lr=cfg.lr_critic, fused=fused))
 
 
 def soft_update(target: torch.nn.Module, source: torch.nn.Module, tau: float) -> None:
-    """theta' = tau * theta + (1 - tau) * theta' (Algorithm 1, lines 31-32)."""
+    """theta' = tau * theta + (1 - tau) * theta' (Algorithm 1, lines 31-32), for all parameters in one call."""
     with torch.no_grad():
-        for t, s in zip(target.parameters(), source.parameters(), strict=True):
-            t.mul_(1.0 - tau).add_(s, alpha=tau)
+        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
 
 
 def wrap(a: np.ndarray) -> np.ndarray:
@@ -134,108 +178,170 @@ class Trainer:
     n: int
     obs_dim: int
     state_dim: int
-    learners: list[Learner] = field(init=False)
+    nets: Networks = field(init=False)
     buffer: ReplayBuffer = field(init=False)
     episode: int = 0
     updates: int = 0
     env_steps: int = 0
+    update_credit: float = 0.0  # updates owed at the ratio ``utd``, carried between transitions
     best: tuple[int, float] = (1 << 30, float("inf"))  # selection_score of the best evaluation so far
     best_episode: int = -1
 
     def __post_init__(self) -> None:
         torch.manual_seed(self.cfg.seed)
-        self.rng = np.random.default_rng(self.cfg.seed)
+        self.device = resolve_device(self.cfg.device)
+        self.rng = np.random.default_rng(self.cfg.seed)  # exploration noise
+        self.sample_rng = np.random.default_rng([self.cfg.seed, 1])  # replay sampling (the learner's own stream)
         centralized = self.cfg.algo == "maddpg"
         critic_in = self.state_dim if centralized else self.obs_dim
         critic_act = self.n if centralized else 1
-        self.learners = [make_learner(self.cfg, self.obs_dim, critic_in, critic_act) for _ in range(self.n)]
-        self.buffer = ReplayBuffer(self.cfg.buffer_size, self.n, self.obs_dim, self.state_dim)
+        self.nets = make_networks(self.cfg, self.n, self.obs_dim, critic_in, critic_act, self.device)
+        self.behaviour = Actors(self.n, self.obs_dim, self.cfg.hidden).to(self.device)  # the actors that act
+        self.sync_behaviour()
+        self._pool: ThreadPoolExecutor | None = None
+        self.buffer = ReplayBuffer(self.cfg.buffer_size, self.n, self.obs_dim, self.state_dim, self.device)
+        self._eye = torch.eye(self.n, device=self.device)
+        self._losses: list[dict[str, float]] = []
 
     # ------------------------------------------------------------- acting
 
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
-        """Actions (n,) for observations (n, obs_dim); with ``explore``, Gaussian noise added."""
+        """Actions (..., n) for observations (..., n, obs_dim), one batch for every robot (and environment);
+        with ``explore``, Gaussian noise added."""
+        obs = np.asarray(obs, np.float32)
+        lead = obs.shape[:-2]
         with torch.no_grad():
-            x = torch.from_numpy(np.asarray(obs, np.float32))
-            a = np.array([float(ln.actor(x[u : u + 1])[0, 0]) for u, ln in enumerate(self.learners)])
+            x = torch.from_numpy(obs.reshape(-1, self.n, self.obs_dim)).to(self.device).transpose(0, 1)
+            a = self.behaviour(x).transpose(0, 1).cpu().numpy().astype(np.float64).reshape(*lead, self.n)
         if explore:
-            a = wrap(a + self.cfg.noise_rate * np.pi * self.rng.standard_normal(self.n))
+            a = wrap(a + self.cfg.noise_rate * np.pi * self.rng.standard_normal(a.shape))
         return a.astype(np.float32)
+
+    def sync_behaviour(self) -> None:
+        """The acting actors take the learner's current weights."""
+        with torch.no_grad():
+            torch._foreach_copy_(list(self.behaviour.parameters()), list(self.nets.actor.parameters()))
+
+    def actor_numpy(self, u: int, meta: dict | None = None) -> NumpyActor:
+        """Robot ``u``'s current actor as plain arrays (what robots run)."""
+        return self.nets.actor.to_numpy(u, meta)
 
     # ------------------------------------------------------------- learning
 
-    def critic_input(self, b: dict[str, torch.Tensor], u: int, nxt: bool) -> torch.Tensor:
+    def critic_input(self, b: dict[str, torch.Tensor], nxt: bool) -> torch.Tensor:
+        """Every robot's critic input (n, B, ...): the global state (MADDPG) or its own observation (DDPG)."""
         if self.cfg.algo == "maddpg":
-            return b["next_state" if nxt else "state"]
-        return b["next_obs" if nxt else "obs"][:, u]
+            s = b["next_state" if nxt else "state"]
+            return s.unsqueeze(0).expand(self.n, *s.shape)
+        return b["next_obs" if nxt else "obs"].transpose(0, 1)
+
+    def critic_actions(self, actions: torch.Tensor) -> torch.Tensor:
+        """Every robot's critic actions (n, B, act) from the joint actions (B, n)."""
+        if self.cfg.algo == "maddpg":
+            return actions.unsqueeze(0).expand(self.n, *actions.shape)
+        return actions.transpose(0, 1).unsqueeze(-1)
 
     def update(self) -> dict[str, float]:
-        """One gradient step of every robot's critic (Eq. 4) and actor (Eq. 5), then soft updates."""
-        cfg = self.cfg
-        b = self.buffer.sample(cfg.batch_size, self.rng)
+        """One gradient step of every robot's critic (Eq. 4) and actor (Eq. 5), then soft updates.
+
+        All robots in one pass: robot u's loss depends on slice u of the networks alone, so the
+        summed loss gives each robot exactly its own gradient, as one update per robot would.
+        """
+        cfg, nets = self.cfg, self.nets
+        b = self.buffer.sample(cfg.batch_size, self.sample_rng)
+        x, x_next = self.critic_input(b, False), self.critic_input(b, True)
         with torch.no_grad():
-            next_actions = torch.cat([ln.actor_target(b["next_obs"][:, u]) for u, ln in enumerate(self.learners)], 1)
-        stats = {"critic_loss": 0.0, "actor_loss": 0.0}
-        for u, ln in enumerate(self.learners):
-            own = slice(u, u + 1)
-            with torch.no_grad():
-                a_next = next_actions if cfg.algo == "maddpg" else next_actions[:, own]
-                y = b["rewards"][:, u] + cfg.gamma * (1.0 - b["done"]) * ln.critic_target(self.critic_input(b, u, True),
-                                                                                          a_next)
-            a_now = b["actions"] if cfg.algo == "maddpg" else b["actions"][:, own]
-            critic_loss = F.mse_loss(ln.critic(self.critic_input(b, u, False), a_now), y)
-            ln.critic_opt.zero_grad()
-            critic_loss.backward()
-            ln.critic_opt.step()
+            next_actions = nets.actor_target(b["next_obs"].transpose(0, 1)).transpose(0, 1)  # (B, n)
+            y = b["rewards"].T + cfg.gamma * (1.0 - b["done"]) * nets.critic_target(
+                x_next, self.critic_actions(next_actions))
+        q = nets.critic(x, self.critic_actions(b["actions"]))
+        critic_loss = ((q - y) ** 2).mean(dim=1)
+        nets.critic_opt.zero_grad()
+        critic_loss.sum().backward()
+        nets.critic_opt.step()
 
-            mine = ln.actor(b["obs"][:, u])
-            if cfg.algo == "maddpg":
-                joint = b["actions"].clone()
-                joint[:, own] = mine
-            else:
-                joint = mine
-            actor_loss = -ln.critic(self.critic_input(b, u, False), joint).mean()
-            ln.actor_opt.zero_grad()
-            actor_loss.backward()
-            ln.actor_opt.step()
-            stats["critic_loss"] += critic_loss.item() / self.n
-            stats["actor_loss"] += actor_loss.item() / self.n
-        for ln in self.learners:
-            soft_update(ln.critic_target, ln.critic, cfg.tau)
-            soft_update(ln.actor_target, ln.actor, cfg.tau)
+        mine = nets.actor(b["obs"].transpose(0, 1))  # (n, B)
+        if cfg.algo == "maddpg":  # robot u's critic sees the joint actions with u's replaced by its actor's
+            joint = self.critic_actions(b["actions"]) * (1.0 - self._eye[:, None, :]) + \
+                mine.unsqueeze(-1) * self._eye[:, None, :]
+        else:
+            joint = mine.unsqueeze(-1)
+        critic_params = list(nets.critic.parameters())
+        for p in critic_params:  # the actor step needs no critic gradients
+            p.requires_grad_(False)
+        with torch.no_grad():
+            x_part = nets.critic.first_x(x)
+        actor_loss = -nets.critic.judge(x_part, joint).mean(dim=1)
+        nets.actor_opt.zero_grad()
+        actor_loss.sum().backward()
+        nets.actor_opt.step()
+        for p in critic_params:
+            p.requires_grad_(True)
+        soft_update(nets.critic_target, nets.critic, cfg.tau)
+        soft_update(nets.actor_target, nets.actor, cfg.tau)
         self.updates += 1
-        return stats
+        return {"critic_loss": float(critic_loss.detach().mean()), "actor_loss": float(actor_loss.detach().mean())}
 
-    # ------------------------------------------------------------- episodes
+    def owed_updates(self) -> int:
+        """Updates due now at ``utd`` for the transitions stored so far (none before a batch is there)."""
+        if self.buffer.count < self.cfg.batch_size:
+            return 0
+        k = int(self.update_credit + 1e-9)
+        self.update_credit -= k
+        return k
+
+    def step_envs(self, venv: VectorEnv, learn: bool) -> list[dict]:
+        """One step of every environment; the summaries of the episodes that ended, with the mean losses
+        of the updates since the previous summary.
+
+        With ``learn``: noisy actions, and the updates owed for the transitions stored so far run
+        while the environments step (on a second thread with ``overlap``: the environments' C
+        kernels and torch's both release the GIL); then this step's transitions go to the buffer
+        as one block and the acting actors take the new weights. So robots act with weights one
+        step old, and the thread changes only the speed, never the result.
+        """
+        actions = self.act(venv.obs, explore=learn)
+        obs, state = venv.obs.copy(), venv.state.copy()
+        owed = self.owed_updates() if learn else 0
+        pending = None
+        if owed and self.cfg.overlap:
+            self._pool = self._pool or ThreadPoolExecutor(1, thread_name_prefix="learner")
+            pending = self._pool.submit(self._updates, owed)
+        elif owed:
+            self._updates(owed)
+        st = venv.step(actions)
+        if pending is not None:
+            pending.result()
+        if learn:
+            self.buffer.add_block(obs, state, actions, st.rewards, st.next_obs, st.next_state,
+                                  st.terminated.astype(np.float32))
+            self.env_steps += len(venv)
+            if self.buffer.count >= self.cfg.batch_size:  # learning starts once a batch is there
+                self.update_credit += len(venv) * self.cfg.utd
+        if owed:
+            self.sync_behaviour()
+        for row in st.finished:
+            row["critic_loss"] = float(np.mean([x["critic_loss"] for x in self._losses])) if self._losses else None
+            row["actor_loss"] = float(np.mean([x["actor_loss"] for x in self._losses])) if self._losses else None
+            self._losses = []
+        return st.finished
+
+    def _updates(self, k: int) -> None:
+        self._losses.extend(self.update() for _ in range(k))
+
+    def close(self) -> None:
+        """Stop the learner thread (if one was started)."""
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
 
     def run_episode(self, env: ExplorationEnv, learn: bool, seed: int | None = None) -> dict:
-        obs_d, _ = env.reset(seed=seed)
-        agents = env.possible_agents
-        obs = np.stack([obs_d[a] for a in agents])
-        state = env.state()
-        total = np.zeros(self.n)
-        losses: list[dict[str, float]] = []
-        done = False
-        while not done:
-            actions = self.act(obs, explore=learn)
-            next_d, rew, term, trunc, _ = env.step({a: actions[u : u + 1] for u, a in enumerate(agents)})
-            next_obs = np.stack([next_d[a] for a in agents])
-            next_state = env.state()
-            r = np.array([rew[a] for a in agents], dtype=np.float32)
-            terminated = any(term.values())
-            done = terminated or any(trunc.values())
-            total += r
-            if learn:
-                self.buffer.add(obs, state, actions, r, next_obs, next_state, float(terminated))
-                self.env_steps += 1
-                if self.buffer.count >= self.cfg.batch_size:
-                    losses.append(self.update())
-            obs, state = next_obs, next_state
-        m = env.world.metrics.summary()
-        return {"reward": float(total.mean()), "rewards": total.tolist(), "steps": env.steps,
-                "coverage": m["coverage"], "d90": m["d90"], "d98": m["d98"], "overlap": m["overlap"],
-                "critic_loss": float(np.mean([x["critic_loss"] for x in losses])) if losses else None,
-                "actor_loss": float(np.mean([x["actor_loss"] for x in losses])) if losses else None}
+        """One whole episode of ``env`` (from ``env.reset(seed)``); its summary."""
+        venv = VectorEnv([env])
+        venv.reset([seed])
+        while not (rows := self.step_envs(venv, learn)):
+            pass
+        return rows[0]
 
     def evaluate(self, env: ExplorationEnv) -> dict:
         """Noise-free evaluation on ``eval_episodes`` fixed seeds.
@@ -246,7 +352,7 @@ class Trainer:
         """
         seeds = [10_000 + i for i in range(self.cfg.eval_episodes)]
         rewards = [self.run_episode(env, learn=False, seed=s)["reward"] for s in seeds]
-        actors = [ln.actor.to_numpy(actor_meta(env)) for ln in self.learners]
+        actors = [self.actor_numpy(u, actor_meta(env)) for u in range(self.n)]
         runs = [deployed_run(env, actors, s) for s in seeds]
         return {"eval_reward": float(np.mean(rewards)), "eval_reward_std": float(np.std(rewards)),
                 "eval_coverage": float(np.mean([r["coverage"] for r in runs])),
@@ -262,9 +368,9 @@ class Trainer:
                 "counters": {"episode": self.episode, "updates": self.updates, "env_steps": self.env_steps,
                              "best": list(self.best), "best_episode": self.best_episode},
                 "numpy_rng": json.dumps(self.rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
-                "learners": [{k: getattr(ln, k).state_dict() for k in
-                              ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt")}
-                             for ln in self.learners]}
+                "sample_rng": json.dumps(self.sample_rng.bit_generator.state),
+                "n": self.n, "update_credit": self.update_credit,
+                "nets": {k: getattr(self.nets, k).state_dict() for k in Networks.PARTS}}
         tmp = path.with_name(path.name + ".tmp")
         torch.save(blob, tmp)
         tmp.replace(path)
@@ -278,25 +384,29 @@ class Trainer:
             raise CheckpointError(f"{path}: file not found") from None
         except Exception as exc:  # torch raises many types for truncated or foreign files
             raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
+        if isinstance(blob, dict) and blob.get("format") == "fleet-maddpg-checkpoint-v1":
+            raise CheckpointError(f"{path}: a checkpoint of an earlier version (one network per robot); "
+                                  f"this version reads {CHECKPOINT_FORMAT}: train anew")
         if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
             raise CheckpointError(f"{path}: not a {CHECKPOINT_FORMAT} file")
         saved = json.loads(blob["config"])
         if saved["algo"] != self.cfg.algo or tuple(saved["hidden"]) != self.cfg.hidden:
             raise CheckpointError(f"{path}: made for algo {saved['algo']} hidden {saved['hidden']}, "
                                   f"not {self.cfg.algo} {self.cfg.hidden}")
-        if len(blob["learners"]) != self.n:
-            raise CheckpointError(f"{path}: holds {len(blob['learners'])} robots, this run has {self.n}")
+        if blob["n"] != self.n:
+            raise CheckpointError(f"{path}: holds {blob['n']} robots, this run has {self.n}")
         try:
-            for ln, states in zip(self.learners, blob["learners"], strict=True):
-                for k, sd in states.items():
-                    getattr(ln, k).load_state_dict(sd)
+            for k in Networks.PARTS:
+                getattr(self.nets, k).load_state_dict(blob["nets"][k])
         except (RuntimeError, KeyError, ValueError) as exc:
             raise CheckpointError(f"{path}: networks do not fit this run ({exc})") from None
         c = blob["counters"]
         self.episode, self.updates, self.env_steps = int(c["episode"]), int(c["updates"]), int(c["env_steps"])
-        if "best" in c:  # checkpoints written before best-checkpoint selection have none
-            self.best, self.best_episode = (int(c["best"][0]), float(c["best"][1])), int(c["best_episode"])
+        self.best, self.best_episode = (int(c["best"][0]), float(c["best"][1])), int(c["best_episode"])
+        self.update_credit = float(blob["update_credit"])
         self.rng.bit_generator.state = json.loads(blob["numpy_rng"])
+        self.sample_rng.bit_generator.state = json.loads(blob["sample_rng"])
+        self.sync_behaviour()
         torch.set_rng_state(blob["torch_rng"])
 
 
@@ -320,7 +430,8 @@ def _mean_or_none(values: list[float | None]) -> float | None:
     return float(np.mean(vals)) if vals else None
 
 
-TRAIN_FIELDS = ["episode", "reward", "coverage", "d98", "overlap", "steps", "critic_loss", "actor_loss",
+TRAIN_FIELDS = ["episode", "env", "reward", "coverage", "d98", "overlap", "steps", "transitions", "updates",
+                "critic_loss", "actor_loss",
                 "eval_reward", "eval_reward_std", "eval_coverage", "eval_d98", "eval_overlap", "wall_s"]
 
 
@@ -369,16 +480,24 @@ def train(cfg: Config, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path,
     if resume is not None:
         trainer.restore(resume)
     log = TrainLog(out / "train.csv", TRAIN_FIELDS, append=resume is not None)
+    venv = VectorEnv([env] + [ExplorationEnv(env.maps, env.config, seed=[cfg.seed, e]) for e in range(1, cfg.envs)])
+    venv.reset()
     t0 = time.perf_counter()
-    while trainer.episode < cfg.episodes:
-        row = trainer.run_episode(env, learn=True)
-        trainer.episode += 1
-        if trainer.episode % cfg.eval_every == 0 or trainer.episode == cfg.episodes:
-            row.update(evaluate_and_save(trainer, eval_env, out))
-        row["episode"], row["wall_s"] = trainer.episode, time.perf_counter() - t0
-        log.write(row)
-        if progress is not None:
-            progress(trainer.episode, row)
+    try:
+        while trainer.episode < cfg.episodes:
+            for row in trainer.step_envs(venv, learn=True):
+                if trainer.episode >= cfg.episodes:
+                    break  # episodes of other environments that end in the same step as the last are dropped
+                trainer.episode += 1
+                if trainer.episode % cfg.eval_every == 0 or trainer.episode == cfg.episodes:
+                    row.update(evaluate_and_save(trainer, eval_env, out))
+                row.update(episode=trainer.episode, transitions=trainer.env_steps, updates=trainer.updates,
+                           wall_s=time.perf_counter() - t0)
+                log.write(row)
+                if progress is not None:
+                    progress(trainer.episode, row)
+    finally:
+        trainer.close()
     return trainer
 
 
@@ -391,8 +510,8 @@ def actor_meta(env: ExplorationEnv) -> dict:
 def export_actors(trainer: Trainer, out: Path, extra: dict | None = None) -> list[Path]:
     """Each robot's actor as ``actor_<u>.npz`` (plain arrays; see :mod:`agents.actor_numpy`)."""
     paths = []
-    for u, ln in enumerate(trainer.learners):
+    for u in range(trainer.n):
         meta = {"algo": trainer.cfg.algo, "robot": u, "obs_dim": trainer.obs_dim, "episode": trainer.episode,
                 **(extra or {})}
-        paths.append(ln.actor.to_numpy(meta).save(out / f"actor_{u}.npz"))
+        paths.append(trainer.actor_numpy(u, meta).save(out / f"actor_{u}.npz"))
     return paths

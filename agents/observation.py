@@ -10,31 +10,41 @@ import math
 
 import numpy as np
 
+from agents._native import lib, ptr
 from agents.frontiers import unknown_within
 from agents.navigation import Survey, cell_of
-from world.grid import FREE, OCCUPIED, UNKNOWN, Cell
+from world.grid import Cell
 from world.sensor import DEFAULT_RANGE
 
 
-def pool(mask: np.ndarray, size: int) -> np.ndarray:
-    """Fraction of each of ``size`` x ``size`` blocks that is set (the map is padded to fit)."""
-    h, w = mask.shape
+def block_counts(known: np.ndarray, size: int) -> tuple[np.ndarray, int]:
+    """Cells of each state (free, occupied, unknown) per block of ``known`` cut into ``size`` x ``size``
+    blocks of ceil(h / size) x ceil(w / size) cells, and the cells per block: (3, size, size) int32, int.
+
+    Blocks that stick out past the map count the missing cells as none of the three.
+    """
+    known = np.ascontiguousarray(known, dtype=np.uint8)
+    h, w = known.shape
     bh, bw = math.ceil(h / size), math.ceil(w / size)
-    padded = np.zeros((bh * size, bw * size), dtype=np.float32)
-    padded[:h, :w] = mask
-    return padded.reshape(size, bh, size, bw).mean(axis=(1, 3))
+    counts = np.zeros((3, size, size), dtype=np.int32)
+    lib.fx_pool_counts(ptr(known), h, w, size, bh, bw, ptr(counts))
+    return counts, bh * bw
 
 
 def encode_map(known: np.ndarray, positions: list[Cell], size: int) -> np.ndarray:
-    """(4, size, size): free, occupied, unknown, robot positions."""
-    pos = np.zeros(known.shape, dtype=bool)
-    for r, c in positions:
-        pos[r, c] = True
+    """(4, size, size) float32: the fraction of each block that is free, occupied, unknown; 1 where a robot is."""
+    counts, block = block_counts(known, size)
     h, w = known.shape
-    block = math.ceil(h / size) * math.ceil(w / size)
-    chans = [pool(known == FREE, size), pool(known == OCCUPIED, size), pool(known == UNKNOWN, size),
-             np.minimum(pool(pos, size) * block, 1.0)]
-    return np.stack(chans).astype(np.float32)
+    bh, bw = math.ceil(h / size), math.ceil(w / size)
+    out = np.zeros((4, size, size), dtype=np.float32)
+    np.divide(counts, np.float32(block), out=out[:3], dtype=np.float32)
+    robots = np.zeros((size, size), dtype=np.float32)
+    for r, c in positions:
+        robots[r // bh, c // bw] += 1
+    # Written as the fraction of the block times its size, clipped to 1: the float32 rounding of that
+    # product is part of what the shipped actors were trained on (1 - 6e-8 for some block sizes).
+    np.minimum(robots / np.float32(block) * np.float32(block), np.float32(1.0), out=out[3])
+    return out
 
 
 def observation_vector(known: np.ndarray, pose: Cell, obs_size: int) -> np.ndarray:

@@ -10,6 +10,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -328,9 +329,23 @@ def add_learner_arguments(p: argparse.ArgumentParser) -> None:
                    "target = tau * online + (1 - tau) * target (default: the paper's 0.6)")
     p.add_argument("--lr-actor", type=positive_float, help="actor learning rate (default: the paper's 5e-5)")
     p.add_argument("--lr-critic", type=positive_float, help="critic learning rate (default: the paper's 5e-5)")
+    p.add_argument("--utd", type=positive_float, help="gradient updates per transition (default 0.25; the paper: 1)")
+    p.add_argument("--batch-size", type=positive_int, help="transitions per update (default: the paper's 50)")
+    p.add_argument("--envs", type=positive_int,
+                   help="in process: environments stepped together (default 8; the paper: 1)")
+    p.add_argument("--paper", action="store_true",
+                   help="the paper's schedule: one environment, one update per transition (--envs 1 --utd 1)")
+    p.add_argument("--device", choices=["cpu", "cuda", "auto"], default="cpu",
+                   help="where the networks learn (auto: cuda when a GPU is present)")
+    p.add_argument("--torch-threads", type=positive_int, default=1,
+                   help="torch's threads (1: the other core steps the environments meanwhile)")
+    p.add_argument("--no-overlap", action="store_true",
+                   help="run the updates between environment steps instead of beside them (same results, slower)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/train-<algo>-s<seed>)")
     p.add_argument("--resume", type=Path, help="a checkpoint.pt to continue from")
     p.add_argument("--quiet", action="store_true")
+    p.add_argument("--json", action="store_true",
+                   help="print episodes, transitions, updates, wall seconds and transitions/s as the last line")
 
 
 def add_fleet_locator(p: argparse.ArgumentParser) -> None:
@@ -476,7 +491,7 @@ def cmd_up(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     from agents.actor_numpy import NumpyActor
     from agents.env import EnvConfig, ExplorationEnv
-    from agents.maddpg import CheckpointError, Config, train
+    from agents.maddpg import CheckpointError, Config, resolve_device, train
 
     maps = load_maps(args.map, args.generated, args.seed)
     if args.starts:
@@ -489,10 +504,17 @@ def cmd_train(args: argparse.Namespace) -> int:
     # Fixed starts: evaluation moves them up to EVAL_JITTER cells (as Table I's seeds 1-4 do), so the
     # best checkpoint (out/best) is not picked on the very episode it will be tested on.
     eval_env = ExplorationEnv(maps, replace(env_cfg, start_jitter=EVAL_JITTER), seed=args.seed + 1)
-    hyper = {k: getattr(args, k) for k in ("gamma", "tau", "lr_actor", "lr_critic")
+    hyper = {k: getattr(args, k) for k in ("gamma", "tau", "lr_actor", "lr_critic", "utd", "batch_size", "envs")
              if getattr(args, k) is not None}
-    cfg = Config(algo=args.algo, episodes=args.episodes, seed=args.seed, eval_every=args.eval_every,
-                 eval_episodes=args.eval_episodes, noise_rate=args.noise_rate, **hyper)
+    make = Config.paper if args.paper else Config
+    try:
+        cfg = make(algo=args.algo, episodes=args.episodes, seed=args.seed, eval_every=args.eval_every,
+                   eval_episodes=args.eval_episodes, noise_rate=args.noise_rate, device=args.device,
+                   torch_threads=args.torch_threads, overlap=not args.no_overlap, **hyper)
+        resolve_device(cfg.device)
+    except (ValueError, RuntimeError) as exc:
+        print(f"fleet train: error: {exc}", file=sys.stderr)
+        return 2
     out = args.out or Path("runs") / f"train-{args.algo}-s{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     (out / "train_config.json").write_text(json.dumps(
@@ -527,13 +549,14 @@ def cmd_train(args: argparse.Namespace) -> int:
             summary = serve({"cfg": cfg, "eval_env": eval_env, "run": args.run, "out": out, "resume": args.resume},
                             listen, [], args.arenas, training_arguments(args), progress,
                             say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True))
-            episodes = summary["episodes"]
+            episodes, transitions, updates = summary["episodes"], summary["transitions"], summary["updates"]
             done = (f"{summary['transitions']} transitions ({summary['transitions_per_s']:.1f}/s), "
                     f"{summary['updates']} updates ({summary['updates_per_s']:.1f}/s)")
         else:
             env = ExplorationEnv(maps, env_cfg, seed=args.seed)
-            episodes = train(cfg, env, eval_env, out, resume=args.resume, progress=progress).episode
-            done = ""
+            trainer = train(cfg, env, eval_env, out, resume=args.resume, progress=progress)
+            episodes, transitions, updates = trainer.episode, trainer.env_steps, trainer.updates
+            done = f"{transitions} transitions, {updates} updates"
     except CheckpointError as exc:
         raise MapError(str(exc)) from None
     except (RuntimeError, ConnectionError) as exc:
@@ -552,6 +575,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     if best.exists():
         meta = NumpyActor.load(best).meta
         print(f"best evaluation: {meta.get('selected_by', '')}, episode {meta['episode']}: actors in {best.parent}/")
+    if args.json:
+        wall = time.perf_counter() - STARTED
+        print(json.dumps({"episodes": episodes, "transitions": transitions, "updates": updates, "wall_s": wall,
+                          "transitions_per_s": transitions / wall, "utd": cfg.utd, "batch_size": cfg.batch_size,
+                          "envs": cfg.envs, "device": str(resolve_device(cfg.device))}))
     return 0
 
 
@@ -692,6 +720,9 @@ def _summary(m: dict, out: Path, to) -> None:
         print(f"  robot {r['id']}: path {r['path_length']:.1f} cells, observed {r['cells_observed']} cells",
               file=to)
     print(f"outputs in {out}/", file=to)
+
+
+STARTED = time.perf_counter()  # when this process imported the CLI: the start of a --json run's wall time
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -85,8 +85,8 @@ class TrainerNode:
         return self.trainer.updates
 
     def publish_weights(self) -> None:
-        for u, ln in enumerate(self.trainer.learners):
-            actor = ln.actor.to_numpy()
+        for u in range(self.n):
+            actor = self.trainer.actor_numpy(u)
             self.node.put(msg.key(self.run, "train", "weights", u), msg.weights_message(
                 self.version, u, self.cfg.algo, self.eval_env.config.obs_size, actor.weights, actor.biases))
         self.published_at = time.monotonic()

@@ -27,7 +27,7 @@ from agents.maddpg import (
     train,
 )
 from agents.navigation import survey
-from agents.networks import Actor
+from agents.networks import Actors
 from agents.observation import angle_gap, bearing, select_frontier
 from agents.policies import make_policy
 from agents.policies.base import Observation
@@ -153,11 +153,11 @@ def test_rule_information_term_prefers_the_frontier_that_reveals_more() -> None:
 
 def test_numpy_actor_matches_torch(tmp_path: Path) -> None:
     torch.manual_seed(0)
-    actor = Actor(50, (32, 16))
+    actors = Actors(3, 50, (32, 16))
     x = torch.randn(200, 50)
     with torch.no_grad():
-        ref = actor(x).numpy()[:, 0]
-    np_actor = actor.to_numpy({"obs_size": 3})
+        ref = actors(x.expand(3, 200, 50)).numpy()[1]
+    np_actor = actors.to_numpy(1, {"obs_size": 3})
     assert np.abs(np_actor(x.numpy())[:, 0] - ref).max() <= 1e-5
     loaded = NumpyActor.load(np_actor.save(tmp_path / "a.npz"))
     assert np.abs(loaded(x.numpy())[:, 0] - ref).max() <= 1e-5
@@ -165,7 +165,7 @@ def test_numpy_actor_matches_torch(tmp_path: Path) -> None:
 
 
 def test_corrupt_actor_files_give_clear_errors(tmp_path: Path) -> None:
-    good = Actor(10, (8,)).to_numpy().save(tmp_path / "a.npz")
+    good = Actors(1, 10, (8,)).to_numpy(0).save(tmp_path / "a.npz")
     raw = good.read_bytes()
     (tmp_path / "trunc.npz").write_bytes(raw[: len(raw) // 2])
     with pytest.raises(ActorFileError, match="trunc.npz"):
@@ -186,8 +186,10 @@ def test_corrupt_actor_files_give_clear_errors(tmp_path: Path) -> None:
 def test_soft_update_is_algorithm_1() -> None:
     a, b = torch.nn.Linear(3, 2), torch.nn.Linear(3, 2)
     ta, tb = a.weight.detach().clone(), b.weight.detach().clone()
+    sa, sb = a.bias.detach().clone(), b.bias.detach().clone()
     soft_update(b, a, 0.6)
     torch.testing.assert_close(b.weight, 0.6 * ta + 0.4 * tb)
+    torch.testing.assert_close(b.bias, 0.6 * sa + 0.4 * sb)
 
 
 def test_paper_hyperparameters_are_the_defaults() -> None:
@@ -201,14 +203,14 @@ def test_short_training_run_learns(tmp_path: Path, algo: str) -> None:
     env = small_env()
     cfg = Config(algo=algo, episodes=1, batch_size=16, lr_actor=1e-3, lr_critic=1e-3, hidden=(32, 16))
     trainer = Trainer(cfg, 2, env.obs_dim, env.state_dim)
-    before = [p.detach().clone() for p in trainer.learners[0].actor.parameters()]
+    before = [p.detach().clone() for p in trainer.nets.actor.parameters()]
     for _ in range(4):
         r = trainer.run_episode(env, learn=True)
     assert trainer.updates > 0 and r["critic_loss"] is not None
     assert trainer.buffer.count == trainer.env_steps > cfg.batch_size
     losses = [trainer.update()["critic_loss"] for _ in range(300)]
     assert np.mean(losses[-30:]) < np.mean(losses[:30])
-    after = list(trainer.learners[0].actor.parameters())
+    after = list(trainer.nets.actor.parameters())
     assert any(not torch.equal(a, b) for a, b in zip(before, after, strict=True))
 
 
@@ -217,13 +219,16 @@ def test_ddpg_critics_see_no_other_robot() -> None:
     ddpg = Trainer(Config(algo="ddpg", hidden=(16,)), 2, env.obs_dim, env.state_dim)
     maddpg = Trainer(Config(algo="maddpg", hidden=(16,)), 2, env.obs_dim, env.state_dim)
     # DDPG critic input: own observation + own action (cos, sin); MADDPG: global state + every action.
-    assert ddpg.learners[0].critic.net[0].in_features == env.obs_dim + 2
-    assert maddpg.learners[0].critic.net[0].in_features == env.state_dim + 2 * 2
-    b = {k: torch.zeros(4, *v.shape[1:]) for k, v in vars(ddpg.buffer).items() if isinstance(v, np.ndarray)}
+    assert (ddpg.nets.critic.in_dim, ddpg.nets.critic.act_dim) == (env.obs_dim, 1)
+    assert (maddpg.nets.critic.in_dim, maddpg.nets.critic.act_dim) == (env.state_dim, 2)
+    b = {k: torch.zeros(4, *v.shape[1:]) for k, v in ddpg.buffer.data.items()}
     b["obs"][:, 1] = 1.0  # robot 1's data changes ...
-    x0 = ddpg.critic_input(b, 0, False)
+    x0, a0 = ddpg.critic_input(b, False)[0], ddpg.critic_actions(b["actions"])[0]
     b["obs"][:, 1] = 7.0
-    assert torch.equal(x0, ddpg.critic_input(b, 0, False))  # ... robot 0's critic never sees it
+    b["actions"][:, 1] = 2.0
+    assert torch.equal(x0, ddpg.critic_input(b, False)[0])  # ... robot 0's critic never sees it
+    assert torch.equal(a0, ddpg.critic_actions(b["actions"])[0])
+    assert not torch.equal(ddpg.critic_input(b, False)[1], x0)
 
 
 def test_checkpoint_round_trip_and_resume(tmp_path: Path) -> None:
@@ -235,7 +240,7 @@ def test_checkpoint_round_trip_and_resume(tmp_path: Path) -> None:
     t2 = Trainer(cfg, 2, env.obs_dim, env.state_dim)
     t2.restore(ckpt)
     assert (t2.episode, t2.updates) == (t1.episode, t1.updates)
-    for a, b in zip(t1.learners[1].critic.parameters(), t2.learners[1].critic.parameters(), strict=True):
+    for a, b in zip(t1.nets.critic.parameters(), t2.nets.critic.parameters(), strict=True):
         assert torch.equal(a, b)
     assert t2.rng.bit_generator.state == t1.rng.bit_generator.state
     assert (t2.best, t2.best_episode) == (t1.best, t1.best_episode) and t1.best_episode >= 1
@@ -266,7 +271,7 @@ def test_evaluation_runs_actors_as_fleet_eval_does(tmp_path: Path) -> None:
     env = small_env(start_jitter=2)
     t = Trainer(Config(hidden=(16,), eval_episodes=2), 2, env.obs_dim, env.state_dim)
     export_actors(t, tmp_path, actor_meta(env))
-    actors = [ln.actor.to_numpy(actor_meta(env)) for ln in t.learners]
+    actors = [t.actor_numpy(u, actor_meta(env)) for u in range(2)]
     got = deployed_run(env, actors, seed=10_000)
     env.reset(seed=10_000)
     truth, starts = env.maps[0], list(env.world.poses)
@@ -336,7 +341,7 @@ def test_learned_policy_runs_exported_actor(tmp_path: Path) -> None:
     assert d is not None and tuple(d.path[0]) == env.world.poses[1]
     # The same action as the environment would take from the torch actor.
     with torch.no_grad():
-        a = float(t.learners[1].actor(torch.from_numpy(env.observe(1))[None])[0, 0])
+        a = float(t.act(np.stack([env.observe(0), env.observe(1)]), explore=False)[1])
     s = survey(obs.known, obs.pose, 5)
     k = select_frontier(s, obs.pose, a)
     assert d.goal == divmod(int(s.cluster_goal[k]), obs.known.shape[1])
