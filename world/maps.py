@@ -241,13 +241,18 @@ def save_map(truth: GroundTruth, yaml_path: str | Path, image_format: str = "pgm
 def load_maps(specs: list[str], generated: int = 20, seed: int = 0) -> list[GroundTruth]:
     """Map specs -> ground truths: files, bundled names, folders of .yaml maps, or ``generated``.
 
-    ``generated`` stands for that many seeded 250x250 layouts (seeds ``seed``, ``seed + 1``, ...).
+    ``generated`` stands for that many seeded 250x250 layouts (seeds ``seed``, ``seed + 1``, ...), which
+    must be training seeds of ``world.splits`` (the validation and test seeds stay unseen).
     """
     from world.generate import generate_indoor
+    from world.splits import TRAIN_SEEDS
 
     maps: list[GroundTruth] = []
     for spec in specs:
         if spec == "generated":
+            if not (seed in TRAIN_SEEDS and seed + generated - 1 in TRAIN_SEEDS):
+                raise MapError(f"generated seeds {seed}-{seed + generated - 1} leave the training range "
+                               f"{TRAIN_SEEDS.start}-{TRAIN_SEEDS.stop - 1} (world.splits)")
             maps += [GroundTruth(generate_indoor(250, 250, seed + i), 0.1, f"generated{seed + i}")
                      for i in range(generated)]
         elif Path(spec).is_dir():
