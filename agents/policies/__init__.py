@@ -13,6 +13,7 @@ from agents.policies.cost_function import CostFunction
 from agents.policies.greedy import Greedy
 from agents.policies.learned import DDPGPolicy, Learned, MADDPGPolicy
 from agents.policies.mmpf import MMPF
+from agents.policies.tuned import tuned_params
 
 POLICIES: dict[str, type[Policy]] = {
     Greedy.name: Greedy,
@@ -30,18 +31,22 @@ CLASSICAL = ("greedy", "cost_function", "coordinated", "coordinated_assignment",
 LEARNED = ("maddpg", "ddpg", "learned")
 
 
-def make_policy(name: str, **kwargs) -> Policy:
+def make_policy(name: str, untuned: bool = False, **kwargs) -> Policy:
     """A policy by name, e.g. ``make_policy("greedy")``; unknown names list the known ones.
 
     Keyword arguments a policy does not take (``robot``, ``weights`` for learned
-    actors) are dropped, so callers can pass them to every policy alike.
+    actors) are dropped, so callers can pass them to every policy alike. Parameters
+    tuned on the training maps (``agents/policies/tuned.json``) are the defaults
+    unless ``untuned``; explicit keyword arguments win over both.
     """
     try:
         cls = POLICIES[name]
     except KeyError:
         raise ValueError(f"unknown policy {name!r}; choose from {', '.join(sorted(POLICIES))}") from None
     accepted = inspect.signature(cls.__init__).parameters
-    return cls(**{k: v for k, v in kwargs.items() if k in accepted and v is not None})
+    given = {k: v for k, v in kwargs.items() if k in accepted and v is not None}
+    params = ({} if untuned else tuned_params(name)) | given
+    return cls(**params)
 
 
 __all__ = ["CLASSICAL", "LEARNED", "POLICIES", "Decision", "Observation", "Policy", "make_policy"]
