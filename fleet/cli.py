@@ -228,17 +228,34 @@ def build_parser() -> argparse.ArgumentParser:
     add_arena_arguments(ar)
     ar.set_defaults(func=lambda args: _module_main("fleet.arena", args))
 
-    v = sub.add_parser("eval", help="the paper's Table I (and Fig. 6) for every method", formatter_class=fmt)
+    v = sub.add_parser("eval", help="the paper's Table I (and Fig. 6), or the held-out generalization protocol",
+                       formatter_class=fmt)
     v.add_argument("--table1", action="store_true", help="the paper's setting: room, starts (60,60) (150,150)")
+    v.add_argument("--generalization", action="store_true",
+                   help="the test maps of world.splits (or --maps DIR), intervals, every seed, ablations")
     v.add_argument("--maps", type=Path, help="instead: every .yaml map in this folder, random free starts")
     v.add_argument("--room", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "maps" /
                    "explore-bench" / "room.yaml", help="where the Explore-Bench room map is")
-    v.add_argument("--seeds", type=positive_int, default=1)
+    v.add_argument("--seeds", type=positive_int, default=None, help="start seeds (default 1; --generalization 5)")
     v.add_argument("--methods", nargs="+", default=None, help="default: every method")
     v.add_argument("--maddpg-weights", type=Path, help="MADDPG actors (default: the shipped ones)")
     v.add_argument("--ddpg-weights", type=Path, help="DDPG actors (default: the shipped ones)")
     v.add_argument("--out", type=Path, default=Path("runs") / "eval")
     v.add_argument("--json", action="store_true", help="print the results JSON as the last line of stdout")
+    g = v.add_argument_group("--generalization")
+    g.add_argument("--robots", type=positive_int, nargs="+", default=[2, 4], help="robot counts")
+    g.add_argument("--learned", action="append", default=[], metavar="NAME=DIR1,DIR2|GLOB",
+                   help="a learned method, one folder of actor_<u>.npz per training seed; repeatable")
+    g.add_argument("--test-maps", nargs="+", metavar="NAME", help="only these maps of the test set")
+    g.add_argument("--bench-dir", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "maps" /
+                   "explore-bench", help="where the Explore-Bench maps are")
+    g.add_argument("--no-ablations", action="store_true", help="skip random-init, constant and rule-only rows")
+    g.add_argument("--inits", type=positive_int, default=3, help="random-init ablation: actors drawn")
+    g.add_argument("--constant-grid", type=positive_int, default=8, help="constant ablation: base angles searched")
+    g.add_argument("--constant-episodes", type=positive_int, default=6,
+                   help="constant ablation: validation episodes per candidate")
+    g.add_argument("--boot", type=positive_int, default=2000, help="bootstrap resamples")
+    g.add_argument("--boot-seed", type=int, default=0, help="bootstrap seed")
     v.set_defaults(func=cmd_eval)
 
     rp = sub.add_parser("replay", help="a run's output folder as an animated GIF", formatter_class=fmt)
@@ -558,8 +575,17 @@ def cmd_train(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     from fleet import evaluate as ev
 
+    if args.generalization:
+        from fleet import generalization
+
+        if args.table1:
+            raise MapError("say --table1 or --generalization, not both")
+        args.seeds = args.seeds or 5
+        args.out = args.out if args.out != Path("runs") / "eval" else Path("runs") / "generalization"
+        return generalization.run(args)
+    args.seeds = args.seeds or 1
     if bool(args.table1) == bool(args.maps):
-        raise MapError("say --table1 (the paper's setting) or --maps DIR")
+        raise MapError("say --table1 (the paper's setting), --maps DIR or --generalization")
     maps = ev.table1_maps(args.room) if args.table1 else ev.folder_maps(args.maps)
     if not maps:
         raise MapError(f"{args.maps}: no .yaml maps")

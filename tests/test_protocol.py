@@ -1,0 +1,237 @@
+"""The evaluation protocol: a disjoint split, honest statistics, ablations on the very same episodes, tuning."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.actor_numpy import NumpyActor
+from agents.policies import make_policy, tuned
+from fleet import generalization as gen
+from fleet.stats import bootstrap_mean, iqm
+from tests.conftest import EXPLORE_BENCH
+from world import splits
+from world.generate import generate_indoor
+from world.maps import GroundTruth, MapError, load_map, load_maps, save_map
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def tiny(seed: int, name: str) -> GroundTruth:
+    return GroundTruth(generate_indoor(100, 100, seed), 0.1, name)
+
+
+def toy_actors(folder: Path, seed: int) -> Path:
+    """Two small random actors (obs_size 8) in ``folder``, as training would export them."""
+    rng = np.random.default_rng(seed)
+    for u in range(2):
+        ws = [rng.normal(0, 0.1, (16, 4 * 8 * 8 + 2)), rng.normal(0, 0.1, (1, 16))]
+        NumpyActor(ws, [np.zeros(16), np.zeros(1)], {"obs_size": 8, "direction_weight": 10.0}).save(
+            folder / f"actor_{u}.npz")
+    return folder
+
+
+# --- the split --------------------------------------------------------------------------------------------
+
+
+def test_split_is_disjoint_by_name_seed_and_content() -> None:
+    sets = {s: splits.refs(s) for s in splits.SETS}
+    names = {s: {r.name for r in refs} for s, refs in sets.items()}
+    assert not (names["train"] & names["validation"] or names["train"] & names["test"]
+                or names["validation"] & names["test"])
+    ranges = list(splits.SEEDS.values())
+    assert all(max(a.start, b.start) >= min(a.stop, b.stop) for i, a in enumerate(ranges) for b in ranges[i + 1:])
+    for s, refs in sets.items():
+        assert all(splits.which_set(r.seed) == s for r in refs if r.source == "generated")
+        assert all(splits.SIDES[0] <= side <= splits.SIDES[1] for r in refs if r.source == "generated"
+                   for side in splits.generated_size(r.seed))
+    bench = EXPLORE_BENCH.exists()
+    held = {s: [r.load(EXPLORE_BENCH) for r in sets[s] if bench or r.source != "explore-bench"]
+            for s in ("validation", "test")}
+    seen = splits.seen_maps(EXPLORE_BENCH)
+    assert len(seen) >= 42 + (3 if bench else 0)  # 20 generated training seeds at two sizes, office(s), ...
+    val = {splits.content_hash(m) for m in held["validation"]}
+    test = {splits.content_hash(m) for m in held["test"]}
+    assert len(test) == len(held["test"]) and not test & val
+    assert all(splits.match(m, seen) is None for m in held["test"])  # neither equal nor 90% alike
+    assert splits.match(load_map("office"), seen) == "train:office"
+
+
+def test_check_unseen_refuses_a_training_map_under_another_name_or_retouched() -> None:
+    renamed = GroundTruth(splits.generated(0).cells, 0.1, "my_new_map")
+    with pytest.raises(MapError, match="train:gen0"):
+        splits.check_unseen([renamed, tiny(2_000_000, "fine")])
+    touched = generate_indoor(250, 250, 7, clutter=0.05)  # the office's walls, other furniture
+    with pytest.raises(MapError, match="office|generated7"):
+        splits.check_unseen([GroundTruth(touched, 0.1, "retouched")])
+
+
+def test_training_cannot_generate_validation_or_test_maps() -> None:
+    with pytest.raises(MapError, match="training range"):
+        load_maps(["generated"], generated=2, seed=splits.TEST_SEEDS.start)
+    assert len(load_maps(["generated"], generated=1, seed=0)) == 1
+
+
+def test_generated_maps_are_seeded() -> None:
+    a, b = splits.generated(1_000_000), splits.generated(1_000_000)
+    assert a.name == b.name and np.array_equal(a.cells, b.cells)
+    assert a.shape == splits.generated_size(1_000_000)
+
+
+# --- statistics --------------------------------------------------------------------------------------------
+
+
+def test_bootstrap_of_constants_is_the_constant() -> None:
+    e = bootstrap_mean(np.full(12, 3.5), np.repeat([0, 1, 2], 4))
+    assert e.value == e.lo == e.hi == 3.5
+    e = bootstrap_mean(np.array([1.0] * 5 + [9.0] * 5), np.repeat([0, 1], 5))  # constant within each stratum
+    assert math.isclose(e.lo, 5.0) and math.isclose(e.hi, 5.0) and e.value == 5.0
+
+
+def test_bootstrap_covers_the_true_mean_in_most_repeats() -> None:
+    rng = np.random.default_rng(1)
+    strata = np.repeat([0, 1], 20)
+    hits = 0
+    for k in range(200):
+        x = np.concatenate([rng.normal(10.0, 2.0, 20), rng.normal(20.0, 2.0, 20)])  # true mean 15
+        e = bootstrap_mean(x, strata, reps=500, seed=k)
+        hits += e.lo <= 15.0 <= e.hi
+    assert hits >= 170  # nominal 95%: about 185-190 of 200
+
+
+def test_bootstrap_is_seeded() -> None:
+    x = np.random.default_rng(0).normal(size=30)
+    assert bootstrap_mean(x, seed=3) == bootstrap_mean(x, seed=3)
+    assert bootstrap_mean(x, seed=3) != bootstrap_mean(x, seed=4)
+
+
+def test_iqm() -> None:
+    assert iqm(np.array([1.0, 2.0, 3.0, 4.0])) == 2.5
+    assert iqm(np.array([0.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 1000.0])) == 4.5
+    assert iqm(np.array([7.0])) == 7.0
+
+
+# --- ablations and identical episodes ------------------------------------------------------------------------
+
+
+def test_ablation_actors() -> None:
+    actor = NumpyActor([np.ones((16, 258)), np.ones((1, 16))], [np.ones(16), np.ones(1)], {"obs_size": 8})
+    r = gen.random_like(actor, (0, 1))
+    assert [w.shape for w in r.weights] == [(16, 258), (1, 16)] and r.meta == actor.meta
+    assert np.abs(r.weights[0]).max() <= 1 / math.sqrt(258) and np.abs(r.weights[1]).max() <= 1 / 4
+    assert not np.array_equal(r.weights[0], gen.random_like(actor, (1, 1)).weights[0])
+    obs = np.random.default_rng(0).random((3, 258))
+    assert np.allclose(gen.constant_like(actor, 1.2)(obs), 1.2)
+    assert gen.rule_only(actor).meta["direction_weight"] == 0.0
+    assert gen.constant_angles(0.5, 1, 4)[2] == pytest.approx(0.5 - math.pi)
+
+
+@pytest.fixture(scope="module")
+def protocol(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, list[gen.Episode]]:
+    dirs = [toy_actors(tmp_path_factory.mktemp(f"seed{s}"), s) for s in range(2)]
+    eps = gen.episodes([tiny(2_000_000, "test_a")], robots=(2, 4), seeds=1)
+    search = gen.episodes([tiny(1_000_000, "val_a")], robots=(2,), seeds=1)
+    toy = gen.learned("toy", dirs)
+    methods = [gen.baseline("greedy"), gen.baseline("cost_function@untuned"), toy,
+               *gen.ablations(toy, search, inits=2, grid=1)]
+    return gen.evaluate(eps, methods, reps=200), eps
+
+
+def test_ablations_give_all_three_rows_on_the_methods_episodes(protocol) -> None:
+    result, eps = protocol
+    kinds = {n: m for n, m in result["methods"].items() if m["of"] == "toy"}
+    assert set(kinds) == {"toy/random-init", "toy/constant", "toy/rule-only"}
+    assert len(result["methods"]["toy/random-init"]["units"]) == 2
+    assert len(result["methods"]["toy/constant"]["search"]) == 2  # 1 angle x spread 0 and 1
+    assert {v["ablation"] for v in result["verdicts"]} == set(kinds)
+    s = result["summary"]["toy"]
+    assert len(s["units"]) == 2 and s["runs"] == 2 * len(eps)
+    assert s["units_median"] == pytest.approx(np.median(list(s["units"].values())))
+
+
+def test_every_method_sees_identical_episodes(protocol) -> None:
+    result, eps = protocol
+    want = sorted((e.truth.name, e.robots, e.seed, tuple(map(tuple, e.starts))) for e in eps)
+    hashes = {r["map_hash"] for r in result["runs"]}
+    assert len(hashes) == 1
+    for name, m in result["methods"].items():
+        for unit in m["units"]:
+            got = sorted((r["map"], r["robots"], r["seed"], tuple(map(tuple, r["starts"])))
+                         for r in result["runs"] if r["method"] == name and r["unit"] == unit)
+            assert got == want, (name, unit)
+
+
+def test_markdown_and_files(protocol, tmp_path: Path) -> None:
+    result, _ = protocol
+    text = gen.write(tmp_path, result, "tiny", {})
+    assert "| toy/rule-only |" in text and "learning" in text
+    data = json.loads((tmp_path / "generalization.json").read_text())
+    assert len(data["runs"]) == len(result["runs"]) and "lo" in data["summary"]["toy"]["d98"]
+    assert (tmp_path / "generalization.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_parse_learned_expands_globs(tmp_path: Path) -> None:
+    for s in (2, 1):
+        (tmp_path / f"run-s{s}").mkdir()
+    name, dirs = gen.parse_learned(f"mine={tmp_path}/run-s*")
+    assert name == "mine" and dirs == [tmp_path / "run-s1", tmp_path / "run-s2"]
+    with pytest.raises(ValueError):
+        gen.parse_learned("no-equals-sign")
+
+
+# --- tuned baselines ----------------------------------------------------------------------------------------
+
+
+def test_policies_read_tuned_defaults(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "tuned.json"
+    tuned.write({"cost_function": {"params": {"w_info": 0.5}}}, path)
+    monkeypatch.setattr(tuned, "TUNED_FILE", path)
+    assert make_policy("cost_function").w_info == 0.5
+    assert make_policy("cost_function", untuned=True).w_info == 0.02
+    assert make_policy("cost_function", w_info=0.1).w_info == 0.1
+    assert "cost_function@untuned" in gen.default_methods()
+
+
+def test_shipped_defaults_are_untuned() -> None:
+    assert tuned.load() == {}
+
+
+def test_tune_baselines_tiny_budget_writes_what_policies_read(tmp_path: Path) -> None:
+    spec = importlib.util.spec_from_file_location("tune_baselines", ROOT / "scripts" / "tune_baselines.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    path = tmp_path / "tuned.json"
+    entries = mod.main(["--methods", "cost_function", "--budget", "2", "--episodes", "1", "--robots", "2",
+                        "--side", "100", "--no-bench", "--write", "--tuned-file", str(path)])
+    params = tuned.tuned_params("cost_function", path)
+    assert params == entries["cost_function"]["params"] and set(params) == {"w_info", "w_prox", "sensor_range"}
+    assert entries["cost_function"]["score"] <= 1.0  # the defaults are the first candidate
+    assert all(splits.which_set(int(e[0][3:].split("_")[0])) == "train" for e in entries["cost_function"]["episodes"])
+
+
+# --- the command line --------------------------------------------------------------------------------------------
+
+
+def test_cli_generalization_on_a_folder(tmp_path: Path) -> None:
+    maps = tmp_path / "maps"
+    maps.mkdir()
+    save_map(tiny(2_000_001, "mine"), maps / "mine.yaml")
+    out = tmp_path / "out"
+    p = subprocess.run([sys.executable, "-m", "fleet.cli", "eval", "--generalization", "--maps", str(maps),
+                        "--methods", "greedy", "--seeds", "2", "--robots", "2", "--boot", "100", "--out", str(out)],
+                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    assert "| greedy | 1 | 2 |" in p.stdout and (out / "generalization.md").exists()
+    save_map(load_map(maps / "mine.yaml"), maps / "copy.yaml")
+    save_map(splits.generated(3), maps / "train.yaml")
+    p = subprocess.run([sys.executable, "-m", "fleet.cli", "eval", "--generalization", "--maps", str(maps),
+                        "--methods", "greedy", "--out", str(out)], capture_output=True, text=True, timeout=120,
+                       cwd=ROOT)
+    assert p.returncode != 0 and "train:gen3" in p.stderr
