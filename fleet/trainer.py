@@ -5,9 +5,10 @@ optimizers: :class:`agents.maddpg.Trainer`), and over Zenoh:
 
 - subscribes to transitions from any number of arenas (:mod:`fleet.arena`) into its
   replay buffer, checking each arena's sequence numbers (in order, none missing);
-- runs one MADDPG/DDPG update per transition received, as in-process training does
-  per environment step, and acknowledges it (arenas keep at most a few transitions
-  ahead of their acknowledgement, so the queue and the policy lag stay bounded);
+- takes the transitions waiting in its inbox as one block, runs the updates they buy at
+  the update-to-data ratio (``Config.utd``, as in-process training does), and
+  acknowledges them (arenas keep at most a few transitions ahead of their
+  acknowledgement, so the queue and the policy lag stay bounded);
 - publishes versioned actor weights (plain float32 arrays with a SHA-256, never
   pickle) every ``weights_every`` updates and whenever an arena appears;
 - counts episodes from the arenas' summaries, logs ``train.csv`` (with the policy
@@ -38,7 +39,8 @@ from fleet.launcher import python_module, reap
 from fleet.transport import Item, Node, make_config
 
 MAX_GAP = 1000  # transitions an arena may seem to skip (lost messages) before a jump counts as forged
-DIST_FIELDS = TRAIN_FIELDS[:-1] + ["arena", "transitions", "updates", "policy_lag_mean", "policy_lag_max", "wall_s"]
+DIST_FIELDS = TRAIN_FIELDS[:-1] + ["arena", "policy_lag_mean", "policy_lag_max", "wall_s"]
+BLOCK = 256  # messages handled at most before the updates they buy run and one acknowledgement goes out
 
 
 @dataclass
@@ -71,6 +73,7 @@ class TrainerNode:
         self.weights_every = weights_every
         self.arenas: dict[int, ArenaStats] = {}
         self.rejected = 0
+        self.fresh = 0  # transitions received since the last acknowledgement
         self.published_at = -1.0
         self.losses: list[dict[str, float]] = []
         self.events: list[dict] = []
@@ -135,14 +138,24 @@ class TrainerNode:
         st.lags.append(self.version - min(t.versions))
         tr.buffer.add(t.obs, t.state, t.actions, t.rewards, t.next_obs, t.next_state, float(t.done))
         tr.env_steps += 1
-        if tr.buffer.count >= self.cfg.batch_size:  # as in-process: one update per step once a batch is there
+        if tr.buffer.count >= self.cfg.batch_size:  # as in-process: learning starts once a batch is there
+            tr.update_credit += self.cfg.utd
+        self.fresh += 1
+
+    def learn(self) -> None:
+        """The updates the transitions received so far buy, then one acknowledgement of them all."""
+        tr = self.trainer
+        for _ in range(tr.owed_updates()):
             self.losses.append(tr.update())
             if tr.updates % self.weights_every == 0:
                 self.publish_weights()
         self.node.put(msg.key(self.run, "train", "ack"),
                       msg.Ack(tr.updates, {k: v.next_seq - 1 for k, v in self.arenas.items()}))
+        self.fresh = 0
 
     def _on_episode(self, e: msg.EpisodeEnd, key: str, progress: Callable[[int, dict], None] | None) -> None:
+        if self.trainer.episode >= self.cfg.episodes:
+            return  # done: a summary handled in the same block as the last one is not an episode more
         st = self._arena_of(e.arena, key)
         if e.episode != st.episode or e.episode <= st.summarized:
             raise msg.MessageError("summary of an episode whose steps did not arrive, or a replayed one")
@@ -169,10 +182,16 @@ class TrainerNode:
     # ------------------------------------------------------------------ loop
 
     def step(self, progress: Callable[[int, dict], None] | None = None, wait_s: float = 0.1) -> None:
-        """Handle one message (learning from it if it is a transition), or wait ``wait_s`` for one."""
+        """Handle the messages waiting (up to ``BLOCK``; wait ``wait_s`` for a first one), then learn
+        from the transitions among them."""
         item = self.node.inbox.get(timeout=wait_s)
-        if item is not None:
+        handled = 0
+        while item is not None:
             self._handle(item, progress)
+            handled += 1
+            item = self.node.inbox.get(timeout=0) if handled < BLOCK else None
+        if self.fresh:
+            self.learn()
         if time.monotonic() - self.published_at > 1.0:
             self.publish_weights()  # weights are not retained by Zenoh: repeat them for late joiners
 

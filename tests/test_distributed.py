@@ -76,7 +76,8 @@ def test_distributed_training_end_to_end(tmp_path: Path, room_yaml: Path) -> Non
         assert a["missing"] == 0 and a["out_of_order"] == 0
     assert sum(a["transitions"] for a in s["arenas"].values()) == s["transitions"]
     assert s["transitions"] >= sum(int(r["steps"]) for r in log)
-    assert s["updates"] == s["transitions"] - 49  # one update per transition once a batch of 50 is there
+    # One update per 4 transitions (the default utd, 0.25) once a batch of 50 is there.
+    assert s["updates"] == int((s["transitions"] - 49) * 0.25 + 1e-9)
     assert s["rejected"] == 0
     for u in range(2):
         assert NumpyActor.load(out / f"actor_{u}.npz").obs_dim == 4 * 24**2 + 2
@@ -276,7 +277,7 @@ def test_training_survives_malformed_traffic_on_every_key(tmp_path: Path, room_y
     assert [int(r["episode"]) for r in rows(out)] == list(range(1, 7))  # training went on as normal
     s = json.loads((out / "trainer.json").read_text())
     assert s["rejected"] > 0 and s["arenas"]["0"]["out_of_order"] > 0  # replays counted and dropped
-    assert s["updates"] == s["transitions"] - 49  # nothing bad reached the buffer
+    assert s["updates"] == int((s["transitions"] - 49) * 0.25 + 1e-9)  # nothing bad reached the buffer
     assert all(p["exit_code"] == 0 for p in s["arena_processes"])
     arena_log = (out / "logs" / "arena0.log").read_text()
     assert "bad messages rejected" in arena_log and " 0 bad messages" not in arena_log
