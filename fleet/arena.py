@@ -33,6 +33,7 @@ from agents.env import EnvConfig, ExplorationEnv
 from agents.observation import DIRECTION_WEIGHT
 from fleet import messages as msg
 from fleet.launcher import python_module, reap
+from fleet.options import Many, nonnegative_int, option_words, positive_float
 from fleet.transport import Item, Node, free_port, make_config
 from world.grid import Cell
 from world.maps import MapError, check_starts, load_maps
@@ -268,9 +269,9 @@ def add_arena_arguments(p: argparse.ArgumentParser) -> None:
     from fleet.cli import add_training_arguments
 
     add_training_arguments(p)
-    p.add_argument("--arena", type=int, default=None, help="this arena's id (default: random)")
-    p.add_argument("--connect", nargs="+", required=True, help="the trainer's Zenoh endpoints")
-    p.add_argument("--trainer-timeout", type=float, default=120.0,
+    p.add_argument("--arena", type=nonnegative_int, default=None, help="this arena's id (default: random)")
+    p.add_argument("--connect", nargs="+", action=Many, required=True, help="the trainer's Zenoh endpoints")
+    p.add_argument("--trainer-timeout", type=positive_float, default=120.0,
                    help="seconds to wait for a vanished trainer before stopping")
     p.add_argument("--logs", type=Path, default=None, help="folder for the robots' logs (default: discard)")
 
@@ -293,8 +294,8 @@ def run_arena(s: ArenaSettings, connect: list[str], logs: Path | None) -> int:
         for u in range(s.robots):
             log = subprocess.DEVNULL if logs is None else (logs / f"arena{arena_id}-robot{u}.log").open("w")
             robots.append(subprocess.Popen(
-                python_module("fleet.train_robot", "--run", s.run, "--arena-run", s.arena_run, "--robot", str(u),
-                              "--connect", local, "--seed", str(s.seed * 7919 + arena_id)),
+                python_module("fleet.train_robot", *option_words(run=s.run, arena_run=s.arena_run, robot=u,
+                                                                 connect=[local], seed=s.seed * 7919 + arena_id)),
                 stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True))
         print(f"fleet arena {arena_id}: {s.robots} robots (pids {[r.pid for r in robots]}), "
               f"trainer at {' '.join(connect)}", file=sys.stderr, flush=True)

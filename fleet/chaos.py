@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from fleet import messages as m
+from fleet.options import option_words
 from fleet.transport import Node, free_port, make_config
 from world.grid import UNKNOWN
 from world.maps import bundled_maps
@@ -95,10 +96,11 @@ def chaos_run(i: int, rng: np.random.Generator, out: Path, timeout_s: float = 24
     rejoin_at = sorted(rng.uniform(0.1, 0.85, size=int(rng.integers(0, 3))).tolist())
     ep = f"tcp/127.0.0.1:{free_port()}"
     run_out = out / rep.run
-    cmd = [sys.executable, "-m", "fleet.cli", "up", "--map", rep.map, "--robots", str(rep.robots), "--seed", str(i),
-           "--run", rep.run, "--listen", ep, "--out", str(run_out), "--json", "--no-plot", "--quiet",
-           "--clock", "realtime", "--speeds", *(f"{v:.0f}" for v in rng.uniform(20, 40, size=rep.robots)),
-           "--timeout", str(timeout_s), *[w for rule in kill_rules for w in ("--kill", rule)]]
+    cmd = [sys.executable, "-m", "fleet.cli", "up",
+           *option_words(map=rep.map, robots=rep.robots, seed=i, run=rep.run, listen=[ep], out=run_out, json=True,
+                         no_plot=True, quiet=True, clock="realtime",
+                         speeds=[f"{v:.0f}" for v in rng.uniform(20, 40, size=rep.robots)], timeout=timeout_s,
+                         kill=kill_rules)]
     t0 = time.monotonic()
     fleet = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     joiners: list[subprocess.Popen] = []
@@ -121,8 +123,8 @@ def chaos_run(i: int, rng: np.random.Generator, out: Path, timeout_s: float = 24
                         if rejoin_at and st.coverage >= rejoin_at[0] and not st.done:
                             rejoin_at.pop(0)
                             joiners.append(subprocess.Popen(
-                                [sys.executable, "-m", "fleet.cli", "join", "--run", rep.run, "--connect", ep,
-                                 "--seed", str(int(rng.integers(1 << 30)))],
+                                [sys.executable, "-m", "fleet.cli", "join",
+                                 *option_words(run=rep.run, connect=[ep], seed=int(rng.integers(1 << 30)))],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
                 except m.MessageError:
                     continue

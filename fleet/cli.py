@@ -19,7 +19,18 @@ from agents.explore import ExploreConfig, Explorer
 from agents.observation import DIRECTION_WEIGHT
 from agents.policies import POLICIES, make_policy
 from fleet import report
-from world.grid import Cell
+from fleet.options import (
+    TOKEN_ENV,
+    Many,
+    nonnegative_float,
+    nonnegative_int,
+    option_words,
+    parse_cell,
+    port,
+    positive_float,
+    positive_int,
+    probability,
+)
 from world.maps import MapError, bundled_maps, check_starts, load_map, load_maps, random_starts
 from world.sensor import DEFAULT_RANGE
 from world.sim import World, WorldConfig
@@ -29,67 +40,23 @@ NOISE_RATE = 0.1  # the paper's; agents.maddpg.Config.noise_rate (not imported h
 EVAL_JITTER = 5  # cells: training evaluations move fixed starts this far, as Table I's seeds 1-4 do
 
 
-def parse_cell(text: str) -> Cell:
-    """``"60,60"`` -> (60, 60)."""
-    try:
-        r, c = (int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected ROW,COL (two integers), got {text!r}") from None
-    return r, c
-
-
-def positive_int(text: str) -> int:
-    v = int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
-    return v
-
-
-def nonnegative_int(text: str) -> int:
-    v = int(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text}")
-    return v
-
-
-def nonnegative_float(text: str) -> float:
-    v = float(text)
-    if not v >= 0.0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text}")
-    return v
-
-
-def positive_float(text: str) -> float:
-    v = nonnegative_float(text)
-    if v == 0.0:
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
-    return v
-
-
-def probability(text: str) -> float:
-    v = float(text)
-    if not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text}")
-    return v
-
-
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """Options shared by every command that runs an exploration."""
     p.add_argument("--map", default=DEFAULT_MAP,
                    help="a map file (.yaml map_server, .pgm, .png) or a bundled map name (see 'fleet maps')")
     p.add_argument("--robots", type=positive_int, default=2, help="number of robots")
-    p.add_argument("--starts", type=parse_cell, nargs="+", metavar="R,C",
+    p.add_argument("--starts", type=parse_cell, nargs="+", action=Many, metavar="R,C",
                    help="start cells (row,col), one per robot; default: drawn from the free cells by the seed")
-    p.add_argument("--seed", type=int, default=0, help="seed for the start cells")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed for the start cells")
     p.add_argument("--out", type=Path, help="output folder (default runs/<map>-<policy>-s<seed>)")
     p.add_argument("--sensor-range", type=positive_int, default=DEFAULT_RANGE, help="sensor range in cells")
-    p.add_argument("--fusion-period", type=int, default=1, help="steps between map fusions (0: never)")
+    p.add_argument("--fusion-period", type=nonnegative_int, default=1, help="steps between map fusions (0: never)")
     p.add_argument("--comm-range", type=nonnegative_float, default=0.0,
                    help="degraded links: robots farther apart (cells) exchange no maps (0: unlimited)")
     p.add_argument("--drop-rate", type=probability, default=0.0,
                    help="degraded links: probability that a robot's link fails for one fusion round")
-    p.add_argument("--target-coverage", type=float, default=0.98, help="coverage that ends the run")
-    p.add_argument("--max-steps", type=int, default=0, help="step limit (0: derived from the map size)")
+    p.add_argument("--target-coverage", type=positive_float, default=0.98, help="coverage that ends the run")
+    p.add_argument("--max-steps", type=nonnegative_int, default=0, help="step limit (0: derived from the map size)")
     p.add_argument("--keep-largest", action="store_true",
                    help="if free space is not connected, keep its largest component")
     p.add_argument("--no-plot", action="store_true", help="skip map.png and coverage.png")
@@ -98,7 +65,7 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 def add_policy_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default="greedy", choices=sorted(POLICIES), help="exploration policy")
     p.add_argument("--min-frontier", type=positive_int, default=5, help="minimum frontier cluster size")
-    p.add_argument("--redecide-distance", type=float, default=0.0,
+    p.add_argument("--redecide-distance", type=nonnegative_float, default=0.0,
                    help="also re-decide after this many cells of travel (0: off)")
     p.add_argument("--weights", type=Path, help="learned policies: a folder of actor_<u>.npz files (or one file)")
 
@@ -107,15 +74,15 @@ def add_world_arguments(p: argparse.ArgumentParser) -> None:
     """Options of the world-simulator process (``fleet world``)."""
     add_run_arguments(p)
     p.add_argument("--run", required=True, help="run name (the key-expression prefix fleet/<run>/)")
-    p.add_argument("--connect", nargs="+", default=[], help="Zenoh endpoints, e.g. tcp/127.0.0.1:7447")
-    p.add_argument("--listen", nargs="+", default=[], help="Zenoh endpoints to listen on (peer mode)")
+    p.add_argument("--connect", nargs="+", action=Many, default=[], help="Zenoh endpoints, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--listen", nargs="+", action=Many, default=[], help="Zenoh endpoints to listen on (peer mode)")
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-    p.add_argument("--tick", type=float, default=0.02, help="realtime: seconds per world step")
-    p.add_argument("--startup-timeout", type=float, default=120.0, help="seconds to wait for the robots")
+    p.add_argument("--tick", type=positive_float, default=0.02, help="realtime: seconds per world step")
+    p.add_argument("--startup-timeout", type=positive_float, default=120.0, help="seconds to wait for the robots")
     p.add_argument("--policy-name", default="", help="policy name for the results (informational)")
-    p.add_argument("--state-every", type=int, default=25,
+    p.add_argument("--state-every", type=nonnegative_int, default=25,
                    help="steps between saves of the world's state to OUT/world_state.npz (0: never)")
-    p.add_argument("--state-interval", type=float, default=0.5,
+    p.add_argument("--state-interval", type=nonnegative_float, default=0.5,
                    help="and at least this many seconds between two saves (the first comes after --state-every steps)")
     p.add_argument("--resume", type=Path, default=None,
                    help="continue a run from a saved world state (after the world process died)")
@@ -156,19 +123,20 @@ def build_parser() -> argparse.ArgumentParser:
     add_policy_arguments(u)
     u.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
                    help="lockstep: deterministic, same result as 'fleet explore'; realtime: robots run free")
-    u.add_argument("--speeds", type=float, nargs="+", default=[],
+    u.add_argument("--speeds", type=nonnegative_float, nargs="+", action=Many, default=[],
                    help="realtime: cells per second of each robot (cycled); default as fast as possible")
-    u.add_argument("--tick", type=float, default=0.02, help="realtime: seconds per world step")
+    u.add_argument("--tick", type=positive_float, default=0.02, help="realtime: seconds per world step")
     u.add_argument("--kill", action="append", default=[], metavar="ID@WHEN",
                    help="SIGKILL robot ID (or the world: world@0.5, restarted from its saved state) when coverage "
                         "reaches WHEN (0.4) or after WHEN seconds (20s); repeatable")
-    u.add_argument("--dashboard", type=int, nargs="?", const=8765, default=None, metavar="PORT",
-                   help="serve a live web dashboard on 127.0.0.1:PORT (default 8765)")
+    u.add_argument("--dashboard", type=port, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve a live web dashboard on 127.0.0.1:PORT (default 8765); the token that guards kill "
+                        f"and add is ${TOKEN_ENV} if set, else a fresh random one")
     u.add_argument("--run", default="", help="run name (default: a fresh unique one)")
-    u.add_argument("--listen", nargs="+", default=[],
+    u.add_argument("--listen", nargs="+", action=Many, default=[],
                    help="endpoints for the embedded router (default tcp/127.0.0.1:<free port>)")
-    u.add_argument("--connect", nargs="+", default=[], help="use an existing Zenoh router instead")
-    u.add_argument("--timeout", type=float, default=0.0,
+    u.add_argument("--connect", nargs="+", action=Many, default=[], help="use an existing Zenoh router instead")
+    u.add_argument("--timeout", type=nonnegative_float, default=0.0,
                    help="stop the run after this many seconds of exploring (0: none)")
     u.add_argument("--json", action="store_true", help="print the metrics JSON as the last line of stdout")
     u.add_argument("--quiet", action="store_true", help="no progress bar or messages")
@@ -185,21 +153,21 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=lambda a: _module_main("fleet.robot_node", a))
 
     z = sub.add_parser("router", help="run a Zenoh router for a multi-host fleet", formatter_class=fmt)
-    z.add_argument("--listen", nargs="+", default=["tcp/0.0.0.0:7447"])
+    z.add_argument("--listen", nargs="+", action=Many, default=["tcp/0.0.0.0:7447"])
     z.set_defaults(func=cmd_router)
 
     k = sub.add_parser("kill", help="SIGKILL one robot of a running fleet", formatter_class=fmt)
     add_fleet_locator(k)
-    k.add_argument("robot", type=int)
+    k.add_argument("robot", type=nonnegative_int)
     k.set_defaults(func=cmd_kill)
 
     j = sub.add_parser("join", help="start an extra robot into a running fleet", formatter_class=fmt)
     add_fleet_locator(j)
     add_policy_arguments(j)
-    j.add_argument("--robot", type=int, help="robot id (default: the next free one)")
+    j.add_argument("--robot", type=nonnegative_int, help="robot id (default: the next free one)")
     j.add_argument("--start", type=parse_cell, help="start cell R,C (default: a known free cell)")
-    j.add_argument("--speed", type=float, default=0.0)
-    j.add_argument("--seed", type=int, default=0)
+    j.add_argument("--speed", type=nonnegative_float, default=0.0, help="cells per second (0: as fast as possible)")
+    j.add_argument("--seed", type=nonnegative_int, default=0)
     j.set_defaults(func=cmd_join)
 
     t = sub.add_parser("train", help="train MADDPG or DDPG actors (in process, or --distributed over Zenoh)",
@@ -208,8 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_learner_arguments(t)
     t.add_argument("--distributed", action="store_true",
                    help="a trainer process fed by --arenas arena processes (world + robots) over Zenoh")
-    t.add_argument("--arenas", type=int, default=1, help="with --distributed: local arenas to start")
-    t.add_argument("--listen", nargs="+", default=None,
+    t.add_argument("--arenas", type=nonnegative_int, default=1, help="with --distributed: local arenas to start")
+    t.add_argument("--listen", nargs="+", action=Many, default=None,
                    help="with --distributed: the trainer's endpoints (default: a free loopback port)")
     t.set_defaults(func=cmd_train)
 
@@ -217,8 +185,9 @@ def build_parser() -> argparse.ArgumentParser:
                         formatter_class=fmt)
     add_training_arguments(tr)
     add_learner_arguments(tr)
-    tr.add_argument("--listen", nargs="+", required=True, help="endpoints to listen on, e.g. tcp/0.0.0.0:7448")
-    tr.add_argument("--arenas", type=int, default=0, help="local arenas to start as well")
+    tr.add_argument("--listen", nargs="+", action=Many, required=True,
+                    help="endpoints to listen on, e.g. tcp/0.0.0.0:7448")
+    tr.add_argument("--arenas", type=nonnegative_int, default=0, help="local arenas to start as well")
     tr.set_defaults(func=cmd_train, distributed=True)
 
     ar = sub.add_parser("arena", help="one training arena (a world and its robots) joining a trainer",
@@ -234,7 +203,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--room", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "maps" /
                    "explore-bench" / "room.yaml", help="where the Explore-Bench room map is")
     v.add_argument("--seeds", type=positive_int, default=1)
-    v.add_argument("--methods", nargs="+", default=None, help="default: every method")
+    v.add_argument("--methods", nargs="+", action=Many, default=None, help="default: every method")
     v.add_argument("--maddpg-weights", type=Path, help="MADDPG actors (default: the shipped ones)")
     v.add_argument("--ddpg-weights", type=Path, help="DDPG actors (default: the shipped ones)")
     v.add_argument("--out", type=Path, default=Path("runs") / "eval")
@@ -258,7 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     sc = sub.add_parser("secure", help="write a self-signed TLS set and credentials for testing secured fleets",
                         formatter_class=fmt)
     sc.add_argument("dir", type=Path, help="folder to write ca.pem, node.pem/key, users.txt, security.yaml into")
-    sc.add_argument("--host", nargs="+", default=["127.0.0.1", "localhost"],
+    sc.add_argument("--host", nargs="+", action=Many, default=["127.0.0.1", "localhost"],
                     help="hosts (IPs or names) the node certificate is valid for")
     sc.add_argument("--user", default="fleet")
     sc.set_defaults(func=cmd_secure)
@@ -271,21 +240,24 @@ def build_parser() -> argparse.ArgumentParser:
 def add_watch_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``fleet watch`` (the dashboard process)."""
     p.add_argument("--run", required=True, help="the fleet's run name")
-    p.add_argument("--connect", nargs="+", required=True, help="the fleet's Zenoh endpoints")
+    p.add_argument("--connect", nargs="+", action=Many, required=True, help="the fleet's Zenoh endpoints")
     p.add_argument("--host", default="127.0.0.1", help="address to serve on (loopback by default)")
-    p.add_argument("--port", type=int, default=8765)
-    p.add_argument("--token", default=None, help="the kill/add token (default: a fresh random one)")
+    p.add_argument("--port", type=port, default=8765)
+    p.add_argument("--token", default=None,
+                   help=f"the kill/add token (default: ${TOKEN_ENV}, which keeps it out of ps listings, else a fresh "
+                        "random one)")
 
 
 def add_training_arguments(p: argparse.ArgumentParser) -> None:
     """The environment options that a trainer and its arenas share (they must agree on them)."""
     p.add_argument("--run", default="train", help="distributed: the run name (key prefix fleet/<run>/)")
-    p.add_argument("--map", nargs="+", default=["generated"],
+    p.add_argument("--map", nargs="+", action=Many, default=["generated"],
                    help="map files or bundled names, a folder of .yaml maps, or 'generated' (seeded 250x250 layouts)")
     p.add_argument("--generated", type=positive_int, default=20, help="how many generated maps 'generated' means")
     p.add_argument("--robots", type=positive_int, default=2)
-    p.add_argument("--starts", type=parse_cell, nargs="+", metavar="R,C", help="fixed start cells (default: random)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--starts", type=parse_cell, nargs="+", action=Many, metavar="R,C",
+                   help="fixed start cells (default: random)")
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--obs-size", type=positive_int, default=24, help="pooled observation size (cells a side)")
     p.add_argument("--max-steps", type=positive_int, default=100, help="decisions per episode before truncation")
     p.add_argument("--max-moves", type=positive_int, default=10, help="cells moved per decision at most")
@@ -306,14 +278,15 @@ def add_training_arguments(p: argparse.ArgumentParser) -> None:
 
 def training_arguments(args: argparse.Namespace) -> list[str]:
     """:func:`add_training_arguments`'s values as command-line words, for spawning arenas."""
-    words = ["--map", *args.map, "--generated", str(args.generated), "--robots", str(args.robots),
-             "--seed", str(args.seed), "--obs-size", str(args.obs_size), "--max-steps", str(args.max_steps),
-             "--max-moves", str(args.max_moves), "--direction-weight", str(args.direction_weight),
-             "--penalty", str(args.penalty), "--start-jitter", str(args.start_jitter),
-             "--info-weight", str(args.info_weight), "--noise-rate", str(args.noise_rate)]
-    if args.starts:
-        words += ["--starts", *(f"{r},{c}" for r, c in args.starts)]
-    return words
+    return option_words(map=list(args.map), generated=args.generated, robots=args.robots, seed=args.seed,
+                        obs_size=args.obs_size, max_steps=args.max_steps, max_moves=args.max_moves,
+                        direction_weight=args.direction_weight, penalty=args.penalty, start_jitter=args.start_jitter,
+                        info_weight=args.info_weight, noise_rate=args.noise_rate, starts=_cells(args.starts))
+
+
+def _cells(cells: list[tuple[int, int]] | None) -> list[str] | None:
+    """Cells as ``R,C`` words for a child's command line (None stays None)."""
+    return None if not cells else [f"{r},{c}" for r, c in cells]
 
 
 def add_learner_arguments(p: argparse.ArgumentParser) -> None:
@@ -336,7 +309,7 @@ def add_learner_arguments(p: argparse.ArgumentParser) -> None:
 def add_fleet_locator(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fleet", type=Path, help="the output folder of a running 'fleet up' (reads fleet.json)")
     p.add_argument("--run", default="", help="run name (instead of --fleet)")
-    p.add_argument("--connect", nargs="+", default=[], help="Zenoh endpoints (instead of --fleet)")
+    p.add_argument("--connect", nargs="+", action=Many, default=[], help="Zenoh endpoints (instead of --fleet)")
 
 
 def locate(args: argparse.Namespace) -> tuple[str, list[str]]:
@@ -414,12 +387,9 @@ def cmd_join(args: argparse.Namespace) -> int:
         if raw is not None:
             used |= set(msg.decode(raw, msg.Status).alive)
         rid = max(used, default=-1) + 1
-    argv_weights = [] if args.weights is None else ["--weights", str(args.weights)]
-    argv = [*argv_weights, "--run", run, "--connect", *connect, "--robot", str(rid), "--policy", args.policy, "--join",
-            "--min-frontier", str(args.min_frontier), "--redecide-distance", str(args.redecide_distance),
-            "--speed", str(args.speed), "--seed", str(args.seed)]
-    if args.start is not None:
-        argv += ["--start", f"{args.start[0]},{args.start[1]}"]
+    argv = option_words(weights=args.weights, run=run, connect=list(connect), robot=rid, policy=args.policy, join=True,
+                        min_frontier=args.min_frontier, redecide_distance=args.redecide_distance, speed=args.speed,
+                        seed=args.seed, start=None if args.start is None else f"{args.start[0]},{args.start[1]}")
     print(f"fleet: robot {rid} joining run {run}", file=sys.stderr)
     return robot_main(argv)
 
@@ -442,20 +412,12 @@ def cmd_up(args: argparse.Namespace) -> int:
             raise MapError(f"--starts gives {len(args.starts)} cells for {args.robots} robots")
         check_starts(truth, list(args.starts))
     out = args.out or Path("runs") / f"{truth.name}-{args.policy}-s{args.seed}-up"
-    world_args = ["--map", str(args.map), "--seed", str(args.seed), "--clock", args.clock,
-                  "--sensor-range", str(args.sensor_range), "--fusion-period", str(args.fusion_period),
-                  "--comm-range", str(args.comm_range), "--drop-rate", str(args.drop_rate),
-                  "--target-coverage", str(args.target_coverage), "--max-steps", str(args.max_steps),
-                  "--tick", str(args.tick)]
-    if args.starts:
-        world_args += ["--starts", *(f"{r},{c}" for r, c in args.starts)]
-    if args.keep_largest:
-        world_args.append("--keep-largest")
-    if args.no_plot:
-        world_args.append("--no-plot")
-    robot_args = ["--min-frontier", str(args.min_frontier), "--redecide-distance", str(args.redecide_distance)]
-    if args.weights is not None:
-        robot_args += ["--weights", str(args.weights)]
+    world_args = option_words(map=args.map, seed=args.seed, clock=args.clock, sensor_range=args.sensor_range,
+                              fusion_period=args.fusion_period, comm_range=args.comm_range, drop_rate=args.drop_rate,
+                              target_coverage=args.target_coverage, max_steps=args.max_steps, tick=args.tick,
+                              starts=_cells(args.starts), keep_largest=args.keep_largest, no_plot=args.no_plot)
+    robot_args = option_words(min_frontier=args.min_frontier, redecide_distance=args.redecide_distance,
+                              weights=args.weights)
     launch = Launch(robots=args.robots, policy=args.policy, out=out, world_args=world_args, robot_args=robot_args,
                     speeds=args.speeds, run=args.run, listen=args.listen, connect=args.connect, kills=kills,
                     quiet=args.quiet, timeout_s=args.timeout, dashboard_port=args.dashboard)

@@ -28,6 +28,7 @@ import numpy as np
 from agents.brain import Brain
 from agents.policies import POLICIES, Observation, make_policy
 from fleet import messages as msg
+from fleet.options import Many, nonnegative_float, nonnegative_int, parse_cell, positive_float, positive_int
 from fleet.transport import Item, Node, make_config
 from world.grid import UNKNOWN, Cell
 
@@ -246,20 +247,21 @@ class RobotNode:
 
 
 def add_robot_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of one robot process (``fleet robot``; ``fleet up`` and ``fleet join`` write them)."""
     p.add_argument("--run", required=True, help="run name (the key-expression prefix fleet/<run>/)")
-    p.add_argument("--robot", type=int, required=True, help="this robot's id")
+    p.add_argument("--robot", type=nonnegative_int, required=True, help="this robot's id")
     p.add_argument("--policy", default="greedy", choices=sorted(POLICIES))
-    p.add_argument("--connect", nargs="+", default=[], help="Zenoh endpoints, e.g. tcp/127.0.0.1:7447")
-    p.add_argument("--listen", nargs="+", default=[], help="Zenoh endpoints to listen on (peer mode)")
-    p.add_argument("--start", type=lambda s: tuple(int(v) for v in s.split(",")), help="start cell R,C")
-    p.add_argument("--speed", type=float, default=0.0, help="cells per second (0: as fast as the world allows)")
-    p.add_argument("--min-frontier", type=int, default=5)
-    p.add_argument("--redecide-distance", type=float, default=0.0)
-    p.add_argument("--world-timeout", type=float, default=60.0, help="seconds to wait for a vanished world")
+    p.add_argument("--connect", nargs="+", action=Many, default=[], help="Zenoh endpoints, e.g. tcp/127.0.0.1:7447")
+    p.add_argument("--listen", nargs="+", action=Many, default=[], help="Zenoh endpoints to listen on (peer mode)")
+    p.add_argument("--start", type=parse_cell, help="start cell R,C")
+    p.add_argument("--speed", type=nonnegative_float, default=0.0,
+                   help="cells per second (0: as fast as the world allows)")
+    p.add_argument("--min-frontier", type=positive_int, default=5)
+    p.add_argument("--redecide-distance", type=nonnegative_float, default=0.0)
+    p.add_argument("--world-timeout", type=positive_float, default=60.0, help="seconds to wait for a vanished world")
     p.add_argument("--join", action="store_true", help="join a running fleet: fetch the fused map first")
-    p.add_argument("--seed", type=int, default=0, help="seed for a joining robot's start cell")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed for a joining robot's start cell")
     p.add_argument("--weights", help="learned policies: folder of actor_<u>.npz files (or one file)")
-
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -24,6 +24,7 @@ from agents.actor_numpy import NumpyActor
 from agents.env import plan_path
 from agents.observation import observation_vector
 from fleet import messages as msg
+from fleet.options import Many, nonnegative_int, positive_float
 from fleet.transport import Node, make_config
 from world.grid import UNKNOWN
 
@@ -126,10 +127,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="fleet-train-robot", description="One robot process of a training arena.")
     p.add_argument("--run", required=True, help="the training run's name")
     p.add_argument("--arena-run", required=True, help="the arena's own run name")
-    p.add_argument("--robot", type=int, required=True)
-    p.add_argument("--connect", nargs="+", required=True, help="Zenoh endpoints of the arena")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--world-timeout", type=float, default=30.0)
+    p.add_argument("--robot", type=nonnegative_int, required=True)
+    p.add_argument("--connect", nargs="+", action=Many, required=True, help="Zenoh endpoints of the arena")
+    p.add_argument("--seed", type=nonnegative_int, default=0)
+    p.add_argument("--world-timeout", type=positive_float, default=30.0)
     a = p.parse_args(argv)
     try:
         node = Node(make_config("client", connect=a.connect), block=True)

@@ -35,6 +35,7 @@ from agents.env import ExplorationEnv
 from agents.maddpg import TRAIN_FIELDS, Config, Trainer, TrainLog, actor_meta, evaluate_and_save, export_actors
 from fleet import messages as msg
 from fleet.launcher import python_module, reap
+from fleet.options import option_words
 from fleet.transport import Item, Node, make_config
 
 MAX_GAP = 1000  # transitions an arena may seem to skip (lost messages) before a jump counts as forged
@@ -219,8 +220,8 @@ def serve(tn_args: dict, listen: list[str], connect: list[str], arenas: int, are
         for k in range(arenas):
             with (logs / f"arena{k}.log").open("w") as f:
                 procs.append(subprocess.Popen(
-                    python_module("fleet.arena", "--run", tn.run, "--arena", str(k), "--connect", *endpoints,
-                                  "--logs", str(logs), *arena_args),
+                    python_module("fleet.arena", *option_words(run=tn.run, arena=k, connect=endpoints, logs=logs),
+                                  *arena_args),
                     stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True))
         say(f"trainer on {' '.join(listen)} (run {tn.run}); {arenas} local arena(s), pids {[p.pid for p in procs]}")
 

@@ -10,8 +10,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from fleet import report
+from fleet.cli import add_training_arguments, build_parser, training_arguments
+from fleet.options import option_words
 
 
 def run_fleet(*args: str) -> subprocess.CompletedProcess:
@@ -159,3 +162,83 @@ def test_noise_rate_default_is_the_learners() -> None:
     from fleet.cli import NOISE_RATE
 
     assert Config().noise_rate == NOISE_RATE
+
+
+def test_negative_step_limit_is_refused() -> None:
+    """It was accepted: the robots never moved and the run exited 1 with empty metrics."""
+    p = run_fleet("explore", "--max-steps", "-5", "--no-plot")
+    assert p.returncode == 2 and "--max-steps: expected a non-negative integer, got -5" in p.stderr
+
+
+BAD_NUMBERS = [
+    (["explore", "--seed=-1"], "non-negative integer"),
+    (["explore", "--fusion-period=-1"], "non-negative integer"),
+    (["explore", "--target-coverage=0"], "number > 0"),
+    (["explore", "--redecide-distance=-2"], "number >= 0"),
+    (["explore", "--comm-range=nan"], "finite number"),
+    (["up", "--speeds", "10", "-5"], "number >= 0"),
+    (["up", "--tick=0"], "number > 0"),
+    (["up", "--timeout=-1"], "number >= 0"),
+    (["up", "--dashboard=70000"], "TCP port"),
+    (["kill", "-1", "--run", "r"], "non-negative integer"),
+    (["join", "--speed=-3"], "number >= 0"),
+    (["join", "--robot=-2"], "non-negative integer"),
+    (["train", "--seed=-1"], "non-negative integer"),
+    (["train", "--arenas=-1"], "non-negative integer"),
+    (["trainer", "--listen", "tcp/127.0.0.1:1", "--arenas=-1"], "non-negative integer"),
+    (["world", "--run", "r", "--state-every=-1"], "non-negative integer"),
+    (["world", "--run", "r", "--startup-timeout=0"], "number > 0"),
+    (["robot", "--run", "r", "--robot", "0", "--world-timeout=0"], "number > 0"),
+    (["robot", "--run", "r", "--robot", "0", "--min-frontier=0"], "positive integer"),
+    (["arena", "--connect", "tcp/127.0.0.1:1", "--trainer-timeout=-1"], "number > 0"),
+    (["watch", "--run", "r", "--connect", "tcp/127.0.0.1:1", "--port=0"], "TCP port"),
+    (["replay", "d", "--fps=0"], "positive integer"),
+    (["eval", "--seeds=x"], "expected an integer, got 'x'"),
+]
+
+
+@pytest.mark.parametrize(("argv", "why"), BAD_NUMBERS, ids=[" ".join(a) for a, _ in BAD_NUMBERS])
+def test_bad_numbers_exit_2_with_a_clear_message(argv: list[str], why: str, capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as exited:
+        build_parser().parse_args(argv)
+    assert exited.value.code == 2
+    assert why in capsys.readouterr().err
+
+
+def test_every_numeric_option_is_checked() -> None:
+    """No command takes a bare int or float: each number has a type that says what it must be."""
+
+    def actions(parser: argparse.ArgumentParser, path: str):
+        for a in parser._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                for name, sub in a.choices.items():
+                    yield from actions(sub, f"{path} {name}")
+            else:
+                yield path, a
+
+    bare = [f"{path} {a.dest}" for path, a in actions(build_parser(), "fleet") if a.type in (int, float)]
+    assert bare == []
+
+
+def test_generated_values_that_start_with_a_dash_parse_back() -> None:
+    """option_words writes --name=value, one word per list item, which the child's parser reads back whole."""
+    from fleet.arena import add_arena_arguments
+    from fleet.cli import add_watch_arguments
+    from fleet.robot_node import add_robot_arguments
+
+    robot = argparse.ArgumentParser()
+    add_robot_arguments(robot)
+    r = robot.parse_args(option_words(run="-run", connect=["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"], robot=0,
+                                      weights="-w", join=True, speed=0.0))
+    assert (r.run, r.connect, r.weights, r.join) == ("-run", ["tcp/127.0.0.1:1", "tcp/127.0.0.1:2"], "-w", True)
+    train = argparse.ArgumentParser()
+    add_training_arguments(train)
+    t = train.parse_args(["--map=-a.yaml", "--map", "b.yaml", "--run=-train"])
+    arena = argparse.ArgumentParser()
+    add_arena_arguments(arena)
+    a = arena.parse_args([*training_arguments(t), *option_words(run=t.run, connect=["tcp/127.0.0.1:1"])])
+    assert (a.map, a.run) == (["-a.yaml", "b.yaml"], "-train")  # the first --map replaced the default
+    watch = argparse.ArgumentParser()
+    add_watch_arguments(watch)
+    w = watch.parse_args(["--run=-r", "--connect=tcp/127.0.0.1:1", "--token=-typed"])  # a user typing a '-' token
+    assert (w.run, w.token) == ("-r", "-typed")
