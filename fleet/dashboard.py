@@ -20,17 +20,20 @@ from __future__ import annotations
 import argparse
 import asyncio
 import base64
+import os
 import secrets
 import subprocess
 import sys
 import time
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 from aiohttp import WSMsgType, web
 
 from agents.frontiers import detect_frontiers
 from fleet import messages as msg
+from fleet.options import TOKEN_ENV, option_words
 from fleet.transport import Node, make_config
 
 PAGE = Path(__file__).with_name("dashboard.html")
@@ -137,12 +140,17 @@ class Dashboard:
         self.joiners: list[subprocess.Popen] = []
         self.app = web.Application()
         self.app.add_routes([web.get("/", self.page), web.get("/ws", self.websocket),
-                             web.post("/api/kill/{robot}", self.kill), web.post("/api/join", self.join)])
+                             web.get("/api/health", self.health), web.post("/api/kill/{robot}", self.kill),
+                             web.post("/api/join", self.join)])
         self.app.on_startup.append(self._start)
         self.app.on_cleanup.append(self._stop)
 
     async def page(self, request: web.Request) -> web.Response:
         return web.Response(text=PAGE.read_text(), content_type="text/html")
+
+    async def health(self, request: web.Request) -> web.Response:
+        """Who serves here: a launcher waiting for this dashboard checks the pid (not another server on the port)."""
+        return web.json_response({"run": self.feed.run, "pid": os.getpid()})
 
     def _authorized(self, request: web.Request) -> bool:
         return secrets.compare_digest(request.headers.get("X-Fleet-Token", request.query.get("token", "")),
@@ -163,9 +171,10 @@ class Dashboard:
     async def join(self, request: web.Request) -> web.Response:
         if not self._authorized(request):
             return web.json_response({"error": "bad or missing token"}, status=403)
-        p = subprocess.Popen([sys.executable, "-m", "fleet.cli", "join", "--run", self.feed.run, "--connect",
-                              *self.connect, "--seed", str(len(self.joiners))],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        env = {k: v for k, v in os.environ.items() if k != TOKEN_ENV}  # the robot needs no token
+        p = subprocess.Popen([sys.executable, "-m", "fleet.cli", "join",
+                              *option_words(run=self.feed.run, connect=list(self.connect), seed=len(self.joiners))],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, env=env)
         self.joiners.append(p)
         return web.json_response({"joined_pid": p.pid})
 
@@ -215,18 +224,29 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="fleet watch", description="A live web dashboard of a running fleet.")
     add_watch_arguments(p)
     a = p.parse_args(argv)
-    msg.check_run_name(a.run)
-    token = a.token or secrets.token_urlsafe(12)
+    try:
+        msg.check_run_name(a.run)
+    except ValueError as exc:
+        p.error(str(exc))
+    token = a.token or os.environ.get(TOKEN_ENV) or secrets.token_urlsafe(12)
     try:
         node = Node(make_config("client", connect=a.connect))
     except ConnectionError as exc:
         print(f"fleet watch: error: {exc}", file=sys.stderr)
         return 3
+    url = f"http://{a.host}:{a.port}/?token={quote(token, safe='')}"
+
+    def listening(_: str) -> None:  # run_app calls it once the port is bound
+        print(f"fleet watch: {url}  (the token guards kill and add)", file=sys.stderr, flush=True)
+
     try:
         dash = Dashboard(Feed(node, a.run), a.connect, token)
-        print(f"fleet watch: http://{a.host}:{a.port}/?token={token}  (the token guards kill and add)",
-              file=sys.stderr, flush=True)
-        web.run_app(dash.app, host=a.host, port=a.port, print=None, handle_signals=True)
+        try:
+            web.run_app(dash.app, host=a.host, port=a.port, print=listening, handle_signals=True)
+        except OSError as exc:  # the port is taken, or the address is not this host's
+            why = os.strerror(exc.errno) if exc.errno else str(exc)
+            print(f"fleet watch: error: cannot serve on {a.host}:{a.port}: {why}", file=sys.stderr, flush=True)
+            return 3
         return 0
     finally:
         node.close()

@@ -10,6 +10,7 @@ process's PID and exit status to the run's ``metrics.json``.
 from __future__ import annotations
 
 import contextlib
+import http.client
 import json
 import os
 import secrets
@@ -20,12 +21,19 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
+from urllib.parse import quote
 
 from fleet import messages as msg
 from fleet import report
+from fleet.options import TOKEN_ENV, option_words
 from fleet.transport import Node, free_port, make_config
 
 WORLD = -1  # the world process, as a --kill target
+DASHBOARD_START_S = 60.0  # how long the launcher waits for its dashboard to answer
+
+
+class ChildFailed(RuntimeError):
+    """A child process died while the run was starting (or the world died without results): the run stops."""
 
 
 @dataclass
@@ -80,6 +88,21 @@ class Child:
         if self.robot is not None:
             out["robot"] = self.robot
         return out
+
+    @property
+    def is_world(self) -> bool:
+        return self.name == "world" or self.name.startswith("world-")
+
+    def failure(self, lines: int = 8) -> str:
+        """Which process ended, how, and the end of its log: what a user needs to see why."""
+        rc = self.proc.returncode
+        how = f"signal {signal.Signals(-rc).name}" if rc is not None and rc < 0 else f"exit {rc}"
+        try:
+            tail = self.log.read_text(errors="replace").splitlines()[-lines:]
+        except OSError as exc:
+            tail = [f"(no log: {exc})"]
+        shown = "\n".join(f"    {line}" for line in tail) if tail else "    (its log is empty)"
+        return f"{self.name} (pid {self.proc.pid}) ended ({how}); the end of {self.log}:\n{shown}"
 
 
 @dataclass
@@ -140,45 +163,86 @@ class Fleet:
         self.kills: list[dict] = []
         self.world_cmd: list[str] = []
         self.restarts: list[dict] = []
+        self.stopping = False  # the launcher asked the world to end the run
         self.node.subscribe(msg.key(self.run, "world", "status"), "status")
         self.node.subscribe(msg.key(self.run, "world", "result"), "result")
         self.node.subscribe(msg.key(self.run, "control"), "control")
         self.node.watch_liveliness(msg.key(self.run, "alive", "robot", "*"), "alive")
 
-    def spawn(self, name: str, cmd: list[str], robot: int | None = None) -> Child:
+    def spawn(self, name: str, cmd: list[str], robot: int | None = None, env: dict[str, str] | None = None) -> Child:
+        """Start one child, its output in ``logs/<name>.log``; only ``env`` adds a dashboard token to it."""
         log = self.logs / f"{name}.log"
+        child_env = {k: v for k, v in os.environ.items() if k != TOKEN_ENV} | (env or {})
         with log.open("w") as f:
             # A new session: Ctrl-C in the terminal reaches the launcher only, which then
             # stops the fleet in order instead of every process dying at once.
             proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    start_new_session=True)
+                                    start_new_session=True, env=child_env)
         child = Child(name, robot, proc, log)
         self.children.append(child)
         return child
 
     def start(self) -> None:
         la = self.launch
+        # Every generated value goes as --name=value (a run name may start with '-'), the
+        # dashboard's token through the environment (no option parser sees it, nor does ps).
+        # The dashboard starts first: one that cannot serve stops the run before it begins.
+        if la.dashboard_port is not None:
+            token = os.environ.get(TOKEN_ENV) or secrets.token_urlsafe(12)
+            dash = self.spawn("dashboard", python_module("fleet.dashboard", *option_words(
+                run=self.run, connect=self.endpoints, port=la.dashboard_port)), env={TOKEN_ENV: token})
+            self.await_dashboard(dash, la.dashboard_port)
+            print(f"fleet: dashboard on http://127.0.0.1:{la.dashboard_port}/?token={quote(token, safe='')} "
+                  f"(the token guards kill and add)", file=sys.stderr, flush=True)
         # The world listens on a port of its own and the robots connect to it directly: one
         # hop per message instead of two through the router. The world also joins the
         # launcher's router, through which the launcher and 'fleet kill/join' reach the run.
         world_ep = f"tcp/127.0.0.1:{free_port()}"
-        self.world_cmd = python_module("fleet.world_node", "--run", self.run, "--listen", world_ep,
-                                       "--connect", *self.endpoints, "--robots", str(la.robots),
-                                       "--out", str(la.out), "--policy-name", la.policy, *la.world_args)
+        self.world_cmd = python_module("fleet.world_node", *option_words(
+            run=self.run, listen=[world_ep], connect=self.endpoints, robots=la.robots, out=la.out,
+            policy_name=la.policy), *la.world_args)
         self.world = self.spawn("world", self.world_cmd)
         for u in range(la.robots):
             speed = la.speeds[u % len(la.speeds)] if la.speeds else 0.0
-            self.spawn(f"robot-{u}", python_module("fleet.robot_node", "--run", self.run, "--connect", world_ep,
-                                                   "--robot", str(u),
-                                                   "--policy", la.policy, "--speed", str(speed), *la.robot_args),
-                       robot=u)
-        if la.dashboard_port is not None:
-            token = secrets.token_urlsafe(12)
-            self.spawn("dashboard", python_module("fleet.dashboard", "--run", self.run, "--connect", *self.endpoints,
-                                                  "--port", str(la.dashboard_port), "--token", token))
-            print(f"fleet: dashboard on http://127.0.0.1:{la.dashboard_port}/?token={token} "
-                  f"(the token guards kill and add)", file=sys.stderr, flush=True)
+            self.spawn(f"robot-{u}", python_module("fleet.robot_node", *option_words(
+                run=self.run, connect=[world_ep], robot=u, policy=la.policy, speed=speed), *la.robot_args), robot=u)
         self.write_info()
+
+    def check_start(self, world: bool = False) -> None:
+        """Raise :class:`ChildFailed` if a child died while the run was starting.
+
+        A robot that exits 0 has finished a (very short) run; one that the launcher killed is a
+        fault it injected; the dashboard has no reason to end at all. The world counts only with
+        ``world``: one that ends a short run at once exits 1 too, so only a missing result says
+        that it failed.
+        """
+        if self.stopping:
+            return
+        for c in self.children:
+            rc = c.proc.poll()
+            if rc is None or c.killed_by_launcher or (c.is_world and not world) or (rc == 0 and c.robot is not None):
+                continue
+            raise ChildFailed(f"{c.failure()}\nthe run could not start: stopping it")
+
+    def await_dashboard(self, dash: Child, port: int) -> None:
+        """Block until the dashboard answers on its port, as itself (its pid: not another server there)."""
+        deadline = time.monotonic() + DASHBOARD_START_S
+        while True:
+            self.check_start()
+            conn = http.client.HTTPConnection("127.0.0.1", port, timeout=1.0)
+            try:
+                conn.request("GET", "/api/health")
+                body = json.loads(conn.getresponse().read())
+                if isinstance(body, dict) and body.get("pid") == dash.proc.pid:
+                    return
+            except (OSError, ValueError, http.client.HTTPException):
+                pass  # not listening yet, or not our dashboard
+            finally:
+                conn.close()
+            if time.monotonic() > deadline:
+                raise ChildFailed(f"the dashboard did not answer on port {port} within {DASHBOARD_START_S:.0f} s; "
+                                  f"see {dash.log}")
+            time.sleep(0.1)
 
     def write_info(self) -> None:
         live = {c.name: c.proc.pid for c in self.children if c.proc.poll() is None}
@@ -193,7 +257,7 @@ class Fleet:
             return False
         self.restarts.append({"pid": self.world.proc.pid, "signal": signal.Signals(-rc).name, "coverage": coverage,
                               "elapsed_s": elapsed})
-        self.world = self.spawn(f"world-{len(self.restarts)}", [*self.world_cmd, "--resume", str(state)])
+        self.world = self.spawn(f"world-{len(self.restarts)}", [*self.world_cmd, *option_words(resume=state)])
         self.say(f"world process died ({signal.Signals(-rc).name}); restarted from {state} "
                  f"(pid {self.world.proc.pid})")
         self.write_info()
@@ -224,6 +288,8 @@ class Fleet:
         coverage = 0.0
         while self.world.proc.poll() is None or self.restart_world(coverage, time.monotonic() - (started or 0)):
             item = self.node.inbox.get(timeout=0.05)
+            if started is None:
+                self.check_start()
             running = 0.0 if started is None else time.monotonic() - started
             if self.launch.timeout_s and running > self.launch.timeout_s:
                 self.say(f"time limit of {self.launch.timeout_s:.0f} s reached, stopping")
@@ -258,10 +324,13 @@ class Fleet:
             item = self.node.inbox.get(timeout=0.05)
             if item is not None and item.tag == "result":
                 result = msg.decode(item.payload, msg.Result).metrics
+        if result is None and started is None:
+            self.check_start(world=True)  # the world died before the run began: say why, stop the robots at once
         return result
 
     def stop(self) -> None:
         """Ask the world to end the run (it still writes its results)."""
+        self.stopping = True
         self.node.put(msg.key(self.run, "control"), msg.Control("stop"), must_arrive=True)
 
     def reap(self, grace_s: float = 10.0) -> None:
@@ -299,6 +368,7 @@ def up(launch: Launch) -> tuple[int, dict]:
     fleet = Fleet(launch)
     result = None
     interrupted = False
+    grace_s = 10.0
     try:
         fleet.say(f"run {fleet.run} on {', '.join(fleet.endpoints)}; logs in {fleet.logs}/")
         fleet.start()
@@ -309,8 +379,11 @@ def up(launch: Launch) -> tuple[int, dict]:
             fleet.say("interrupted: stopping the fleet")
             fleet.stop()
             result = fleet.watch()
+    except ChildFailed:
+        grace_s = 0.0  # nothing to wait for: stop the other children at once
+        raise
     finally:
-        fleet.reap()
+        fleet.reap(grace_s)
         fleet.close()
     metrics_path = launch.out / "metrics.json"
     if result is None and metrics_path.exists():

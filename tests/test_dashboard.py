@@ -5,14 +5,18 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import socket
 import subprocess
 import sys
 import time
+import urllib.error
+import urllib.request
 from pathlib import Path
 
 import aiohttp
 import pytest
 
+from fleet.options import TOKEN_ENV
 from fleet.transport import free_port
 
 FLEET = [sys.executable, "-m", "fleet.cli"]
@@ -76,6 +80,73 @@ def test_dashboard_shows_a_live_fleet_and_kills_a_robot(tmp_path: Path) -> None:
     assert robot1["signal"] == "SIGKILL"  # the dashboard's kill reached the robot process
     assert any(e["event"] == "died" and e["robot"] == 1 for e in r["events"])
     assert dash.returncode is not None
+
+
+def request(method: str, url: str, token: str = "") -> tuple[int, dict]:
+    """One HTTP request straight to the dashboard (no proxy); the status and the JSON body."""
+    headers = {"X-Fleet-Token": token} if token else {}
+    opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
+    try:
+        with opener.open(urllib.request.Request(url, method=method, headers=headers), timeout=5) as r:
+            return r.status, json.loads(r.read())
+    except urllib.error.HTTPError as exc:
+        return exc.code, json.loads(exc.read())
+
+
+def test_token_and_run_name_that_start_with_a_dash_reach_the_dashboard_and_robots(tmp_path: Path) -> None:
+    """Such values once read as missing option values; now the token travels in the environment (and stays
+    out of the dashboard's command line) and the run name as --run=VALUE."""
+    port, token, run, out = free_port(), "-t0ken", "-dashrun", tmp_path / "run"
+    base = f"http://127.0.0.1:{port}"
+    fleet = subprocess.Popen([*FLEET, "up", "--map", "office", "--clock", "realtime", "--speeds", "20", f"--run={run}",
+                              "--dashboard", str(port), "--timeout", "10", "--out", str(out), "--json", "--quiet",
+                              "--no-plot"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env={**os.environ, TOKEN_ENV: token})
+    try:
+        deadline = time.monotonic() + 120
+        killed = 0
+        while killed != 200:  # the dashboard answers, then robot 1's liveliness reaches it
+            assert fleet.poll() is None and time.monotonic() < deadline, "the dashboard never killed robot 1"
+            try:
+                killed, _ = request("POST", f"{base}/api/kill/1", token)
+            except OSError:  # not listening yet
+                time.sleep(0.1)
+                continue
+            if killed == 404:  # up, but robot 1 is not alive there yet
+                time.sleep(0.1)
+            else:
+                assert killed == 200, killed
+        health = request("GET", f"{base}/api/health")[1]
+        assert health["run"] == run
+        assert request("POST", f"{base}/api/kill/0", "t0ken")[0] == 403
+        dash_cmdline = Path(f"/proc/{health['pid']}/cmdline").read_bytes().split(b"\0")
+        assert f"--run={run}".encode() in dash_cmdline and token.encode() not in b" ".join(dash_cmdline)
+        stdout, stderr = fleet.communicate(timeout=120)
+    finally:
+        if fleet.poll() is None:
+            fleet.kill()
+            fleet.wait(timeout=20)
+    assert f"?token={token}" in stderr
+    r = json.loads(stdout.strip().splitlines()[-1])
+    assert r["run"] == run
+    procs = {p["name"]: p for p in r["processes"]}
+    assert procs["robot-1"]["signal"] == "SIGKILL"  # the kill with the '-' token reached the robot
+    assert next(x for x in r["robots"] if x["robot"] == 0)["path_length"] > 0  # robot 0 explored in run -dashrun
+    assert procs["dashboard"]["exit_code"] is not None
+
+
+def test_up_fails_at_once_when_the_dashboard_port_is_taken(tmp_path: Path) -> None:
+    out = tmp_path / "busy"
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        p = subprocess.run([*FLEET, "up", "--map", "office", "--dashboard", str(port), "--out", str(out), "--quiet"],
+                           capture_output=True, text=True, timeout=120)
+    assert p.returncode == 1
+    assert f"cannot serve on 127.0.0.1:{port}: Address already in use" in p.stderr
+    assert "dashboard" in p.stderr and "could not start" in p.stderr and "Traceback" not in p.stderr
+    assert not (out / "logs" / "world.log").exists()  # it stopped before starting the world or any robot
 
 
 def browser_missing() -> str:

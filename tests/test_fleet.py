@@ -273,3 +273,37 @@ def test_corrupt_world_state_is_a_clear_error(tmp_path: Path, room_yaml: Path) -
     p = fleet("world", "--run", "ws", "--map", str(room_yaml), "--robots", "2", "--resume", str(bad),
               "--listen", f"tcp/127.0.0.1:{free_port()}", "--out", str(tmp_path / "o"), timeout=60)
     assert p.returncode == 2 and "not a readable world state" in p.stderr and "Traceback" not in p.stderr
+
+
+def pids_gone(out: Path) -> None:
+    """Every process the launcher listed in fleet.json has ended (it reaped them)."""
+    for pid in json.loads((out / "fleet.json").read_text())["pids"].values():
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+
+
+def test_a_robot_that_dies_at_start_up_stops_the_run(tmp_path: Path) -> None:
+    """Without the check the world would wait --startup-timeout (120 s) for a robot that is gone."""
+    out = tmp_path / "rd"
+    p = fleet("up", "--map", "office", "--policy", "learned", "--weights", str(tmp_path / "missing"),
+              "--out", str(out), "--quiet", timeout=120)
+    assert p.returncode == 1
+    assert "robot-" in p.stderr and "could not start" in p.stderr
+    assert "missing: file not found" in p.stderr  # the end of the robot's own log says why
+    pids_gone(out)
+
+
+def test_a_world_that_dies_at_start_up_stops_the_run(tmp_path: Path) -> None:
+    """The world's own parser refuses a negative step limit even when a launcher generated it."""
+    from fleet.launcher import ChildFailed, Launch, up
+    from fleet.options import option_words
+
+    out = tmp_path / "wd"
+    launch = Launch(robots=2, policy="greedy", out=out, world_args=option_words(map="office", max_steps=-1),
+                    quiet=True)
+    with pytest.raises(ChildFailed) as failed:
+        up(launch)
+    text = str(failed.value)
+    assert text.startswith("world (pid") and "exit 2" in text
+    assert "--max-steps: expected a non-negative integer, got -1" in text
+    pids_gone(out)
