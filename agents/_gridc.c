@@ -233,6 +233,308 @@ void fx_potential_descent(const double *potential, const uint8_t *known, const u
     out[1] = c;
 }
 
+/* ---- Resumable searches (agents.navigation) ----
+ *
+ * A Search is a Dijkstra from one start cell that can be paused at a path cost and resumed:
+ * cells leave the two FIFO queues in distance order, so pausing before the first entry whose key
+ * exceeds a limit leaves every cell within the limit settled with its final distance. Only
+ * settled cells are exact; the others may hold tentative (larger) costs or inf. While it settles
+ * cells it tracks frontier clusters: with `flood` set, the first settled cell of an 8-connected
+ * frontier cluster labels the whole cluster (also its unreachable cells) and records its size,
+ * smallest flat index, centroid and representative (the cell nearest the centroid, ties to the
+ * smallest flat index); otherwise `label` is given (cluster ids of chosen cells). Either way a
+ * cluster's cost is the distance of its first settled cell and its goal the smallest flat index
+ * among its cells at that distance (the start does not count when `exclude_start` is set). With no
+ * `label` it tracks no clusters. */
+typedef struct {
+    const uint8_t *known;
+    int64_t h, w, start, flood, exclude_start, min_size;
+    double *dist;
+    uint8_t *done;
+    int32_t *touched, *sq, *gq, *label, *fcells;
+    int32_t *c_first, *c_size, *c_rep, *c_goal;
+    double *c_cy, *c_cx, *c_cost;
+    int64_t s_head, s_tail, g_head, g_tail, n_touched, n_fcells, n_clusters, n_reached, n_big;
+} Search;
+
+static int64_t flood_cluster(Search *s, int64_t seed) {
+    const uint8_t *known = s->known;
+    int64_t h = s->h, w = s->w, k = s->n_clusters++, head = s->n_fcells, tail = head + 1;
+    int32_t *cells = s->fcells;
+    s->label[seed] = (int32_t)k;
+    cells[head] = (int32_t)seed;
+    int64_t first = seed, sr = 0, sc = 0;
+    while (head < tail) {
+        int64_t u = cells[head++], r = u / w, c = u % w;
+        sr += r;
+        sc += c;
+        if (u < first) first = u;
+        for (int j = 0; j < 8; j++) {
+            int64_t rr = r + DR[j], cc = c + DC[j];
+            if (rr < 0 || cc < 0 || rr >= h || cc >= w) continue;
+            int64_t v = rr * w + cc;
+            if (s->label[v] < 0 && is_frontier(known, h, w, rr, cc)) {
+                s->label[v] = (int32_t)k;
+                cells[tail++] = (int32_t)v;
+            }
+        }
+    }
+    int64_t n = tail - s->n_fcells;
+    double cy = (double)sr / (double)n, cx = (double)sc / (double)n, best = INFINITY;
+    int64_t rep = -1;
+    for (int64_t i = s->n_fcells; i < tail; i++) {
+        int64_t u = cells[i];
+        double dy = (double)(u / w) - cy, dx = (double)(u % w) - cx;
+        double d2 = dy * dy + dx * dx;
+        if (d2 < best || (d2 == best && u < rep)) {
+            best = d2;
+            rep = u;
+        }
+    }
+    s->c_first[k] = (int32_t)first;
+    s->c_size[k] = (int32_t)n;
+    s->c_cy[k] = cy;
+    s->c_cx[k] = cx;
+    s->c_rep[k] = (int32_t)rep;
+    s->c_cost[k] = INFINITY;
+    s->c_goal[k] = -1;
+    s->n_fcells = tail;
+    return k;
+}
+
+void fx_search_begin(Search *s) {
+    s->dist[s->start] = 0.0;
+    s->touched[0] = (int32_t)s->start;
+    s->sq[0] = (int32_t)s->start;
+    s->sq[1] = -1;
+    s->s_head = s->g_head = s->g_tail = 0;
+    s->s_tail = s->n_touched = 1;
+    s->n_fcells = s->n_clusters = s->n_reached = s->n_big = 0;
+}
+
+/* Relax the edge u -> v of cost nd (never improves a settled v: its distance is at most u's). */
+#define RELAX(v, nd, q, tail)                                    \
+    do {                                                         \
+        int64_t v_ = (v);                                        \
+        double nd_ = (nd);                                       \
+        if (nd_ < dist[v_]) {                                    \
+            if (isinf(dist[v_])) touched[n_touched++] = (int32_t)v_; \
+            dist[v_] = nd_;                                      \
+            (q)[2 * (tail)] = (int32_t)v_;                       \
+            (q)[2 * (tail) + 1] = (int32_t)u;                    \
+            (tail)++;                                            \
+        }                                                        \
+    } while (0)
+
+/* Settle cells in distance order while the next key is <= `limit`. Returns 0 when paused at the
+ * limit, 1 once `target` clusters of >= min_size cells are reached (target > 0), 2 when every
+ * reachable cell is settled, 3 once cell `until` (>= 0) is settled. */
+int64_t fx_search_run(Search *s, double limit, int64_t target, int64_t until) {
+    const uint8_t *known = s->known;
+    const int64_t h = s->h, w = s->w;
+    double *dist = s->dist;
+    uint8_t *done = s->done;
+    int32_t *touched = s->touched, *sq = s->sq, *gq = s->gq;
+    int64_t s_head = s->s_head, s_tail = s->s_tail, g_head = s->g_head, g_tail = s->g_tail;
+    int64_t n_touched = s->n_touched, status;
+    for (;;) {
+        int has_s = s_head < s_tail, has_g = g_head < g_tail;
+        if (!has_s && !has_g) {
+            status = 2;
+            break;
+        }
+        double ds = has_s ? entry_key(dist, sq + 2 * s_head, 1.0) : INFINITY;
+        double dg = has_g ? entry_key(dist, gq + 2 * g_head, SQRT2) : INFINITY;
+        double d;
+        int64_t u;
+        if (!has_g || (has_s && ds <= dg)) {
+            if (ds > limit) {
+                status = 0;
+                break;
+            }
+            d = ds;
+            u = sq[2 * s_head++];
+        } else {
+            if (dg > limit) {
+                status = 0;
+                break;
+            }
+            d = dg;
+            u = gq[2 * g_head++];
+        }
+        if (done[u]) continue;
+        done[u] = 1;
+        int64_t r = u / w, c = u - r * w;
+        int near_unknown = 0;
+        if (r > 0 && c > 0 && r < h - 1 && c < w - 1) {
+            const uint8_t *k = known + u;
+            uint8_t nw = k[-w - 1], n = k[-w], ne = k[-w + 1], we = k[-1], ea = k[1], sw = k[w - 1], so = k[w],
+                    se = k[w + 1];
+            near_unknown = (nw == 2) | (n == 2) | (ne == 2) | (we == 2) | (ea == 2) | (sw == 2) | (so == 2) | (se == 2);
+            double d1 = d + 1.0, d2 = d + SQRT2;
+            if (n == 0) {
+                RELAX(u - w, d1, sq, s_tail);
+                if (nw == 0 && we == 0) RELAX(u - w - 1, d2, gq, g_tail);
+                if (ne == 0 && ea == 0) RELAX(u - w + 1, d2, gq, g_tail);
+            }
+            if (we == 0) RELAX(u - 1, d1, sq, s_tail);
+            if (ea == 0) RELAX(u + 1, d1, sq, s_tail);
+            if (so == 0) {
+                RELAX(u + w, d1, sq, s_tail);
+                if (sw == 0 && we == 0) RELAX(u + w - 1, d2, gq, g_tail);
+                if (se == 0 && ea == 0) RELAX(u + w + 1, d2, gq, g_tail);
+            }
+        } else {
+            for (int j = 0; j < 8; j++) {
+                int64_t rr = r + DR[j], cc = c + DC[j];
+                if (rr < 0 || cc < 0 || rr >= h || cc >= w) continue;
+                uint8_t state = known[rr * w + cc];
+                if (state == 2) near_unknown = 1;
+                if (state != 0) continue;
+                if (DIAG[j] && (known[r * w + cc] != 0 || known[rr * w + c] != 0)) continue;
+                if (DIAG[j])
+                    RELAX(rr * w + cc, d + SQRT2, gq, g_tail);
+                else
+                    RELAX(rr * w + cc, d + 1.0, sq, s_tail);
+            }
+        }
+        int64_t k = s->label ? s->label[u] : -1;
+        if (k < 0 && s->flood && near_unknown) k = flood_cluster(s, u);
+        if (k >= 0 && !(s->exclude_start && u == s->start)) {
+            if (isinf(s->c_cost[k])) {
+                s->c_cost[k] = d;
+                s->c_goal[k] = (int32_t)u;
+                s->n_reached++;
+                if (s->c_size[k] >= s->min_size) s->n_big++;
+                if (target > 0 && s->n_big >= target) {
+                    status = 1;
+                    break;
+                }
+            } else if (d == s->c_cost[k] && u < s->c_goal[k]) {
+                s->c_goal[k] = (int32_t)u;
+            }
+        }
+        if (u == until) {
+            status = 3;
+            break;
+        }
+    }
+    s->s_head = s_head;
+    s->s_tail = s_tail;
+    s->g_head = g_head;
+    s->g_tail = g_tail;
+    s->n_touched = n_touched;
+    return status;
+}
+
+/* Forget a search: inf / 0 on the cells it touched and, with `flood`, -1 on the labels it set. */
+void fx_search_reset(Search *s) {
+    for (int64_t i = 0; i < s->n_touched; i++) {
+        s->dist[s->touched[i]] = INFINITY;
+        s->done[s->touched[i]] = 0;
+    }
+    if (s->flood)
+        for (int64_t i = 0; i < s->n_fcells; i++) s->label[s->fcells[i]] = -1;
+    s->n_touched = s->n_fcells = 0;
+}
+
+/* Copy the settled distances of a search into `out` (all inf on entry). */
+void fx_search_export(const Search *s, double *out) {
+    for (int64_t i = 0; i < s->n_touched; i++) {
+        int64_t v = s->touched[i];
+        if (s->done[v]) out[v] = s->dist[v];
+    }
+}
+
+/* Distance of cell v from a search's start, settling cells as far as needed; inf if unreachable.
+ * With a finite `cap`, stops once every cell nearer than `cap` is settled and returns `cap` when v
+ * is not among them (its distance is then at least `cap`). */
+static double search_distance(Search *s, int64_t v, double cap) {
+    if (!s->done[v]) {
+        int64_t status = fx_search_run(s, isinf(cap) ? INFINITY : nextafter(cap, -INFINITY), 0, v);
+        if (status == 0) return cap;
+        if (status == 2) return INFINITY;
+    }
+    return s->dist[v];
+}
+
+/* Whether cell v (free, reachable) is a stop cell of the MMPF descent: a frontier cell whose
+ * cluster has at least min_size cells (any size with min_size <= 1). */
+static int mmpf_stop(const uint8_t *known, int64_t h, int64_t w, int64_t v, int64_t min_size, uint8_t *mark,
+                     const uint8_t *zeros, int32_t *visited) {
+    if (!is_frontier(known, h, w, v / w, v % w)) return 0;
+    if (min_size <= 1) return 1;
+    int64_t m = frontier_cluster(known, h, w, v, min_size, zeros, mark, visited);
+    for (int64_t i = 0; i < m; i++) mark[visited[i]] = 0;
+    return m >= min_size;
+}
+
+/* MMPF potential at cell v: sum over attracting searches of -weight / (D + 1), then over repelling
+ * searches (capped at `r_rep`) of k_rep * max(0, r_rep - D), in that order. */
+static double mmpf_potential(Search **att, const double *weight, int64_t n_att, Search **rep, int64_t n_rep,
+                             double k_rep, double r_rep, int64_t v) {
+    double u = 0.0;
+    for (int64_t i = 0; i < n_att; i++) u -= weight[i] / (search_distance(att[i], v, INFINITY) + 1.0);
+    for (int64_t i = 0; i < n_rep; i++) {
+        double m = r_rep - search_distance(rep[i], v, r_rep);
+        u += k_rep * (m > 0.0 ? m : 0.0);
+    }
+    return u;
+}
+
+/* The MMPF descent of fx_potential_descent on a potential evaluated only where the descent looks,
+ * each distance field grown only as far as needed. Stops on a stop cell (see mmpf_stop), at a local
+ * minimum or after `horizon` moves; writes the last cell to out[0..1] and to out[2] whether it is a stop cell. */
+void fx_mmpf_descent(const uint8_t *known, int64_t h, int64_t w, Search **att, const double *weight, int64_t n_att,
+                     Search **rep, int64_t n_rep, double k_rep, double r_rep, int64_t min_size, uint8_t *mark,
+                     const uint8_t *zeros, int32_t *visited, int64_t r, int64_t c, int64_t horizon, int64_t *out) {
+    int64_t stopped = 0;
+    for (int64_t step = 0; step < horizon; step++) {
+        double best = mmpf_potential(att, weight, n_att, rep, n_rep, k_rep, r_rep, r * w + c);
+        int64_t br = -1, bc = -1;
+        for (int j = 0; j < 8; j++) {
+            int64_t rr = r + DR[j], cc = c + DC[j];
+            if (rr < 0 || cc < 0 || rr >= h || cc >= w || known[rr * w + cc] != 0) continue;
+            if (DIAG[j] && (known[r * w + cc] != 0 || known[rr * w + c] != 0)) continue;
+            double p = mmpf_potential(att, weight, n_att, rep, n_rep, k_rep, r_rep, rr * w + cc);
+            if (p < best) {
+                best = p;
+                br = rr;
+                bc = cc;
+            }
+        }
+        if (br < 0) break;
+        r = br;
+        c = bc;
+        if (mmpf_stop(known, h, w, r * w + c, min_size, mark, zeros, visited)) {
+            stopped = 1;
+            break;
+        }
+    }
+    out[0] = r;
+    out[1] = c;
+    out[2] = stopped;
+}
+
+/* Number of unknown cells (2) within `radius` of each of `k` cells (row, col pairs), beyond the
+ * border counting as known: the disk dy^2 + dx^2 <= radius^2, counted row by row. */
+void fx_unknown_within(const uint8_t *known, int64_t h, int64_t w, const int64_t *cells, int64_t k, int64_t radius,
+                       double *out) {
+    for (int64_t i = 0; i < k; i++) {
+        int64_t r0 = cells[2 * i], c0 = cells[2 * i + 1], count = 0;
+        for (int64_t dy = -radius; dy <= radius; dy++) {
+            int64_t r = r0 + dy;
+            if (r < 0 || r >= h) continue;
+            int64_t half = 0;
+            while ((half + 1) * (half + 1) + dy * dy <= radius * radius) half++;
+            int64_t lo = c0 - half < 0 ? 0 : c0 - half, hi = c0 + half >= w ? w - 1 : c0 + half;
+            const uint8_t *row = known + r * w;
+            for (int64_t c = lo; c <= hi; c++) count += row[c] == 2;
+        }
+        out[i] = (double)count;
+    }
+}
+
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_gridc",
                                     "C kernels loaded with ctypes by agents._native.", -1, NULL};
 

@@ -31,6 +31,33 @@ lib.fx_potential_descent.argtypes = [_P, _P, _P, _I, _I, _I, _I, _I, _P]
 lib.fx_potential_descent.restype = None
 
 
+class SearchState(ctypes.Structure):
+    """The C ``Search`` of ``agents/_gridc.c``: buffers and queue positions of one resumable Dijkstra."""
+
+    _fields_ = [("known", _P), ("h", _I), ("w", _I), ("start", _I), ("flood", _I), ("exclude_start", _I),
+                ("min_size", _I), ("dist", _P), ("done", _P), ("touched", _P), ("sq", _P), ("gq", _P),
+                ("label", _P), ("fcells", _P), ("c_first", _P), ("c_size", _P), ("c_rep", _P), ("c_goal", _P),
+                ("c_cy", _P), ("c_cx", _P), ("c_cost", _P), ("s_head", _I), ("s_tail", _I), ("g_head", _I),
+                ("g_tail", _I), ("n_touched", _I), ("n_fcells", _I), ("n_clusters", _I), ("n_reached", _I),
+                ("n_big", _I)]
+
+
+_S = ctypes.POINTER(SearchState)
+lib.fx_search_begin.argtypes = [_S]
+lib.fx_search_begin.restype = None
+lib.fx_search_run.argtypes = [_S, ctypes.c_double, _I, _I]
+lib.fx_search_run.restype = _I
+lib.fx_search_reset.argtypes = [_S]
+lib.fx_search_reset.restype = None
+lib.fx_search_export.argtypes = [_S, _P]
+lib.fx_search_export.restype = None
+lib.fx_mmpf_descent.argtypes = [_P, _I, _I, _P, _P, _I, _P, _I, ctypes.c_double, ctypes.c_double, _I, _P, _P, _P,
+                                _I, _I, _I, _P]
+lib.fx_mmpf_descent.restype = None
+lib.fx_unknown_within.argtypes = [_P, _I, _I, _P, _I, _I, _P]
+lib.fx_unknown_within.restype = None
+
+
 def ptr(a: np.ndarray) -> int:
     """The buffer address of a C-contiguous array (raises otherwise: C reads it flat)."""
     if not a.flags.c_contiguous:

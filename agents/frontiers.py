@@ -7,6 +7,7 @@ closest to the centroid, so it always lies on the frontier itself).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -122,14 +123,20 @@ def disk(radius: int) -> np.ndarray:
     return y * y + x * x <= radius * radius
 
 
+@lru_cache(maxsize=8)
+def disk_cells(radius: int) -> int:
+    """Number of cells of :func:`disk` (``radius``): the most :func:`unknown_within` can count."""
+    return int(disk(radius).sum())
+
+
 def unknown_within(known: np.ndarray, cells: np.ndarray, radius: int) -> np.ndarray:
     """Number of UNKNOWN cells of ``known`` within ``radius`` of each of ``cells`` (k, 2).
 
-    Cells beyond the map border count as known. One window slice per cell: there
-    are only a few clusters per decision.
+    Cells beyond the map border count as known. Counted in C over the disk's rows at each
+    cell, so a decision pays for its few candidate cells, not for a whole-map convolution.
     """
-    unknown = np.pad(known == UNKNOWN, radius, constant_values=False)
-    mask = disk(radius)
-    side = 2 * radius + 1
-    return np.array([np.count_nonzero(unknown[r: r + side, c: c + side] & mask) for r, c in cells],
-                    dtype=float)
+    pts = np.ascontiguousarray(np.asarray(cells, dtype=np.int64).reshape(-1, 2))
+    kn = np.ascontiguousarray(known, dtype=np.uint8)
+    out = np.empty(len(pts))
+    lib.fx_unknown_within(ptr(kn), kn.shape[0], kn.shape[1], ptr(pts), len(pts), int(radius), ptr(out))
+    return out

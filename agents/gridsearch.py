@@ -14,9 +14,11 @@ are C (``agents/_gridc.c``); ``scripts/bench_search.py`` compares them with
 
 from __future__ import annotations
 
+import ctypes
+
 import numpy as np
 
-from agents._native import lib, ptr
+from agents._native import SearchState, lib, ptr
 from world.grid import Cell
 
 
@@ -120,3 +122,123 @@ def _check_start(known: np.ndarray, start: Cell) -> None:
         raise TypeError("expected a C-contiguous 2-D uint8 map of cell states")
     if not (0 <= start[0] < known.shape[0] and 0 <= start[1] < known.shape[1]) or known[start] != 0:
         raise ValueError(f"start cell {start} is not a free cell of the map")
+
+
+class _Buffers:
+    """The buffers of one resumable search on a map of ``n`` cells (all reset when the search closes)."""
+
+    def __init__(self, n: int) -> None:
+        if n >= 2**31:
+            raise ValueError(f"map of {n} cells: the search supports fewer than 2^31")
+        self.dist = np.full(n, np.inf)
+        self.done = np.zeros(n, dtype=np.uint8)
+        self.touched = np.empty(n, dtype=np.int32)
+        self.queues = np.empty((2, 2 * (4 * n + 1)), dtype=np.int32)
+        self.clusters: tuple[np.ndarray, ...] | None = None
+
+    def cluster_buffers(self) -> tuple[np.ndarray, ...]:
+        """label (all -1), flooded cells, then per cluster: first cell, size, representative, goal, cy, cx, cost."""
+        if self.clusters is None:
+            n = self.dist.size
+            ints = [np.empty(n, dtype=np.int32) for _ in range(5)]
+            self.clusters = (np.full(n, -1, dtype=np.int32), *ints, np.empty(n), np.empty(n), np.empty(n))
+        return self.clusters
+
+
+_POOL: dict[int, list[_Buffers]] = {}
+_POOL_KEEP = 16  # free buffer sets kept per map size
+
+
+class Search:
+    """A Dijkstra from ``start`` over the free cells of ``known`` that settles cells only as far as asked.
+
+    Cells are settled in distance order, so after :meth:`run` every cell nearer than where it
+    paused holds its final path cost, the same value as in :func:`distance_field`. With
+    ``flood`` it also finds the frontier clusters it meets (:meth:`clusters`); with ``label``
+    (cluster id per cell, -1 elsewhere) and ``costs`` (cost, goal, size arrays, one entry per
+    cluster) it tracks the cost to each given cluster. Close it (or use ``with``) to return
+    its buffers.
+    """
+
+    def __init__(self, known: np.ndarray, start: Cell, flood: bool = False, exclude_start: bool = False,
+                 min_size: int = 1, label: np.ndarray | None = None,
+                 costs: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:
+        _check_start(known, start)
+        self.known = known
+        n = known.size
+        free = _POOL.setdefault(n, [])
+        self._buf = free.pop() if free else _Buffers(n)
+        b = self._buf
+        st = self.state = SearchState()
+        st.known, st.h, st.w = ptr(known), known.shape[0], known.shape[1]
+        st.start, st.flood, st.exclude_start, st.min_size = start[0] * known.shape[1] + start[1], flood, \
+            exclude_start, min_size
+        st.dist, st.done, st.touched = ptr(b.dist), ptr(b.done), ptr(b.touched)
+        st.sq, st.gq = b.queues[0].ctypes.data, b.queues[1].ctypes.data
+        arrays: tuple[np.ndarray, ...] = ()
+        if flood:
+            arrays = b.cluster_buffers()
+        elif label is not None and costs is not None:
+            cost, goal, size = costs
+            arrays = (label, np.empty(0, dtype=np.int32), np.empty(0, dtype=np.int32), size,
+                      np.empty(0, dtype=np.int32), goal, np.empty(0), np.empty(0), cost)
+        self._arrays = arrays
+        if arrays:
+            (st.label, st.fcells, st.c_first, st.c_size, st.c_rep, st.c_goal, st.c_cy, st.c_cx,
+             st.c_cost) = (a.ctypes.data for a in arrays)
+        self._ref = ctypes.byref(st)
+        lib.fx_search_begin(self._ref)
+        self.status = 0
+
+    def run(self, limit: float = np.inf, target: int = 0, until: Cell | None = None) -> int:
+        """Settle cells while the next one is at most ``limit`` away: 0 paused there, 1 after reaching
+        ``target`` clusters of at least ``min_size`` cells, 2 all reachable cells settled, 3 ``until`` settled."""
+        stop = -1 if until is None else until[0] * self.known.shape[1] + until[1]
+        if self.status != 2:
+            self.status = int(lib.fx_search_run(self._ref, float(limit), int(target), int(stop)))
+        return self.status
+
+    def settled(self, cell: Cell) -> bool:
+        """Whether ``cell`` has its final path cost."""
+        return bool(self._buf.done[cell[0] * self.known.shape[1] + cell[1]])
+
+    def cost(self, cell: Cell) -> float:
+        """Path cost to ``cell``, settling cells up to it (``inf``: unreachable)."""
+        if not self.settled(cell):
+            self.run(until=cell)
+        return float(self._buf.dist[cell[0] * self.known.shape[1] + cell[1]])
+
+    def field(self) -> np.ndarray:
+        """Path costs of the settled cells (``inf`` elsewhere), as a map."""
+        out = np.full(self.known.shape, np.inf)
+        lib.fx_search_export(self._ref, ptr(out))
+        return out
+
+    def path(self, goal: Cell) -> np.ndarray:
+        """Shortest path (k, 2) from the start to ``goal``; empty if unreachable."""
+        if not np.isfinite(self.cost(goal)):
+            return np.empty((0, 2), dtype=np.int64)
+        return _descend(self._buf.dist.reshape(self.known.shape), self.known, goal)
+
+    def clusters(self) -> dict[str, np.ndarray]:
+        """The flooded frontier clusters: their cells and per-cluster records (``flood`` searches)."""
+        label, fcells, first, size, rep, goal, cy, cx, cost = self._arrays
+        k, nf = self.state.n_clusters, self.state.n_fcells
+        return {"label": label, "cells": fcells[:nf], "first": first[:k], "size": size[:k], "rep": rep[:k],
+                "goal": goal[:k], "cy": cy[:k], "cx": cx[:k], "cost": cost[:k]}
+
+    def close(self) -> None:
+        """Reset the buffers and give them back to the pool."""
+        if self._buf is None:
+            return
+        lib.fx_search_reset(self._ref)
+        free = _POOL.setdefault(self.known.size, [])
+        if len(free) < _POOL_KEEP:
+            free.append(self._buf)
+        self._buf = None
+
+    def __enter__(self) -> Search:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agents.navigation import Survey, path_to
+from agents.navigation import Survey, Surveyor, path_to
 from world.grid import Cell
 
 
@@ -58,3 +58,11 @@ class Policy(ABC):
         if len(path) == 0:
             return None
         return Decision((int(goal[0]), int(goal[1])), path, float(s.dist[goal]))
+
+    @staticmethod
+    def go_along(sv: Surveyor, goal: Cell) -> Decision | None:
+        """The :class:`Decision` for ``goal``, its path from the search of ``sv``."""
+        path, cost = sv.path(goal)
+        if len(path) == 0:
+            return None
+        return Decision((int(goal[0]), int(goal[1])), path, cost)

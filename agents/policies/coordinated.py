@@ -8,8 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.gridsearch import distance_field
-from agents.navigation import Survey, cell_of, survey
+from agents.navigation import Survey, Surveyor, cell_of, cluster_costs
 from agents.policies.base import Decision, Observation, Policy
 from world.grid import FREE, Cell
 from world.sensor import DEFAULT_RANGE
@@ -65,23 +64,24 @@ class Coordinated(Policy):
         self.sensor_range = sensor_range
 
     def decide(self, obs: Observation) -> Decision | None:
-        s = survey(obs.known, obs.pose, self.min_frontier_size)
-        if len(s) == 0:
-            return None
-        targets = goal_cells(s)
-        utility = 1.0 - visibility_loss(targets, list(obs.claimed.values()), self.sensor_range)
-        cost = s.cluster_cost / max(float(s.cluster_cost.max()), 1e-9)
-        best = int(np.argmax(utility - self.beta * cost))
-        return self.go_to(s, tuple(targets[best]))
+        with Surveyor(obs.known, obs.pose, self.min_frontier_size) as sv:
+            s = sv.nearest(0)
+            if len(s) == 0:
+                return None
+            targets = goal_cells(s)
+            utility = 1.0 - visibility_loss(targets, list(obs.claimed.values()), self.sensor_range)
+            cost = s.cluster_cost / max(float(s.cluster_cost.max()), 1e-9)
+            best = int(np.argmax(utility - self.beta * cost))
+            return self.go_along(sv, tuple(targets[best]))
 
 
 class CoordinatedAssignment(Policy):
     """Globally assign robots to frontier clusters with the Hungarian method.
 
-    The deciding robot builds, on its own map, one distance field per robot (its own
-    pose and every teammate's shared pose; a teammate whose pose is not free in the
-    map is left out) and a cost matrix ``C[i, t]`` over robots i and reachable
-    clusters t:
+    The deciding robot searches, on its own map, from every robot (its own pose and
+    every teammate's shared pose; a teammate whose pose is not free in the map is left
+    out; a teammate's search stops once it has reached every cluster) and builds a
+    cost matrix ``C[i, t]`` over robots i and reachable clusters t:
 
         C[i, t] = d_i(t) + w_claim * sum_{j != i} P(||g_t - goal_j||)
 
@@ -107,15 +107,20 @@ class CoordinatedAssignment(Policy):
         self.sensor_range = sensor_range
 
     def decide(self, obs: Observation) -> Decision | None:
-        s = survey(obs.known, obs.pose, self.min_frontier_size)
-        if len(s) == 0:
-            return None
+        with Surveyor(obs.known, obs.pose, self.min_frontier_size) as sv:
+            s = sv.nearest(0)
+            if len(s) == 0:
+                return None
+            return self.go_along(sv, self._choose(s, obs))
+
+    def _choose(self, s: Survey, obs: Observation) -> Cell:
+        """The goal the assignment gives this robot on the full survey ``s``."""
         mates = sorted(v for v, p in obs.teammates.items() if obs.known[p] == FREE)
         robots = sorted([obs.robot, *mates])
         targets = goal_cells(s)
         cost = np.empty((len(robots), len(s)))
         for i, v in enumerate(robots):
-            path = s.cluster_cost if v == obs.robot else self._cluster_costs(s, obs.teammates[v])
+            path = s.cluster_cost if v == obs.robot else cluster_costs(s, obs.teammates[v])
             others = [g for u, g in obs.claimed.items() if u != v]
             cost[i] = path + self.w_claim * visibility_loss(targets, others, self.sensor_range)
         # Imported here: scipy.optimize adds ~50 MB to every robot process that never assigns.
@@ -125,12 +130,4 @@ class CoordinatedAssignment(Policy):
         me = robots.index(obs.robot)
         mine = cols[rows == me]
         best = int(mine[0]) if mine.size else int(np.argmin(s.cluster_cost))
-        return self.go_to(s, cell_of(s.cluster_goal[best], obs.known.shape))
-
-    @staticmethod
-    def _cluster_costs(s: Survey, pose: Cell) -> np.ndarray:
-        """Path cost from ``pose`` to the nearest cell of every cluster of ``s`` (``inf``: unreachable)."""
-        d = distance_field(s.known, pose).ravel()[s.frontiers.cells]
-        out = np.full(len(s), np.inf)
-        np.minimum.at(out, s.frontiers.cluster, d)
-        return out
+        return cell_of(s.cluster_goal[best], obs.known.shape)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.frontiers import unknown_within
-from agents.navigation import survey
+from agents.frontiers import disk_cells, unknown_within
+from agents.navigation import Survey, Surveyor
 from agents.policies.base import Decision, Observation, Policy
 from agents.policies.coordinated import goal_cells, visibility_loss
 from world.sensor import DEFAULT_RANGE
@@ -28,6 +28,10 @@ class CostFunction(Policy):
     costs 150 cells more, so two robots split up unless the other side is much
     farther). The goal is ``g_c``, the cluster's nearest cell, so the robot scans the
     cluster as soon as possible. Ties go to the lowest cluster id.
+
+    The information term is at most the disk's cell count and the overlap term is at
+    least 0, so no cluster more than ``w_info * disk`` farther than the best cost found
+    among the nearest clusters can win: the survey stops there.
     """
 
     name = "cost_function"
@@ -41,11 +45,20 @@ class CostFunction(Policy):
         self.sensor_range = sensor_range
 
     def decide(self, obs: Observation) -> Decision | None:
-        s = survey(obs.known, obs.pose, self.min_frontier_size)
-        if len(s) == 0:
-            return None
+        claimed = list(obs.claimed.values())
+        slack = abs(self.w_info) * disk_cells(self.sensor_range) + max(-self.w_prox, 0.0) * len(claimed)
+        with Surveyor(obs.known, obs.pose, self.min_frontier_size) as sv:
+            s = sv.nearest()
+            if not sv.complete:
+                s = sv.within(float(np.min(self.scores(s, claimed))) + slack + 1e-6)
+            if len(s) == 0:
+                return None
+            best = int(np.argmin(self.scores(s, claimed)))
+            return self.go_along(sv, tuple(goal_cells(s)[best]))
+
+    def scores(self, s: Survey, claimed: list) -> np.ndarray:
+        """cost(c) of every cluster of ``s``."""
         goals = goal_cells(s)
-        info = unknown_within(obs.known, goals, self.sensor_range)
-        prox = visibility_loss(goals, list(obs.claimed.values()), self.sensor_range)
-        best = int(np.argmin(s.cluster_cost - self.w_info * info + self.w_prox * prox))
-        return self.go_to(s, tuple(goals[best]))
+        info = unknown_within(s.known, goals, self.sensor_range)
+        prox = visibility_loss(goals, claimed, self.sensor_range)
+        return s.cluster_cost - self.w_info * info + self.w_prox * prox

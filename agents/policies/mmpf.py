@@ -2,30 +2,26 @@
 
 from __future__ import annotations
 
+import ctypes
+
 import numpy as np
 
-from agents._native import lib, ptr
-from agents.gridsearch import distance_field
-from agents.navigation import Survey, cell_of, survey
+from agents._native import SearchState, lib, ptr
+from agents.gridsearch import Search
+from agents.navigation import Survey, Surveyor, cell_of
 from agents.policies.base import Decision, Observation, Policy
-from world.grid import FREE, Cell
+from world.grid import FREE
+
+_SCRATCH: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
 
-def _descend(potential: np.ndarray, known: np.ndarray, stop: np.ndarray, r: int, c: int,
-             horizon: int) -> tuple[int, int]:
-    """Steepest descent of ``potential`` from (r, c) over 8-connected free cells.
-
-    Each step moves to the lowest strictly lower neighbour (a diagonal may not cut a
-    corner; ties go to the first neighbour in row-major order). Stops on a cell of
-    ``stop``, at a local minimum, or after ``horizon`` moves; returns the last cell.
-    """
-    h, w = known.shape
-    pot = np.ascontiguousarray(potential, dtype=np.float64)
-    kn = np.ascontiguousarray(known, dtype=np.uint8)
-    st = np.ascontiguousarray(stop, dtype=np.uint8)
-    out = np.zeros(2, dtype=np.int64)
-    lib.fx_potential_descent(ptr(pot), ptr(kn), ptr(st), h, w, int(r), int(c), int(horizon), ptr(out))
-    return int(out[0]), int(out[1])
+def _scratch(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Zeroed mark and zeros buffers and a visit list for the descent's frontier-cluster checks."""
+    if n not in _SCRATCH:
+        if len(_SCRATCH) > 4:
+            _SCRATCH.clear()
+        _SCRATCH[n] = (np.zeros(n, dtype=np.uint8), np.zeros(n, dtype=np.uint8), np.empty(n, dtype=np.int32))
+    return _SCRATCH[n]
 
 
 class MMPF(Policy):
@@ -39,7 +35,7 @@ class MMPF(Policy):
 
     - ``size_f``: cells of frontier cluster f; ``D_f``: path distance from its
       representative cell (from its nearest cell when the representative is not
-      reachable), one Dijkstra field per cluster;
+      reachable);
     - ``D_j``: path distance from teammate j's shared pose (poses not free in the
       map are left out).
 
@@ -54,8 +50,12 @@ class MMPF(Policy):
     ``size_f / D_f`` skips the source cell itself; ``D_f + 1`` instead keeps every
     cluster's pull strictly growing up to its source, so a descent cannot stall on
     a plateau beside it. To bound the cost only the ``max_clusters = 8`` clusters
-    nearest by path cost attract (one distance field each, plus one per teammate);
-    ``horizon = 300`` moves.
+    nearest by path cost attract; ``horizon = 300`` moves.
+
+    U is needed only where the descent looks, so each D_f and D_j is a search grown
+    only as far as those cells (D_j only up to ``r_rep``), and the robot's own survey
+    only up to the eighth nearest cluster: whether the descent ends on a frontier
+    cell of a large enough cluster is checked at that cell.
     """
 
     name = "mmpf"
@@ -70,28 +70,59 @@ class MMPF(Policy):
         self.max_clusters = max_clusters
         self.horizon = horizon
 
-    def potential(self, s: Survey, teammates: dict[int, Cell]) -> np.ndarray:
-        """U over the map of ``s`` (``inf`` on cells the robot cannot reach)."""
-        known = s.known
-        u = np.zeros(known.shape)
-        nearest = np.argsort(s.cluster_cost, kind="stable")[: self.max_clusters]
-        for f in nearest:
-            rep = tuple(s.frontiers.representatives[f])
-            source = rep if np.isfinite(s.dist[rep]) else cell_of(s.cluster_goal[f], known.shape)
-            u -= self.k_att * s.frontiers.sizes[f] / (distance_field(known, source) + 1.0)
-        for v in sorted(teammates):
-            if known[teammates[v]] == FREE:
-                u += self.k_rep * np.maximum(0.0, self.r_rep - distance_field(known, teammates[v]))
-        u[~np.isfinite(s.dist)] = np.inf
-        return u
-
     def decide(self, obs: Observation) -> Decision | None:
-        s = survey(obs.known, obs.pose, self.min_frontier_size)
-        if len(s) == 0:
-            return None
-        stop = s.frontiers.mask
-        r, c = _descend(self.potential(s, obs.teammates), obs.known, stop, obs.pose[0], obs.pose[1],
-                        self.horizon)
-        if not stop[r, c] or (r, c) == tuple(obs.pose):
-            return self.go_to(s, cell_of(s.cluster_goal[int(np.argmin(s.cluster_cost))], obs.known.shape))
-        return self.go_to(s, (r, c))
+        with Surveyor(obs.known, obs.pose, self.min_frontier_size) as sv:
+            s = sv.nearest(self.max_clusters)
+            if len(s) == 0:
+                return None
+            # Without a reachable cluster of min_frontier_size cells every reachable cluster counts.
+            fallback = not bool(np.any(s.frontiers.sizes >= self.min_frontier_size))
+            r, c, stopped = self._descend(s, obs, 1 if fallback else self.min_frontier_size)
+            if not stopped or (r, c) == tuple(obs.pose):
+                goal = cell_of(s.cluster_goal[int(np.argmin(s.cluster_cost))], obs.known.shape)
+            else:
+                goal = (r, c)
+            return self.go_along(sv, goal)
+
+    def _descend(self, s: Survey, obs: Observation, min_size: int) -> tuple[int, int, bool]:
+        """Where the descent of U from the pose ends, and whether on a frontier cell of a cluster of
+        ``min_size`` cells; U is evaluated only at the cells the descent looks at.
+
+        Each cluster's and teammate's distance field is a :class:`Search` grown only as far
+        as those cells (a teammate's only up to ``r_rep``: farther cells add nothing), with
+        the same values as a full field, so the descent is the one over the full potential.
+        """
+        known = obs.known
+        pose = (int(obs.pose[0]), int(obs.pose[1]))
+        searches: list[Search] = []
+        try:
+            att, weights = [], []
+            for f in np.argsort(s.cluster_cost, kind="stable")[: self.max_clusters]:
+                rep = (int(s.frontiers.representatives[f][0]), int(s.frontiers.representatives[f][1]))
+                src = Search(known, rep)
+                searches.append(src)
+                if src.run(until=pose) == 2:  # the representative is not reachable from the pose
+                    src.close()
+                    src = Search(known, cell_of(s.cluster_goal[f], known.shape))
+                    searches.append(src)
+                att.append(src)
+                weights.append(self.k_att * s.frontiers.sizes[f])
+            rep_searches = []
+            for v in sorted(obs.teammates):
+                if known[obs.teammates[v]] == FREE:
+                    rep_searches.append(Search(known, obs.teammates[v]))
+                    searches.append(rep_searches[-1])
+            ptrs = ctypes.POINTER(SearchState)
+            att_arr = (ptrs * max(len(att), 1))(*[ctypes.pointer(a.state) for a in att])
+            rep_arr = (ptrs * max(len(rep_searches), 1))(*[ctypes.pointer(a.state) for a in rep_searches])
+            w = np.asarray(weights, dtype=np.float64)
+            mark, zeros, visited = _scratch(known.size)
+            out = np.zeros(3, dtype=np.int64)
+            lib.fx_mmpf_descent(ptr(known), known.shape[0], known.shape[1], ctypes.addressof(att_arr), ptr(w),
+                                len(att), ctypes.addressof(rep_arr), len(rep_searches), float(self.k_rep),
+                                float(self.r_rep), int(min_size), ptr(mark), ptr(zeros), ptr(visited), pose[0],
+                                pose[1], int(self.horizon), ptr(out))
+            return int(out[0]), int(out[1]), bool(out[2])
+        finally:
+            for src in searches:
+                src.close()

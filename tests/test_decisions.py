@@ -1,0 +1,250 @@
+"""Cheap decisions decide as the whole-map ones: each policy against a reference kept here.
+
+The references are the straightforward versions (frontier detection over the whole map,
+one full distance field per robot and per attracting cluster, a per-cluster window count
+of unknown cells); the policies stop their searches early and count in C, and must give
+the very same decisions (goal, path and cost) on half-explored maps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents._native import lib, ptr
+from agents.explore import ExploreConfig, Explorer
+from agents.frontiers import detect_frontiers, disk, unknown_within
+from agents.gridsearch import Search, distance_field, extract_path
+from agents.navigation import Survey, Surveyor, cell_of, survey
+from agents.observation import observation_vector, select_frontier
+from agents.policies import Decision, Observation, make_policy
+from agents.policies.coordinated import UNREACHABLE_COST, goal_cells, visibility_loss
+from world.grid import FREE, UNKNOWN, Cell
+from world.maps import load_map, random_starts
+from world.sim import World
+
+
+def ref_survey(known: np.ndarray, pose: Cell, min_size: int = 1) -> Survey:
+    """The survey from whole-map frontier detection and one full distance field."""
+    fr = detect_frontiers(known)
+    dist = distance_field(known, pose)
+    costs = dist.ravel()[fr.cells]
+    costs[fr.cells == pose[0] * known.shape[1] + pose[1]] = np.inf
+    reachable = np.zeros(len(fr), dtype=bool)
+    reachable[fr.cluster[np.isfinite(costs)]] = True
+    keep = np.flatnonzero(reachable & (fr.sizes >= min_size))
+    if keep.size == 0:
+        keep = np.flatnonzero(reachable)
+    sel = np.isin(fr.cluster, keep)
+    kept = fr.keep(keep)
+    cells, cl, c = fr.cells[sel], kept.cluster, costs[sel]
+    order = np.lexsort((cells, c, cl))
+    first = order[np.r_[0, np.flatnonzero(np.diff(cl[order])) + 1]] if order.size else order
+    return Survey(known, pose, kept, dist, c[first], cells[first])
+
+
+def ref_unknown_within(known: np.ndarray, cells: np.ndarray, radius: int) -> np.ndarray:
+    """One disk-masked window count per cell."""
+    unknown = np.pad(known == UNKNOWN, radius, constant_values=False)
+    mask, side = disk(radius), 2 * radius + 1
+    return np.array([np.count_nonzero(unknown[r: r + side, c: c + side] & mask) for r, c in cells], dtype=float)
+
+
+def go_to(s: Survey, goal: Cell) -> Decision | None:
+    path = extract_path(s.dist, s.known, goal)
+    return None if len(path) == 0 else Decision((int(goal[0]), int(goal[1])), path, float(s.dist[goal]))
+
+
+def ref_cost_function(obs: Observation) -> Decision | None:
+    s = ref_survey(obs.known, obs.pose, 5)
+    if len(s) == 0:
+        return None
+    goals = goal_cells(s)
+    info = ref_unknown_within(obs.known, goals, 35)
+    prox = visibility_loss(goals, list(obs.claimed.values()), 35)
+    return go_to(s, tuple(goals[int(np.argmin(s.cluster_cost - 0.02 * info + 150.0 * prox))]))
+
+
+def ref_coordinated(obs: Observation) -> Decision | None:
+    s = ref_survey(obs.known, obs.pose, 5)
+    if len(s) == 0:
+        return None
+    targets = goal_cells(s)
+    utility = 1.0 - visibility_loss(targets, list(obs.claimed.values()), 35)
+    cost = s.cluster_cost / max(float(s.cluster_cost.max()), 1e-9)
+    return go_to(s, tuple(targets[int(np.argmax(utility - cost))]))
+
+
+def ref_assignment(obs: Observation) -> Decision | None:
+    from scipy.optimize import linear_sum_assignment
+
+    s = ref_survey(obs.known, obs.pose, 5)
+    if len(s) == 0:
+        return None
+    robots = sorted([obs.robot, *(v for v, p in obs.teammates.items() if obs.known[p] == FREE)])
+    targets = goal_cells(s)
+    cost = np.empty((len(robots), len(s)))
+    for i, v in enumerate(robots):
+        if v == obs.robot:
+            path = s.cluster_cost
+        else:
+            d = distance_field(obs.known, obs.teammates[v]).ravel()[s.frontiers.cells]
+            path = np.full(len(s), np.inf)
+            np.minimum.at(path, s.frontiers.cluster, d)
+        others = [g for u, g in obs.claimed.items() if u != v]
+        cost[i] = path + 300.0 * visibility_loss(targets, others, 35)
+    rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, UNREACHABLE_COST))
+    mine = cols[rows == robots.index(obs.robot)]
+    best = int(mine[0]) if mine.size else int(np.argmin(s.cluster_cost))
+    return go_to(s, cell_of(s.cluster_goal[best], obs.known.shape))
+
+
+def ref_mmpf(obs: Observation) -> Decision | None:
+    s = ref_survey(obs.known, obs.pose, 5)
+    if len(s) == 0:
+        return None
+    known = obs.known
+    u = np.zeros(known.shape)
+    for f in np.argsort(s.cluster_cost, kind="stable")[:8]:
+        rep = tuple(s.frontiers.representatives[f])
+        source = rep if np.isfinite(s.dist[rep]) else cell_of(s.cluster_goal[f], known.shape)
+        u -= 1.0 * s.frontiers.sizes[f] / (distance_field(known, source) + 1.0)
+    for v in sorted(obs.teammates):
+        if known[obs.teammates[v]] == FREE:
+            u += 1.0 * np.maximum(0.0, 60.0 - distance_field(known, obs.teammates[v]))
+    u[~np.isfinite(s.dist)] = np.inf
+    stop = s.frontiers.mask.astype(np.uint8)
+    out = np.zeros(2, dtype=np.int64)
+    h, w = known.shape
+    lib.fx_potential_descent(ptr(u), ptr(known), ptr(stop), h, w, obs.pose[0], obs.pose[1], 300, ptr(out))
+    r, c = int(out[0]), int(out[1])
+    if not stop[r, c] or (r, c) == tuple(obs.pose):
+        return go_to(s, cell_of(s.cluster_goal[int(np.argmin(s.cluster_cost))], known.shape))
+    return go_to(s, (r, c))
+
+
+def ref_learned(name: str):
+    pol = make_policy(name)
+
+    def decide(obs: Observation) -> Decision | None:
+        s = ref_survey(obs.known, obs.pose, 5)
+        action = float(pol.actor(observation_vector(obs.known, obs.pose, pol.obs_size))[0])
+        k = select_frontier(s, obs.pose, action, pol.direction_weight, pol.info_weight)
+        return None if k is None else go_to(s, cell_of(int(s.cluster_goal[k]), obs.known.shape))
+
+    return decide
+
+
+REFERENCES = {"cost_function": ref_cost_function, "coordinated": ref_coordinated,
+              "coordinated_assignment": ref_assignment, "mmpf": ref_mmpf}
+
+
+def random_map(rng: np.random.Generator) -> tuple[np.ndarray, Cell]:
+    h, w = (int(v) for v in rng.integers(4, 50, 2))
+    p = rng.dirichlet([4, 1, 1])
+    known = rng.choice(np.array([0, 1, 2], dtype=np.uint8), size=(h, w), p=p).astype(np.uint8)
+    free = np.argwhere(known == FREE)
+    if len(free) == 0:
+        known[0, 0] = FREE
+        free = np.array([[0, 0]])
+    r, c = free[rng.integers(len(free))]
+    return known, (int(r), int(c))
+
+
+def observations() -> list[Observation]:
+    """Every robot's observation, with teammates and claims, at several stages of office explorations."""
+    truth = load_map("office")
+    out = []
+    for seed, n in [(0, 3), (1, 2)]:
+        for coverage in (0.15, 0.45, 0.75, 0.95):
+            world = World(truth, random_starts(truth, n, np.random.default_rng(seed)))
+            ex = Explorer(world, [make_policy("greedy") for _ in range(n)], ExploreConfig(target_coverage=coverage))
+            ex.run()
+            for u in range(n):
+                mates = {v: world.poses[v] for v in range(n) if v != u}
+                claimed = {v: ex.brains[v].goal for v in mates if ex.brains[v].goal is not None}
+                out.append(Observation(u, world.poses[u], world.local_map(u), mates, claimed))
+    return out
+
+
+def random_observations(n: int = 60) -> list[Observation]:
+    """Random maps (small clusters, walled-off pockets) with a teammate and a claimed goal."""
+    rng = np.random.default_rng(11)
+    out = []
+    for _ in range(n):
+        known, pose = random_map(rng)
+        free = np.argwhere(known == FREE)
+        mate = tuple(int(v) for v in free[rng.integers(len(free))])
+        goal = (int(rng.integers(known.shape[0])), int(rng.integers(known.shape[1])))
+        out.append(Observation(0, pose, known, {1: mate}, {1: goal}))
+    return out
+
+
+OBSERVATIONS = observations() + random_observations()
+
+
+def same(a: Decision | None, b: Decision | None) -> bool:
+    if a is None or b is None:
+        return a is b
+    return a.goal == b.goal and a.cost == b.cost and np.array_equal(a.path, b.path)
+
+
+@pytest.mark.parametrize("min_size", [1, 3, 6])
+def test_survey_matches_the_whole_map_survey(min_size: int) -> None:
+    rng = np.random.default_rng(min_size)
+    for _ in range(150):
+        known, pose = random_map(rng)
+        a, b = ref_survey(known, pose, min_size), survey(known, pose, min_size)
+        for f in ("cells", "cluster", "sizes", "centroids", "representatives"):
+            x, y = getattr(a.frontiers, f), getattr(b.frontiers, f)
+            assert x.dtype == y.dtype and np.array_equal(x, y), f
+        for f in ("dist", "cluster_cost", "cluster_goal"):
+            x, y = getattr(a, f), getattr(b, f)
+            assert x.dtype == y.dtype and np.array_equal(x, y), f
+
+
+def test_surveyor_within_is_the_full_survey_cut_at_the_radius() -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(100):
+        known, pose = random_map(rng)
+        full = ref_survey(known, pose, 1)
+        radius = float(rng.uniform(0, 40))
+        with Surveyor(known, pose, 1) as sv:
+            s = sv.within(radius)
+            complete = sv.complete
+        if len(full) and not complete and full.frontiers.sizes.max() >= 1:
+            inside = np.flatnonzero(full.cluster_cost <= radius)
+            assert np.array_equal(s.cluster_cost, full.cluster_cost[inside])
+            assert np.array_equal(s.cluster_goal, full.cluster_goal[inside])
+            assert np.array_equal(s.frontiers.sizes, full.frontiers.sizes[inside])
+
+
+def test_search_costs_match_the_distance_field() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(100):
+        known, pose = random_map(rng)
+        ref = distance_field(known, pose)
+        with Search(known, pose) as s:
+            cells = np.argwhere(known == FREE)[:20]
+            assert all(s.cost(tuple(c)) == ref[tuple(c)] for c in cells)
+            s.run()
+            assert np.array_equal(s.field(), ref)
+
+
+def test_unknown_within_matches_the_window_count() -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        h, w = (int(v) for v in rng.integers(1, 80, 2))
+        known = rng.integers(0, 3, (h, w)).astype(np.uint8)
+        cells = np.stack([rng.integers(0, h, 6), rng.integers(0, w, 6)], axis=1)
+        radius = int(rng.integers(0, 40))
+        a, b = ref_unknown_within(known, cells, radius), unknown_within(known, cells, radius)
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("name", sorted(REFERENCES) + ["maddpg", "ddpg"])
+def test_decisions_match_the_reference(name: str) -> None:
+    ref = REFERENCES[name] if name in REFERENCES else ref_learned(name)
+    pol = make_policy(name)
+    for obs in OBSERVATIONS:
+        assert same(pol.decide(obs), ref(obs)), (obs.robot, obs.pose)
