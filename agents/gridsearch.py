@@ -166,6 +166,8 @@ class Search:
         _check_start(known, start)
         self.known = known
         n = known.size
+        if n not in _POOL and len(_POOL) > 4:
+            _POOL.clear()
         free = _POOL.setdefault(n, [])
         self._buf = free.pop() if free else _Buffers(n)
         b = self._buf
