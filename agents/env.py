@@ -38,8 +38,8 @@ import gymnasium
 import numpy as np
 from pettingzoo import ParallelEnv
 
-from agents.navigation import cell_of, path_to, survey
-from agents.observation import DIRECTION_WEIGHT, encode_map, observation_vector, select_frontier
+from agents.navigation import Surveyor
+from agents.observation import DIRECTION_WEIGHT, encode_map, frontier_for, observation_vector
 from world.grid import Cell
 from world.maps import GroundTruth, jittered_starts, load_maps, random_starts
 from world.sim import InvalidMove, World, WorldConfig
@@ -67,11 +67,12 @@ def plan_path(known: np.ndarray, pose: Cell, action: float, min_frontier: int = 
               direction_weight: float = DIRECTION_WEIGHT, info_weight: float = 0.0) -> np.ndarray | None:
     """The path (k, 2) from ``pose`` to the frontier that direction ``action`` selects; ``None`` if none.
 
-    The one rule both the in-process environment and a distributed robot process use.
+    The one rule both the in-process environment and a distributed robot process use
+    (:func:`agents.observation.frontier_for`, as the ``Learned`` policy decides).
     """
-    s = survey(known, pose, min_frontier)
-    k = select_frontier(s, pose, action, direction_weight, info_weight)
-    return None if k is None else path_to(s, cell_of(int(s.cluster_goal[k]), known.shape))
+    with Surveyor(known, pose, min_frontier) as sv:
+        goal = frontier_for(sv, pose, action, direction_weight, info_weight)
+        return None if goal is None else sv.path(goal)[0]
 
 
 class ExplorationEnv(ParallelEnv):

@@ -11,8 +11,8 @@ import math
 import numpy as np
 
 from agents._native import lib, ptr
-from agents.frontiers import unknown_within
-from agents.navigation import Survey, cell_of
+from agents.frontiers import disk_cells, unknown_within
+from agents.navigation import Survey, Surveyor, cell_of
 from world.grid import Cell
 from world.sensor import DEFAULT_RANGE
 
@@ -89,3 +89,21 @@ def select_frontier(s: Survey, pose: Cell, action: float, direction_weight: floa
     if info_weight:
         cost = cost - info_weight * unknown_within(s.known, goals, DEFAULT_RANGE)
     return int(np.argmin(cost))
+
+
+def rule_slack(direction_weight: float, info_weight: float) -> float:
+    """How much farther than the nearest cluster the rule can reach: its bearing term lies in
+    [0, pi] and its information term in [0, cells of the sensor disk]."""
+    return abs(direction_weight) * 4.0 + abs(info_weight) * disk_cells(DEFAULT_RANGE)
+
+
+def frontier_for(sv: Surveyor, pose: Cell, action: float, direction_weight: float = DIRECTION_WEIGHT,
+                 info_weight: float = 0.0) -> Cell | None:
+    """The goal :func:`select_frontier` picks, searching only as far as a cluster could still win."""
+    s = sv.nearest()
+    if len(s) == 0:
+        return None
+    if not sv.complete:
+        s = sv.within(float(s.cluster_cost.min()) + rule_slack(direction_weight, info_weight) + 1e-6)
+    k = select_frontier(s, pose, action, direction_weight, info_weight)
+    return None if k is None else cell_of(int(s.cluster_goal[k]), s.known.shape)

@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from agents.env import ExplorationEnv, parallel_env
+from agents.env import ExplorationEnv, parallel_env, plan_path
 from agents.maddpg import Config, Trainer, train
-from agents.observation import encode_map
+from agents.navigation import cell_of, path_to, survey
+from agents.observation import encode_map, select_frontier
 from agents.vector_env import VectorEnv
 from tests.test_learning import open_room, small_env
 from world.grid import FREE, OCCUPIED, UNKNOWN
@@ -199,3 +200,25 @@ def test_cuda_without_a_gpu_is_a_clear_error(tmp_path: Path) -> None:
                         "--device", "cuda", "--out", str(tmp_path), "--quiet"], capture_output=True, text=True,
                        timeout=300)
     assert p.returncode == 2 and "no CUDA device" in p.stderr
+
+
+def test_plan_path_equals_the_full_survey_rule() -> None:
+    """The bounded search picks the goal and path the rule picks on a full survey of the map."""
+    env = parallel_env(map="office", n_robots=2, seed=0)
+    rng = np.random.default_rng(0)
+    checked = 0
+    for episode in range(3):
+        env.reset(seed=episode)
+        for _ in range(12):
+            actions = rng.uniform(-np.pi, np.pi, 2)
+            for u in range(2):
+                known, pose = env.world.local_map(u), env.world.poses[u]
+                for dw, iw in ((10.0, 0.0), (10.0, 0.02), (0.0, 0.0), (40.0, 0.1)):
+                    s = survey(known, pose, 5)
+                    k = select_frontier(s, pose, float(actions[u]), dw, iw)
+                    want = None if k is None else path_to(s, cell_of(int(s.cluster_goal[k]), known.shape))
+                    got = plan_path(known, pose, float(actions[u]), 5, dw, iw)
+                    assert (got is None) == (want is None) and (got is None or np.array_equal(got, want))
+                    checked += 1
+            env.step({a: actions[u: u + 1] for u, a in enumerate(env.possible_agents)})
+    assert checked == 3 * 12 * 2 * 4

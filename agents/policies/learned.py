@@ -11,11 +11,9 @@ from __future__ import annotations
 from pathlib import Path
 
 from agents.actor_numpy import NumpyActor
-from agents.frontiers import disk_cells
-from agents.navigation import Surveyor, cell_of
-from agents.observation import DIRECTION_WEIGHT, observation_vector, select_frontier
+from agents.navigation import Surveyor
+from agents.observation import DIRECTION_WEIGHT, frontier_for, observation_vector
 from agents.policies.base import Decision, Observation, Policy
-from world.sensor import DEFAULT_RANGE
 
 TRAINED = Path(__file__).resolve().parents[1] / "trained"
 
@@ -45,9 +43,6 @@ class Learned(Policy):
         self.obs_size = int(self.actor.meta.get("obs_size", 24))
         self.direction_weight = float(self.actor.meta.get("direction_weight", DIRECTION_WEIGHT))
         self.info_weight = float(self.actor.meta.get("info_weight", 0.0))
-        # The rule's bearing term lies in [0, pi] and its information term in [0, disk cells], so no
-        # cluster farther than the nearest one by more than this can be selected.
-        self.slack = abs(self.direction_weight) * 4.0 + abs(self.info_weight) * disk_cells(DEFAULT_RANGE)
         expected = 4 * self.obs_size**2 + 2
         if self.actor.obs_dim != expected:
             raise ValueError(f"{path}: actor takes {self.actor.obs_dim} inputs, obs_size {self.obs_size} "
@@ -58,13 +53,8 @@ class Learned(Policy):
     def decide(self, obs: Observation) -> Decision | None:
         action = float(self.actor(observation_vector(obs.known, obs.pose, self.obs_size))[0])
         with Surveyor(obs.known, obs.pose, self.min_frontier_size) as sv:
-            s = sv.nearest()
-            if not sv.complete:
-                s = sv.within(float(s.cluster_cost.min()) + self.slack + 1e-6)
-            k = select_frontier(s, obs.pose, action, self.direction_weight, self.info_weight)
-            if k is None:
-                return None
-            return self.go_along(sv, cell_of(int(s.cluster_goal[k]), obs.known.shape))
+            goal = frontier_for(sv, obs.pose, action, self.direction_weight, self.info_weight)
+            return None if goal is None else self.go_along(sv, goal)
 
 
 class MADDPGPolicy(Learned):
