@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from world._native import observe
+
 THRESHOLDS = (0.90, 0.98)
 
 
@@ -36,13 +38,9 @@ class MetricsTracker:
 
     def observe(self, u: int, flat: np.ndarray) -> None:
         """Robot ``u``'s sensor saw the cells ``flat`` (flat indices, each once)."""
-        mine = self._seen_self[u]
-        new_self = flat[~mine[flat]]
-        mine[new_self] = True
-        self.cells_observed[u] += new_self.size
-        new_any = new_self[~self._seen_any[new_self]]
-        self._seen_any[new_any] = True
-        self.known += new_any.size
+        own, anyone = observe(np.asarray(flat, dtype=np.int64), self._seen_self[u], self._seen_any)
+        self.cells_observed[u] += own
+        self.known += anyone
 
     def add_robot(self) -> None:
         """Room for one more robot (a robot joining a running fleet)."""

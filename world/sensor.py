@@ -12,23 +12,12 @@ every cell of every ray however early it is blocked.
 
 from __future__ import annotations
 
-import ctypes
-import importlib.util
+import functools
 
 import numpy as np
 
+from world._native import lib as _lib
 from world.grid import FREE, UNKNOWN, Cell
-
-_spec = importlib.util.find_spec("world._scanc")
-if _spec is None or _spec.origin is None:
-    raise ImportError("the sensor's C kernel (world._scanc) is not built: reinstall with `pip install -e .`")
-_lib = ctypes.CDLL(_spec.origin)
-_lib.sc_rays.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,
-                         ctypes.c_int64, ctypes.c_int64, ctypes.c_uint8, ctypes.c_void_p]
-_lib.sc_rays.restype = None
-_lib.sc_gather.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64, ctypes.c_void_p, ctypes.c_int64,
-                           ctypes.c_void_p, ctypes.c_void_p, ctypes.c_uint8, ctypes.c_void_p, ctypes.c_void_p]
-_lib.sc_gather.restype = ctypes.c_int64
 
 DEFAULT_RANGE = 35
 
@@ -72,6 +61,12 @@ class Sensor:
         self._lengths = valid.sum(axis=1).astype(np.int64)
         self._rays = offsets
 
+    @staticmethod
+    @functools.lru_cache(maxsize=8)
+    def shared(range_cells: int = DEFAULT_RANGE) -> Sensor:
+        """One sensor per range for the whole process (its rays never change; building them takes ~25 ms)."""
+        return Sensor(range_cells)
+
     def bind(self, truth: np.ndarray) -> Scanner:
         """A scanner for one ground truth (padded once, so scans need no bounds checks)."""
         return Scanner(self, truth)
@@ -96,6 +91,11 @@ class Scanner:
         self._rays_args = (self._padded.ctypes.data, self._ray_off.ctypes.data, sensor._ids.ctypes.data,
                            sensor._lengths.ctypes.data, len(sensor._lengths), self._ray_off.shape[1])
         self._gather_args = (len(self._cell_off), self._cell_off_padded.ctypes.data, self._cell_off.ctypes.data)
+        # Scratch reused by every scan (the gather leaves `hit` zeroed); a scanner serves one thread.
+        self._hit = np.zeros(len(self._cell_off), dtype=np.uint8)
+        self._flat = np.empty(len(self._cell_off), dtype=np.int64)
+        self._states = np.empty(len(self._cell_off), dtype=np.uint8)
+        self._scratch = (self._hit.ctypes.data, self._flat.ctypes.data, self._states.ctypes.data)
 
     def scan(self, pose: Cell) -> tuple[np.ndarray, np.ndarray]:
         """Visible cells from ``pose``: flat indices into the map and their true states."""
@@ -104,12 +104,10 @@ class Scanner:
             raise ValueError(f"pose {pose} is outside the map {self.shape}")
         base = (pose[0] + r) * self._row_stride + pose[1] + r
         n_cells, cell_off_padded, cell_off = self._gather_args
-        hit = np.zeros(n_cells, dtype=np.uint8)
         padded, ray_off, ids, lengths, n_rays, stride = self._rays_args
+        hit, flat, states = self._scratch
         # A ray sees its cells up to and including the first one that is not free.
-        _lib.sc_rays(padded, base, ray_off, ids, lengths, n_rays, stride, FREE, hit.ctypes.data)
-        flat = np.empty(n_cells, dtype=np.int64)
-        states = np.empty(n_cells, dtype=np.uint8)
-        k = _lib.sc_gather(padded, base, pose[0] * self.shape[1] + pose[1], hit.ctypes.data, n_cells,
-                           cell_off_padded, cell_off, UNKNOWN, flat.ctypes.data, states.ctypes.data)
-        return flat[:k].copy(), states[:k].copy()
+        _lib.sc_rays(padded, base, ray_off, ids, lengths, n_rays, stride, FREE, hit)
+        k = _lib.sc_gather(padded, base, pose[0] * self.shape[1] + pose[1], hit, n_cells,
+                           cell_off_padded, cell_off, UNKNOWN, flat, states)
+        return self._flat[:k].copy(), self._states[:k].copy()

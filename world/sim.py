@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.sparse.csgraph import connected_components
 
+from world._native import reveal
 from world.grid import UNKNOWN, Cell, is_valid_move, step_length
 from world.maps import GroundTruth, check_starts
 from world.metrics import MetricsTracker
@@ -62,7 +63,7 @@ class World:
         self.shape = truth.shape
         self._truth_flat = truth.cells.ravel()
         self._free = truth.free
-        self.scanner = Sensor(self.config.sensor_range).bind(truth.cells)
+        self.scanner = Sensor.shared(self.config.sensor_range).bind(truth.cells)
         self.local = np.full((self.n, *self.shape), UNKNOWN, dtype=np.uint8)
         self.fused = np.full(self.shape, UNKNOWN, dtype=np.uint8)
         self.poses: list[Cell] = [(int(r), int(c)) for r, c in starts]
@@ -216,9 +217,7 @@ class World:
 
     def _sense(self, u: int) -> int:
         flat, states = self.scanner.scan(self.poses[u])
-        local = self.local[u].reshape(-1)
-        new = flat[local[flat] == UNKNOWN]
-        local[new] = self._truth_flat[new]
+        new = reveal(flat, self._truth_flat, self.local[u].reshape(-1), UNKNOWN)
         self._pending[u].append(new)
         if self.track_changes:
             self._sensed_out[u].append(new)
