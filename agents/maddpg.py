@@ -17,6 +17,7 @@ scales the action range, as in the common MADDPG implementation the paper builds
 from __future__ import annotations
 
 import json
+import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -34,6 +35,7 @@ from agents.policies.learned import Learned
 from agents.vector_env import VectorEnv
 from world.sim import World, WorldConfig
 
+SWITCH_INTERVAL_S = 0.0005  # CPython's thread switch interval while the learner thread runs beside the environments
 CHECKPOINT_FORMAT = "fleet-maddpg-checkpoint-v2"  # v2: every robot's networks in one module
 
 
@@ -483,6 +485,9 @@ def train(cfg: Config, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path,
     venv = VectorEnv([env] + [ExplorationEnv(env.maps, env.config, seed=[cfg.seed, e]) for e in range(1, cfg.envs)])
     venv.reset()
     t0 = time.perf_counter()
+    switch = sys.getswitchinterval()
+    if cfg.overlap:  # the learner thread gets the GIL back sooner after each C call (5 ms by default)
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:
         while trainer.episode < cfg.episodes:
             for row in trainer.step_envs(venv, learn=True):
@@ -498,6 +503,7 @@ def train(cfg: Config, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path,
                     progress(trainer.episode, row)
     finally:
         trainer.close()
+        sys.setswitchinterval(switch)
     return trainer
 
 
