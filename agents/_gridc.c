@@ -207,8 +207,9 @@ int64_t fx_label(const uint8_t *mask, int64_t h, int64_t w, int32_t *label, int3
 }
 
 /* Counts of each cell state (0 free, 1 occupied, 2 unknown) in every (bh, bw) block of a map cut into
- * size x size blocks (the last blocks may stick out past the map): `counts` is (3, size, size), zeroed on
- * entry. One pass over the map: the pooled channels of a learned actor's observation. */
+ * size x size blocks (the last blocks may stick out past the map; any other state, such as the padding 3 of
+ * an egocentric window, counts as none): `counts` is (3, size, size), zeroed on entry. One pass over the map:
+ * the pooled channels of a learned actor's observation. */
 void fx_pool_counts(const uint8_t *known, int64_t h, int64_t w, int64_t size, int64_t bh, int64_t bw,
                     int32_t *counts) {
     int64_t plane = size * size;
@@ -217,12 +218,15 @@ void fx_pool_counts(const uint8_t *known, int64_t h, int64_t w, int64_t size, in
         int32_t *block_row = counts + (r / bh) * size;
         for (int64_t bc = 0; bc < size; bc++) {
             int64_t c0 = bc * bw, c1 = c0 + bw < w ? c0 + bw : w;
-            int32_t n[3] = {0, 0, 0};
-            for (int64_t c = c0; c < c1; c++)
-                if (row[c] < 3) n[row[c]]++;
-            block_row[bc] += n[0];
-            block_row[plane + bc] += n[1];
-            block_row[2 * plane + bc] += n[2];
+            int32_t n0 = 0, n1 = 0, n2 = 0; /* branch-free: vectorises, and maps are noisy */
+            for (int64_t c = c0; c < c1; c++) {
+                n0 += row[c] == 0;
+                n1 += row[c] == 1;
+                n2 += row[c] == 2;
+            }
+            block_row[bc] += n0;
+            block_row[plane + bc] += n1;
+            block_row[2 * plane + bc] += n2;
         }
     }
 }
