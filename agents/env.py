@@ -2,14 +2,20 @@
 
 Built on the world simulator and the navigation stack, as in the seed paper:
 
-- **Observation** of robot u: its local map encoded for a network, four channels
-  (free, occupied, unknown, own position) pooled down to ``obs_size`` x ``obs_size``
-  (each pooled cell holds the fraction of its block in that state), then its own
-  location (row, col) scaled to [0, 1]. Flattened into one float32 vector. A robot
-  sees its own location only, never another robot's.
-- **Global state** (for the centralized critic only): the fused map's three channels
-  plus one channel with every robot's position, pooled the same way, then every
-  robot's location.
+- **Observation** of robot u (``obs``, :class:`agents.observation.ObsSpec`), one float32
+  vector; a robot sees its own location only, never another robot's:
+
+  - ``pooled`` (the paper's, the default): its whole local map as four channels (free,
+    occupied, unknown, own position) pooled down to ``obs_size`` x ``obs_size`` (each
+    pooled cell holds the fraction of its block in that state), then its own location
+    (row, col) scaled to [0, 1]. What a pooled cell covers depends on the map's size.
+  - ``egocentric``: per scale s of ``obs_scales``, the ``obs_size * s`` square centred on
+    the robot cut into ``obs_size`` x ``obs_size`` blocks of s x s cells, each with its
+    free, occupied and unknown fractions (outside the map: none of the three). No
+    absolute location: the same surroundings give the same observation on any map.
+- **Global state** (for the centralized critic only, either kind): the fused map's three
+  channels plus one channel with every robot's position, pooled, then every robot's
+  location (:meth:`ExplorationEnv.state`).
 - **Action** of robot u: a direction a in [-pi, pi] (0 = east / +col, pi/2 = north
   / -row, counter-clockwise). The direction selects the target frontier: the
   reachable frontier cluster with the least ``path cost + direction_weight * gap``,
@@ -39,7 +45,7 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from agents.navigation import cell_of, path_to, survey
-from agents.observation import DIRECTION_WEIGHT, encode_map, observation_vector, select_frontier
+from agents.observation import DIRECTION_WEIGHT, EGO_SCALES, ObsSpec, encode_map, select_frontier
 from world.grid import Cell
 from world.maps import GroundTruth, jittered_starts, load_maps, random_starts
 from world.sim import InvalidMove, World, WorldConfig
@@ -50,7 +56,9 @@ class EnvConfig:
     """Settings of the learning environment."""
 
     n_robots: int = 2
-    obs_size: int = 24
+    obs: str = "pooled"  # observation kind: "pooled" (the paper's) or "egocentric" (agents.observation.ObsSpec)
+    obs_size: int = 24  # cells a side of the pooled grid, or of each egocentric scale
+    obs_scales: tuple[int, ...] = EGO_SCALES  # egocentric only: map cells per observation cell at each scale
     sensor_range: int = 35
     max_steps: int = 100
     max_moves: int = 10
@@ -88,7 +96,8 @@ class ExplorationEnv(ParallelEnv):
         self.possible_agents = [f"robot_{u}" for u in range(cfg.n_robots)]
         self.agents: list[str] = []
         self.render_mode = None
-        self.obs_dim = 4 * cfg.obs_size**2 + 2
+        self.obs_spec = ObsSpec.of(cfg.obs, cfg.obs_size, cfg.obs_scales)
+        self.obs_dim = self.obs_spec.dim
         self.state_dim = 4 * cfg.obs_size**2 + 2 * cfg.n_robots
         self._obs_space = gymnasium.spaces.Box(0.0, 1.0, (self.obs_dim,), np.float32)
         self._act_space = gymnasium.spaces.Box(-np.pi, np.pi, (1,), np.float32)
@@ -106,9 +115,17 @@ class ExplorationEnv(ParallelEnv):
     # --------------------------------------------------------------- encoding
 
     def observe(self, u: int) -> np.ndarray:
-        return observation_vector(self.world.local_map(u), self.world.poses[u], self.config.obs_size)
+        return self.obs_spec.encode(self.world.local_map(u), self.world.poses[u])
 
     def state(self) -> np.ndarray:
+        """The critics' input: the fused map pooled with every robot's position, then every robot's location.
+
+        The same for both observation kinds, on purpose: the critic never leaves training, so
+        only the actors need observations that transfer across maps; this state is already a
+        fixed size on any map, it is the paper's, and keeping it leaves the trainer, the replay
+        buffer and the transition messages as they are. (A robot-centred state would need one
+        state per critic, n times the size.)
+        """
         w = self.world
         grid = encode_map(w.fused, w.poses, self.config.obs_size).ravel()
         locs = np.array([[r / max(w.shape[0] - 1, 1), c / max(w.shape[1] - 1, 1)] for r, c in w.poses],

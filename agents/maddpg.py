@@ -503,7 +503,7 @@ def train(cfg: Config, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path,
 
 def actor_meta(env: ExplorationEnv) -> dict:
     """What a robot running an exported actor needs to know of the environment it was trained in."""
-    return {"obs_size": env.config.obs_size, "direction_weight": env.config.direction_weight,
+    return {**env.obs_spec.meta(), "direction_weight": env.config.direction_weight,
             "info_weight": env.config.info_weight}
 
 

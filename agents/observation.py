@@ -7,6 +7,7 @@ imports this, not the training environment.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -52,6 +53,97 @@ def observation_vector(known: np.ndarray, pose: Cell, obs_size: int) -> np.ndarr
     h, w = known.shape
     loc = np.array([pose[0] / max(h - 1, 1), pose[1] / max(w - 1, 1)], dtype=np.float32)
     return np.concatenate([encode_map(known, [pose], obs_size).ravel(), loc])
+
+
+OBS_KINDS = ("pooled", "egocentric")
+EGO_SCALES = (1, 4, 16)  # map cells per observation cell at each scale of an egocentric observation
+
+
+def egocentric_counts(known: np.ndarray, pose: Cell, size: int, scale: int) -> np.ndarray:
+    """Cells of each state per ``scale`` x ``scale`` block of the ``size * scale`` square around ``pose``:
+    (3, size, size) int32, with ``pose`` in block (size // 2, size // 2); cells outside the map count as none.
+
+    The window is copied into a buffer padded with 3 (a state the C kernel skips), then block-counted.
+    """
+    side = size * scale
+    r0, c0 = pose[0] - side // 2, pose[1] - side // 2
+    h, w = known.shape
+    window = np.full((side, side), 3, dtype=np.uint8)
+    rs, re, cs, ce = max(r0, 0), min(r0 + side, h), max(c0, 0), min(c0 + side, w)
+    if rs < re and cs < ce:
+        window[rs - r0:re - r0, cs - c0:ce - c0] = known[rs:re, cs:ce]
+    counts = np.zeros((3, size, size), dtype=np.int32)
+    lib.fx_pool_counts(ptr(window), side, side, size, scale, scale, ptr(counts))
+    return counts
+
+
+def egocentric_vector(known: np.ndarray, pose: Cell, size: int, scales: tuple[int, ...] = EGO_SCALES) -> np.ndarray:
+    """A robot-centred observation: per scale, the free, occupied, unknown fraction of each block, flattened.
+
+    No absolute location: the same surroundings give the same vector anywhere on any map.
+    The fraction of a block outside the map is 1 minus its three values.
+    """
+    out = np.empty((len(scales), 3, size, size), dtype=np.float32)
+    for i, s in enumerate(scales):
+        np.divide(egocentric_counts(known, pose, size, s), np.float32(s * s), out=out[i], dtype=np.float32)
+    return out.ravel()
+
+
+@dataclass(frozen=True)
+class ObsSpec:
+    """What an actor's input is: the kind (``pooled`` or ``egocentric``), cells a side, and the egocentric scales.
+
+    One value shared by the environment, exported actors' metadata, :class:`~agents.policies.learned.Learned`
+    and the distributed robots, so every one of them encodes exactly as training did.
+    """
+
+    kind: str = "pooled"
+    size: int = 24
+    scales: tuple[int, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.kind not in OBS_KINDS:
+            raise ValueError(f"observation kind {self.kind!r} is not one of {OBS_KINDS}")
+        if not 1 <= self.size <= 1024:
+            raise ValueError(f"observation size {self.size} is not in 1..1024")
+        if self.kind == "pooled" and self.scales:
+            raise ValueError("a pooled observation has no scales")
+        if self.kind == "egocentric" and not (1 <= len(self.scales) <= 8 and all(1 <= s <= 256 for s in self.scales)):
+            raise ValueError(f"egocentric scales must be 1 to 8 integers in 1..256, got {list(self.scales)}")
+
+    @classmethod
+    def of(cls, kind: str, size: int, scales: tuple[int, ...] | list[int] = EGO_SCALES) -> ObsSpec:
+        """The spec for ``kind`` (``scales`` are dropped for pooled)."""
+        return cls(kind, int(size), tuple(int(s) for s in scales) if kind == "egocentric" else ())
+
+    @classmethod
+    def from_meta(cls, meta: dict) -> ObsSpec:
+        """The spec an actor file records; a file without ``obs`` is pooled (every actor before egocentric)."""
+        return cls(str(meta.get("obs", "pooled")), int(meta.get("obs_size", 24)),
+                   tuple(int(s) for s in meta.get("obs_scales", ())))
+
+    def meta(self) -> dict:
+        """The actor-metadata fields that :meth:`from_meta` reads back."""
+        return {"obs": self.kind, "obs_size": self.size, **({"obs_scales": list(self.scales)} if self.scales else {})}
+
+    @property
+    def dim(self) -> int:
+        """Length of the observation vector."""
+        return 4 * self.size**2 + 2 if self.kind == "pooled" else 3 * len(self.scales) * self.size**2
+
+    def encode(self, known: np.ndarray, pose: Cell) -> np.ndarray:
+        """Robot ``pose``'s observation of its local map ``known``."""
+        if self.kind == "pooled":
+            return observation_vector(known, pose, self.size)
+        return egocentric_vector(known, pose, self.size, self.scales)
+
+    def check(self, obs_dim: int, what: str) -> None:
+        """Raise a clear ValueError if an actor taking ``obs_dim`` inputs does not fit this observation."""
+        if obs_dim != self.dim:
+            raise ValueError(f"{what}: actor takes {obs_dim} inputs, the {self} observation gives {self.dim}")
+
+    def __str__(self) -> str:
+        return f"{self.kind} {self.size}x{self.size}" + (f" at scales {list(self.scales)}" if self.scales else "")
 
 
 def bearing(frm: Cell, to: np.ndarray) -> np.ndarray:

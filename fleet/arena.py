@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.env import EnvConfig, ExplorationEnv
-from agents.observation import DIRECTION_WEIGHT
+from agents.observation import DIRECTION_WEIGHT, EGO_SCALES
 from fleet import messages as msg
 from fleet.launcher import python_module, reap
 from fleet.options import Many, nonnegative_int, option_words, positive_float
@@ -67,13 +67,16 @@ class ArenaSettings:
     plan_timeout_s: float = 60.0
     max_lead: int = 10  # transitions an arena may be ahead of the trainer's acknowledgement
     ack_timeout_s: float = 10.0
+    obs: str = "pooled"  # the observation kind and egocentric scales (agents.observation.ObsSpec)
+    obs_scales: tuple[int, ...] = EGO_SCALES
 
     @property
     def arena_run(self) -> str:
         return msg.check_run_name(f"{self.run}-a{self.arena}")
 
     def env_config(self) -> EnvConfig:
-        return EnvConfig(n_robots=self.robots, obs_size=self.obs_size, max_steps=self.max_steps,
+        return EnvConfig(n_robots=self.robots, obs=self.obs, obs_size=self.obs_size,
+                         obs_scales=tuple(self.obs_scales), max_steps=self.max_steps,
                          max_moves=self.max_moves, direction_weight=self.direction_weight, penalty=self.penalty,
                          starts=tuple(self.starts) if self.starts else None,
                          start_jitter=self.start_jitter, info_weight=self.info_weight)
@@ -186,7 +189,8 @@ class Arena:
                           msg.Decide(self.episode, self.env.steps, self.decide_seq, u, w.shape, w.poses[u],
                                      msg.Cells(cells, truth[cells]), self.s.obs_size, self.env.config.min_frontier,
                                      self.s.max_moves, self.s.noise_rate * np.pi,
-                                     direction_weight=self.s.direction_weight, info_weight=self.s.info_weight))
+                                     direction_weight=self.s.direction_weight, info_weight=self.s.info_weight,
+                                     obs=self.env.obs_spec.kind, obs_scales=self.env.obs_spec.scales))
         deadline = time.monotonic() + self.s.plan_timeout_s
         while len(self.plans) < w.n:
             if self.stop:
@@ -261,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     s = ArenaSettings(msg.check_run_name(a.run), arena_id, a.map, a.generated, a.robots,
                       list(a.starts) if a.starts else None, a.seed, a.obs_size, a.max_steps, a.max_moves,
                       a.direction_weight, a.penalty, a.start_jitter, a.info_weight, a.noise_rate,
-                      trainer_timeout_s=a.trainer_timeout)
+                      trainer_timeout_s=a.trainer_timeout, obs=a.obs, obs_scales=tuple(a.obs_scales))
     return run_arena(s, a.connect, a.logs)
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.explore import ExploreConfig, Explorer
-from agents.observation import DIRECTION_WEIGHT
+from agents.observation import DIRECTION_WEIGHT, EGO_SCALES, OBS_KINDS, ObsSpec
 from agents.policies import POLICIES, make_policy
 from fleet import report
 from fleet.options import (
@@ -276,7 +276,13 @@ def add_training_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--starts", type=parse_cell, nargs="+", action=Many, metavar="R,C",
                    help="fixed start cells (default: random)")
     p.add_argument("--seed", type=nonnegative_int, default=0)
-    p.add_argument("--obs-size", type=positive_int, default=24, help="pooled observation size (cells a side)")
+    p.add_argument("--obs", choices=OBS_KINDS, default="pooled",
+                   help="what an actor observes: 'pooled', the whole local map pooled plus the robot's location (the "
+                        "paper's), or 'egocentric', robot-centred crops at --obs-scales (the same meaning on any map)")
+    p.add_argument("--obs-size", type=positive_int, default=24,
+                   help="observation size: cells a side of the pooled map, or of each egocentric scale")
+    p.add_argument("--obs-scales", type=positive_int, nargs="+", action=Many, default=list(EGO_SCALES),
+                   metavar="S", help="egocentric: map cells a side per observation cell, one crop per scale")
     p.add_argument("--max-steps", type=positive_int, default=100, help="decisions per episode before truncation")
     p.add_argument("--max-moves", type=positive_int, default=10, help="cells moved per decision at most")
     p.add_argument("--direction-weight", type=nonnegative_float, default=DIRECTION_WEIGHT,
@@ -297,7 +303,8 @@ def add_training_arguments(p: argparse.ArgumentParser) -> None:
 def training_arguments(args: argparse.Namespace) -> list[str]:
     """:func:`add_training_arguments`'s values as command-line words, for spawning arenas."""
     return option_words(map=list(args.map), generated=args.generated, robots=args.robots, seed=args.seed,
-                        obs_size=args.obs_size, max_steps=args.max_steps, max_moves=args.max_moves,
+                        obs=args.obs, obs_size=args.obs_size, obs_scales=list(args.obs_scales),
+                        max_steps=args.max_steps, max_moves=args.max_moves,
                         direction_weight=args.direction_weight, penalty=args.penalty, start_jitter=args.start_jitter,
                         info_weight=args.info_weight, noise_rate=args.noise_rate, starts=_cells(args.starts))
 
@@ -472,11 +479,17 @@ def cmd_train(args: argparse.Namespace) -> int:
     from agents.env import EnvConfig, ExplorationEnv
     from agents.maddpg import CheckpointError, Config, resolve_device, train
 
+    try:
+        ObsSpec.of(args.obs, args.obs_size, args.obs_scales)
+    except ValueError as exc:
+        print(f"fleet train: error: {exc}", file=sys.stderr)
+        return 2
     maps = load_maps(args.map, args.generated, args.seed)
     if args.starts:
         for truth in maps:
             check_starts(truth, list(args.starts))
-    env_cfg = EnvConfig(n_robots=args.robots, obs_size=args.obs_size, max_steps=args.max_steps,
+    env_cfg = EnvConfig(n_robots=args.robots, obs=args.obs, obs_size=args.obs_size,
+                        obs_scales=tuple(args.obs_scales), max_steps=args.max_steps,
                         max_moves=args.max_moves, direction_weight=args.direction_weight, penalty=args.penalty,
                         info_weight=args.info_weight, starts=tuple(args.starts) if args.starts else None,
                         start_jitter=args.start_jitter)

@@ -42,7 +42,7 @@ import msgpack
 import numpy as np
 
 from agents.actor_numpy import weights_digest
-from agents.observation import DIRECTION_WEIGHT
+from agents.observation import DIRECTION_WEIGHT, ObsSpec
 from world.grid import Cell
 
 SCHEMA_VERSION = 1
@@ -220,6 +220,8 @@ class Decide:
     done: bool = False
     direction_weight: float = DIRECTION_WEIGHT  # the action -> frontier rule's weights (agents.observation)
     info_weight: float = 0.0
+    obs: str = "pooled"  # the observation kind, size and scales to encode with (agents.observation.ObsSpec)
+    obs_scales: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -277,6 +279,8 @@ class Weights:
     weights: list[np.ndarray]
     biases: list[np.ndarray]
     sha256: str
+    obs: str = "pooled"  # the observation the actor takes, with obs_size (agents.observation.ObsSpec)
+    obs_scales: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -331,7 +335,7 @@ def encode(msg: object) -> bytes:
                 "shape": list(msg.shape), "pose": _cell(msg.pose), "cells": msg.cells.pack(),
                 "obs_size": msg.obs_size, "min_frontier": msg.min_frontier, "max_moves": msg.max_moves,
                 "noise": msg.noise, "done": msg.done, "direction_weight": msg.direction_weight,
-                "info_weight": msg.info_weight}
+                "info_weight": msg.info_weight, "obs": msg.obs, "obs_scales": [int(s) for s in msg.obs_scales]}
     elif isinstance(msg, Plan):
         body = {"t": "plan", "seq": msg.seq, "robot": msg.robot, "episode": msg.episode, "action": msg.action,
                 "path": np.asarray(msg.path, "<u4").tobytes(), "weights_version": msg.weights_version}
@@ -348,7 +352,8 @@ def encode(msg: object) -> bytes:
         body = {"t": "ack", "updates": msg.updates, "seqs": [[int(k), int(v)] for k, v in sorted(msg.seqs.items())]}
     elif isinstance(msg, Weights):
         body = {"t": "weights", "version": msg.version, "robot": msg.robot, "algo": msg.algo,
-                "obs_size": msg.obs_size, "sha256": msg.sha256,
+                "obs_size": msg.obs_size, "obs": msg.obs, "obs_scales": [int(s) for s in msg.obs_scales],
+                "sha256": msg.sha256,
                 "layers": [[list(w.shape), _f32(w), _f32(b)] for w, b in zip(msg.weights, msg.biases, strict=True)]}
     else:
         raise TypeError(f"not a fleet message: {type(msg).__name__}")
@@ -529,13 +534,25 @@ def _result(f: _Fields, n_cells, shape) -> Result:
     return Result(m)
 
 
+def _obs(f: _Fields) -> dict:
+    """The ``obs`` and ``obs_scales`` fields, checked with ``obs_size``; absent (an older sender) means pooled."""
+    kind, scales = f.obj.get("obs", "pooled"), f.obj.get("obs_scales", [])
+    if not (isinstance(scales, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in scales)):
+        raise MessageError(f"obs_scales must be a list of integers, got {scales!r}")
+    try:
+        ObsSpec(kind, f.int("obs_size", 1, 1024), tuple(scales))
+    except ValueError as exc:
+        raise MessageError(str(exc)) from None
+    return {"obs": kind, "obs_scales": tuple(scales)}
+
+
 def _decide(f: _Fields, n_cells, shape) -> Decide:
     shape = _shape(f, shape)
     return Decide(f.int("episode"), f.int("step"), f.int("seq"), f.int("robot", 0, MAX_ROBOTS - 1), shape,
                   f.cell("pose", shape), Cells.unpack(f.obj["cells"], shape[0] * shape[1]),
                   f.int("obs_size", 1, 1024), f.int("min_frontier", 1, 1 << 20), f.int("max_moves", 1, 1 << 20),
                   f.float("noise", 0.0, 100.0), f.bool("done"), f.float("direction_weight", 0.0, 1e6),
-                  f.float("info_weight", 0.0, 1e6))
+                  f.float("info_weight", 0.0, 1e6), **_obs(f))
 
 
 def _plan(f: _Fields, n_cells, shape) -> Plan:
@@ -588,7 +605,7 @@ def _weights(f: _Fields, n_cells, shape) -> Weights:
     if weights_digest(arrays) != digest:
         raise MessageError("weights do not match their sha256 (corrupt or tampered)")
     return Weights(f.int("version"), f.int("robot", 0, MAX_ROBOTS - 1), f.str("algo"), f.int("obs_size", 1, 1024),
-                   weights, biases, digest)
+                   weights, biases, digest, **_obs(f))
 
 
 def _ack(f: _Fields, n_cells, shape) -> Ack:
@@ -600,12 +617,12 @@ def _ack(f: _Fields, n_cells, shape) -> Ack:
 
 
 def weights_message(version: int, robot: int, algo: str, obs_size: int, weights: list[np.ndarray],
-                    biases: list[np.ndarray]) -> Weights:
+                    biases: list[np.ndarray], obs: str = "pooled", obs_scales: tuple[int, ...] = ()) -> Weights:
     """A :class:`Weights` message with its SHA-256 computed (the order :func:`decode` checks)."""
     weights = [np.asarray(w, np.float32) for w in weights]
     biases = [np.asarray(b, np.float32) for b in biases]
     arrays = [a for i in range(len(weights)) for a in (biases[i], weights[i])]
-    return Weights(version, robot, algo, obs_size, weights, biases, weights_digest(arrays))
+    return Weights(version, robot, algo, obs_size, weights, biases, weights_digest(arrays), obs, tuple(obs_scales))
 
 
 _TYPES = {Tick: "tick", Action: "action", Hello: "hello", Status: "status", Control: "control",

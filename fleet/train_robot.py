@@ -22,7 +22,7 @@ import numpy as np
 
 from agents.actor_numpy import NumpyActor
 from agents.env import plan_path
-from agents.observation import observation_vector
+from agents.observation import ObsSpec
 from fleet import messages as msg
 from fleet.options import Many, nonnegative_int, positive_float
 from fleet.transport import Node, make_config
@@ -34,6 +34,11 @@ def wrap(a: float) -> float:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def weights_obs(w: msg.Weights) -> ObsSpec:
+    """The observation a Weights message's actor takes (checked when the message was decoded)."""
+    return ObsSpec(w.obs, w.obs_size, w.obs_scales)
+
+
 class TrainingRobot:
     """One robot of an arena: a Zenoh node, an actor from the trainer, a local map from the world."""
 
@@ -43,6 +48,7 @@ class TrainingRobot:
         self.rng = np.random.default_rng([seed, robot])
         self.world_timeout_s = world_timeout_s
         self.actor: NumpyActor | None = None
+        self.obs: ObsSpec | None = None  # the observation the actor takes
         self.version = -1
         self.next_weights: msg.Weights | None = None
         self.local: np.ndarray | None = None
@@ -59,7 +65,8 @@ class TrainingRobot:
         """Take the newest weights that arrived (between decisions only)."""
         w = self.next_weights
         if w is not None and w.version > self.version:
-            self.actor = NumpyActor(w.weights, w.biases, {"obs_size": w.obs_size, "algo": w.algo})
+            self.actor = NumpyActor(w.weights, w.biases, {**weights_obs(w).meta(), "algo": w.algo})
+            self.obs = weights_obs(w)
             self.version = w.version
         self.next_weights = None
 
@@ -70,7 +77,10 @@ class TrainingRobot:
             self.episode = d.episode
         self.local.reshape(-1)[d.cells.index] = d.cells.state
         self.swap_weights()
-        obs = observation_vector(self.local, d.pose, d.obs_size)
+        spec = ObsSpec(d.obs, d.obs_size, d.obs_scales)
+        if spec != self.obs:
+            raise ValueError(f"the arena asks for the {spec} observation, the weights take the {self.obs} one")
+        obs = spec.encode(self.local, d.pose)
         action = wrap(float(self.actor(obs)[0]) + d.noise * float(self.rng.standard_normal()))
         path = plan_path(self.local, d.pose, action, d.min_frontier, d.direction_weight, d.info_weight)
         cols = d.shape[1]
@@ -101,7 +111,7 @@ class TrainingRobot:
                     w = msg.decode(item.payload, msg.Weights)
                     if w.robot != self.robot:
                         raise msg.MessageError("weights for another robot")
-                    NumpyActor(w.weights, w.biases)  # raises on layers that do not fit
+                    weights_obs(w).check(NumpyActor(w.weights, w.biases).obs_dim, "weights")  # layers must fit
                     if self.next_weights is None or w.version > self.next_weights.version:
                         self.next_weights = w
                 elif item.tag == "decide":

@@ -90,9 +90,9 @@ class TrainerNode:
 
     def publish_weights(self) -> None:
         for u in range(self.n):
-            actor = self.trainer.actor_numpy(u)
+            actor, obs = self.trainer.actor_numpy(u), self.eval_env.obs_spec
             self.node.put(msg.key(self.run, "train", "weights", u), msg.weights_message(
-                self.version, u, self.cfg.algo, self.eval_env.config.obs_size, actor.weights, actor.biases))
+                self.version, u, self.cfg.algo, obs.size, actor.weights, actor.biases, obs.kind, obs.scales))
         self.published_at = time.monotonic()
 
     # ------------------------------------------------------------------ messages

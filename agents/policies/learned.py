@@ -2,7 +2,8 @@
 
 Runs exported weights with numpy only (:class:`~agents.actor_numpy.NumpyActor`), so a
 robot process needs no torch. The observation is encoded exactly as in
-:class:`agents.env.ExplorationEnv`, and the direction picks a frontier with the same
+:class:`agents.env.ExplorationEnv` (the kind, size and scales the actor's metadata
+records; a file without them is pooled), and the direction picks a frontier with the same
 rule (:func:`agents.observation.select_frontier`).
 """
 
@@ -12,7 +13,7 @@ from pathlib import Path
 
 from agents.actor_numpy import NumpyActor
 from agents.navigation import cell_of, survey
-from agents.observation import DIRECTION_WEIGHT, observation_vector, select_frontier
+from agents.observation import DIRECTION_WEIGHT, ObsSpec, select_frontier
 from agents.policies.base import Decision, Observation, Policy
 
 TRAINED = Path(__file__).resolve().parents[1] / "trained"
@@ -40,19 +41,16 @@ class Learned(Policy):
                     raise FileNotFoundError(f"{path}: no actor_<u>.npz files")
                 path = files[robot % len(files)]
             self.actor = NumpyActor.load(path)
-        self.obs_size = int(self.actor.meta.get("obs_size", 24))
+        self.obs = ObsSpec.from_meta(self.actor.meta)
         self.direction_weight = float(self.actor.meta.get("direction_weight", DIRECTION_WEIGHT))
         self.info_weight = float(self.actor.meta.get("info_weight", 0.0))
-        expected = 4 * self.obs_size**2 + 2
-        if self.actor.obs_dim != expected:
-            raise ValueError(f"{path}: actor takes {self.actor.obs_dim} inputs, obs_size {self.obs_size} "
-                             f"gives {expected}")
+        self.obs.check(self.actor.obs_dim, str(path))
 
     default_folder = "maddpg"
 
     def decide(self, obs: Observation) -> Decision | None:
         s = survey(obs.known, obs.pose, self.min_frontier_size)
-        action = float(self.actor(observation_vector(obs.known, obs.pose, self.obs_size))[0])
+        action = float(self.actor(self.obs.encode(obs.known, obs.pose))[0])
         k = select_frontier(s, obs.pose, action, self.direction_weight, self.info_weight)
         if k is None:
             return None
