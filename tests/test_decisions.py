@@ -128,7 +128,7 @@ def ref_learned(name: str):
 
     def decide(obs: Observation) -> Decision | None:
         s = ref_survey(obs.known, obs.pose, 5)
-        action = float(pol.actor(observation_vector(obs.known, obs.pose, pol.obs_size))[0])
+        action = float(pol.actor(observation_vector(obs.known, obs.pose, pol.obs.size))[0])
         k = select_frontier(s, obs.pose, action, pol.direction_weight, pol.info_weight)
         return None if k is None else go_to(s, cell_of(int(s.cluster_goal[k]), obs.known.shape))
 
