@@ -2,9 +2,10 @@
 
 Default: the paper's setting (Explore-Bench ``room``, 2 robots at (60,60) and
 (150,150), 35-cell sensor, greedy, to 98%). Prints the wall time of each repeat
-(after one warm-up run) and the metrics.
+(after one warm-up run) and the metrics; ``--policy all`` runs every policy in turn,
+repeats interleaved, and prints one table with each median against greedy's.
 
-    python scripts/bench_episode.py [--policy greedy] [--repeats 10] [--map PATH]
+    python scripts/bench_episode.py [--policy greedy|all] [--repeats 10] [--map PATH]
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ ROOM = ROOT.parent / "shared" / "maps" / "explore-bench" / "room.yaml"
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--map", default=str(ROOM))
-    p.add_argument("--policy", default="greedy", choices=sorted(POLICIES))
+    p.add_argument("--policy", default="greedy", choices=[*sorted(POLICIES), "all"])
     p.add_argument("--starts", default="60,60 150,150", help="space-separated R,C cells")
     p.add_argument("--repeats", type=int, default=10)
     args = p.parse_args()
@@ -36,17 +37,33 @@ def main() -> None:
     truth = load_map(args.map)
     starts = [tuple(int(v) for v in s.split(",")) for s in args.starts.split()]
 
-    def episode():
+    def episode(policy: str):
         world = World(truth, starts)
-        explorer = Explorer(world, [make_policy(args.policy) for _ in starts])
+        explorer = Explorer(world, [make_policy(policy, robot=u) for u in range(len(starts))])
         t0 = time.perf_counter()
         result = explorer.run()
         return time.perf_counter() - t0, result
 
-    episode()  # warm-up: first-touch allocations and caches
+    if args.policy == "all":
+        names = [n for n in POLICIES if n != "learned"]  # `learned` is maddpg's actors by another name
+        times: dict[str, list[float]] = {n: [] for n in names}
+        for n in names:
+            episode(n)  # warm-up: first-touch allocations and caches
+        for _ in range(args.repeats):  # interleaved, so every policy sees the same moments of the machine
+            for n in names:
+                times[n].append(episode(n)[0])
+        greedy = statistics.median(times["greedy"])
+        print(f"map {truth.name}, {len(starts)} robots, one core, median of {args.repeats} episodes, "
+              f"{time.strftime('%Y-%m-%d')}; python scripts/bench_episode.py --policy all --repeats {args.repeats}")
+        print("| policy | episode wall s (median) | min - max | vs greedy |\n|---|---|---|---|")
+        for n in names:
+            med = statistics.median(times[n])
+            print(f"| {n} | {med:.3f} | {min(times[n]):.3f} - {max(times[n]):.3f} | {med / greedy:.1f}x |")
+        return
+    episode(args.policy)  # warm-up: first-touch allocations and caches
     times = []
     for _ in range(args.repeats):
-        wall, result = episode()
+        wall, result = episode(args.policy)
         times.append(wall)
     m = result.to_dict()
     print(f"map {truth.name} {truth.shape[0]}x{truth.shape[1]}, {len(starts)} robots, policy {args.policy}, one core")
