@@ -163,9 +163,10 @@ def make_networks(cfg: Config, n: int, obs_dim: int, critic_in: int, critic_act:
 
 
 def soft_update(target: torch.nn.Module, source: torch.nn.Module, tau: float) -> None:
-    """theta' = tau * theta + (1 - tau) * theta' (Algorithm 1, lines 31-32), for all parameters in one call."""
+    """theta' = tau * theta + (1 - tau) * theta' (Algorithm 1, lines 31-32)."""
     with torch.no_grad():
-        torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
+        for t, s in zip(target.parameters(), source.parameters(), strict=True):
+            t.lerp_(s, tau)
 
 
 def wrap(a: np.ndarray) -> np.ndarray:
@@ -222,7 +223,8 @@ class Trainer:
     def sync_behaviour(self) -> None:
         """The acting actors take the learner's current weights."""
         with torch.no_grad():
-            torch._foreach_copy_(list(self.behaviour.parameters()), list(self.nets.actor.parameters()))
+            for b, a in zip(self.behaviour.parameters(), self.nets.actor.parameters(), strict=True):
+                b.copy_(a)
 
     def actor_numpy(self, u: int, meta: dict | None = None) -> NumpyActor:
         """Robot ``u``'s current actor as plain arrays (what robots run)."""
