@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from fleet.chaos import chaos, summary
 
 
+@pytest.mark.slow
 def test_chaos_runs_complete_and_lose_no_cells(tmp_path: Path) -> None:
     reports = chaos(3, seed=1, out=tmp_path)
     s = summary(reports)

@@ -51,6 +51,7 @@ def test_defaults_just_work(tmp_path: Path) -> None:
     assert m["coverage"] >= 0.98
 
 
+@pytest.mark.slow
 def test_same_seed_same_result(tmp_path: Path) -> None:
     def once(tag: str, seed: int) -> tuple[dict, str]:
         out = tmp_path / tag
@@ -67,6 +68,7 @@ def test_same_seed_same_result(tmp_path: Path) -> None:
     assert a[0]["starts"] != c[0]["starts"]
 
 
+@pytest.mark.slow
 def test_bad_inputs_give_clear_errors(tmp_path: Path, room_yaml: Path) -> None:
     p = run_fleet("explore", "--map", str(tmp_path / "missing.yaml"))
     assert p.returncode == 2 and "no such file" in p.stderr and "Traceback" not in p.stderr
@@ -95,6 +97,7 @@ def test_eval_table1_prints_table_and_figures(tmp_path: Path, room_yaml: Path) -
         assert (tmp_path / "ev" / name).exists()
 
 
+@pytest.mark.slow
 def test_train_writes_log_curve_actors_and_resumes(tmp_path: Path) -> None:
     out = tmp_path / "tr"
     common = ["train", "--map", "office", "--episodes", "2", "--max-steps", "4", "--obs-size", "8", "--out", str(out),
@@ -122,6 +125,7 @@ def test_train_writes_log_curve_actors_and_resumes(tmp_path: Path) -> None:
     assert p.returncode == 2 and "bad.pt" in p.stderr and "Traceback" not in p.stderr
 
 
+@pytest.mark.slow
 def test_replay_renders_the_run_as_a_gif(tmp_path: Path) -> None:
     from PIL import Image
 

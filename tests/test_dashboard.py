@@ -54,6 +54,7 @@ async def watch(port: int, token: str) -> dict:
                 "denied": denied.status, "killed": killed.status, "gone": gone}
 
 
+@pytest.mark.slow
 def test_dashboard_shows_a_live_fleet_and_kills_a_robot(tmp_path: Path) -> None:
     ep, port, token = f"tcp/127.0.0.1:{free_port()}", free_port(), "t0ken"
     fleet = subprocess.Popen([*FLEET, "up", "--map", "office", "--clock", "realtime", "--speeds", "20", "--run",
@@ -93,6 +94,7 @@ def request(method: str, url: str, token: str = "") -> tuple[int, dict]:
         return exc.code, json.loads(exc.read())
 
 
+@pytest.mark.slow
 def test_token_and_run_name_that_start_with_a_dash_reach_the_dashboard_and_robots(tmp_path: Path) -> None:
     """Such values once read as missing option values; now the token travels in the environment (and stays
     out of the dashboard's command line) and the run name as --run=VALUE."""
@@ -135,6 +137,7 @@ def test_token_and_run_name_that_start_with_a_dash_reach_the_dashboard_and_robot
     assert procs["dashboard"]["exit_code"] is not None
 
 
+@pytest.mark.slow
 def test_up_fails_at_once_when_the_dashboard_port_is_taken(tmp_path: Path) -> None:
     out = tmp_path / "busy"
     with socket.socket() as busy:

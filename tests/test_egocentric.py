@@ -117,6 +117,7 @@ def test_env_obs_dim_space_and_encoding() -> None:
         ExplorationEnv([open_room()], EnvConfig(obs="egocentric", obs_scales=()))
 
 
+@pytest.mark.slow
 def test_learned_policy_with_an_egocentric_actor_decides_as_the_env_encodes(tmp_path: Path) -> None:
     env = ego_env()
     t = Trainer(Config(hidden=(16,)), 2, env.obs_dim, env.state_dim)
@@ -206,6 +207,7 @@ def test_arenas_get_the_observation_kind() -> None:
     assert (a.obs, a.obs_scales, a.obs_size) == ("egocentric", [2, 8], 12)
 
 
+@pytest.mark.slow
 def test_fleet_train_egocentric(tmp_path: Path) -> None:
     out = tmp_path / "ego"
     p = subprocess.run([sys.executable, "-m", "fleet.cli", "train", "--map", "office", "--obs", "egocentric",

@@ -49,6 +49,7 @@ COMPARED = ("coverage", "d90", "d98", "overlap", "steps", "distance", "explore_b
 
 @pytest.mark.parametrize(("policy", "links"), [("greedy", []), ("cost_function", []),
                                                ("cost_function", ["--comm-range", "60", "--drop-rate", "0.2"])])
+@pytest.mark.slow
 def test_lockstep_equals_in_process(tmp_path: Path, room_yaml: Path, policy: str, links: list[str]) -> None:
     common = ["--map", str(room_yaml), "--starts", *STARTS, "--policy", policy, "--json", "--no-plot", *links]
     ex = fleet("explore", *common, "--out", str(tmp_path / "explore"))
@@ -69,6 +70,7 @@ def test_lockstep_equals_in_process(tmp_path: Path, room_yaml: Path, policy: str
     assert_no_orphans(b)
 
 
+@pytest.mark.slow
 def test_killed_robot_others_finish(tmp_path: Path, room_yaml: Path) -> None:
     p = fleet("up", "--map", str(room_yaml), "--robots", "3", "--kill", "1@0.3", "--out", str(tmp_path / "k"),
               "--json", "--no-plot", "--quiet")
@@ -86,6 +88,7 @@ def test_killed_robot_others_finish(tmp_path: Path, room_yaml: Path) -> None:
     assert_no_orphans(r)
 
 
+@pytest.mark.slow
 def test_all_robots_killed(tmp_path: Path, room_yaml: Path) -> None:
     p = fleet("up", "--map", str(room_yaml), "--robots", "2", "--kill", "0@0.2", "--kill", "1@0.2",
               "--out", str(tmp_path / "all"), "--json", "--no-plot")
@@ -97,6 +100,7 @@ def test_all_robots_killed(tmp_path: Path, room_yaml: Path) -> None:
     assert_no_orphans(r)
 
 
+@pytest.mark.slow
 def test_realtime_robots_at_different_speeds(tmp_path: Path, room_yaml: Path) -> None:
     p = fleet("up", "--map", str(room_yaml), "--starts", *STARTS, "--clock", "realtime", "--speeds", "400", "150",
               "--out", str(tmp_path / "rt"), "--json", "--no-plot", "--quiet")
@@ -134,6 +138,7 @@ def wait_for_status(out: Path, predicate, timeout: float = 60) -> m.Status:
     raise AssertionError("the fleet never reached the expected state")
 
 
+@pytest.mark.slow
 def test_join_and_kill_from_another_terminal(tmp_path: Path, room_yaml: Path) -> None:
     proc, out = start_background_fleet(tmp_path, room_yaml)
     try:
@@ -160,6 +165,7 @@ def test_join_and_kill_from_another_terminal(tmp_path: Path, room_yaml: Path) ->
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+@pytest.mark.slow
 def test_ctrl_c_stops_the_fleet_and_writes_results(tmp_path: Path, room_yaml: Path, sig: signal.Signals) -> None:
     # A shell starts background jobs with SIGINT ignored, and a child inherits that (Python then never raises
     # KeyboardInterrupt): give the fleet a default disposition, as a terminal would, however pytest was started.
@@ -182,6 +188,7 @@ def test_ctrl_c_stops_the_fleet_and_writes_results(tmp_path: Path, room_yaml: Pa
     assert_no_orphans(r)
 
 
+@pytest.mark.slow
 def test_malformed_traffic_on_every_key_is_dropped(tmp_path: Path, room_yaml: Path) -> None:
     run, port = "fuzzrun", free_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -219,6 +226,7 @@ def test_malformed_traffic_on_every_key_is_dropped(tmp_path: Path, room_yaml: Pa
 
 
 @pytest.mark.skipif(bool(netns_available()), reason=netns_available() or "ok")
+@pytest.mark.slow
 def test_multi_host_world_and_robots_in_two_namespaces(tmp_path: Path, room_yaml: Path) -> None:
     procs: list[subprocess.Popen] = []
     with two_hosts("fleet", "10.211.0", procs) as (a, b):
@@ -247,6 +255,7 @@ def test_robot_process_imports_no_torch() -> None:
     assert p.stdout.strip() == "False"
 
 
+@pytest.mark.slow
 def test_world_killed_and_restarted_from_its_saved_state(tmp_path: Path, room_yaml: Path) -> None:
     out = tmp_path / "wr"
     p = fleet("up", "--map", str(room_yaml), "--starts", *STARTS, "--kill", "world@0.5", "--out", str(out), "--json",
@@ -282,6 +291,7 @@ def pids_gone(out: Path) -> None:
             os.kill(pid, 0)
 
 
+@pytest.mark.slow
 def test_a_robot_that_dies_at_start_up_stops_the_run(tmp_path: Path) -> None:
     """Without the check the world would wait --startup-timeout (120 s) for a robot that is gone."""
     out = tmp_path / "rd"
@@ -293,6 +303,7 @@ def test_a_robot_that_dies_at_start_up_stops_the_run(tmp_path: Path) -> None:
     pids_gone(out)
 
 
+@pytest.mark.slow
 def test_a_world_that_dies_at_start_up_stops_the_run(tmp_path: Path) -> None:
     """The world's own parser refuses a negative step limit even when a launcher generated it."""
     from fleet.launcher import ChildFailed, Launch, up

@@ -199,6 +199,7 @@ def test_paper_hyperparameters_are_the_defaults() -> None:
 
 
 @pytest.mark.parametrize("algo", ["maddpg", "ddpg"])
+@pytest.mark.slow
 def test_short_training_run_learns(tmp_path: Path, algo: str) -> None:
     env = small_env()
     cfg = Config(algo=algo, episodes=1, batch_size=16, lr_actor=1e-3, lr_critic=1e-3, hidden=(32, 16))
@@ -231,6 +232,7 @@ def test_ddpg_critics_see_no_other_robot() -> None:
     assert not torch.equal(ddpg.critic_input(b, False)[1], x0)
 
 
+@pytest.mark.slow
 def test_checkpoint_round_trip_and_resume(tmp_path: Path) -> None:
     env, ev = small_env(), small_env()
     cfg = Config(episodes=2, eval_every=1, batch_size=8, hidden=(16, 8))
@@ -284,6 +286,7 @@ def test_evaluation_runs_actors_as_fleet_eval_does(tmp_path: Path) -> None:
                                                          for i in range(2)]))
 
 
+@pytest.mark.slow
 def test_validate_actors_script_runs_the_shipped_actors_as_deployed(room_yaml: Path) -> None:
     """scripts/validate_actors.py's figures are deployed runs from the paper's starts, jittered, seeds 20000+."""
     root = Path(__file__).resolve().parents[1]

@@ -65,6 +65,7 @@ def test_bad_link_settings_are_refused() -> None:
         World(corridor(), [(2, 3)], WorldConfig(drop_rate=1.5))
 
 
+@pytest.mark.slow
 def test_degraded_links_cost_overlap_but_exploration_completes(room_yaml) -> None:
     truth = load_map(room_yaml)
     runs = {}

@@ -140,6 +140,7 @@ def test_mmpf_is_pushed_away_from_a_teammate() -> None:
 @pytest.mark.skipif(not BENCH_MAPS, reason=f"Explore-Bench maps not found in {EXPLORE_BENCH}")
 @pytest.mark.parametrize("map_path", BENCH_MAPS, ids=lambda p: p.stem)
 @pytest.mark.parametrize("name", sorted(CLASSICAL))
+@pytest.mark.slow
 def test_explores_explore_bench_maps(name: str, map_path: Path) -> None:
     truth = load_map(map_path)
     world = World(truth, random_starts(truth, 2, np.random.default_rng(0)))

@@ -144,6 +144,7 @@ def protocol(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, list[gen.E
     return gen.evaluate(eps, methods, reps=200), eps
 
 
+@pytest.mark.slow
 def test_ablations_give_all_three_rows_on_the_methods_episodes(protocol) -> None:
     result, eps = protocol
     kinds = {n: m for n, m in result["methods"].items() if m["of"] == "toy"}
@@ -219,6 +220,7 @@ def test_tune_baselines_tiny_budget_writes_what_policies_read(tmp_path: Path) ->
 # --- the command line --------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_cli_generalization_on_a_folder(tmp_path: Path) -> None:
     maps = tmp_path / "maps"
     maps.mkdir()

@@ -46,6 +46,7 @@ def _none() -> Security:
     return Security(Path("none"))  # no TLS, no auth: a plain session even where FLEET_SECURITY is set
 
 
+@pytest.mark.slow
 def test_only_credentialed_sessions_publish_and_read(security: Security, tmp_path: Path) -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
     with Node(make_config("router", listen=[ep], security=security)) as router:
@@ -62,6 +63,7 @@ def test_only_credentialed_sessions_publish_and_read(security: Security, tmp_pat
         assert router.inbox.get(timeout=0.5) is None  # nothing got in
 
 
+@pytest.mark.slow
 def test_secured_fleet_completes_and_keeps_outsiders_out(security: Security, tmp_path: Path) -> None:
     out = tmp_path / "secured"
     p = subprocess.Popen([*FLEET, "--security", str(security.source), "up", "--map", "office", "--clock", "realtime",

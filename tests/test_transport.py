@@ -10,6 +10,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from fleet.transport import Inbox, Item
 
 
@@ -32,6 +34,7 @@ def test_inbox_get_waits_for_a_push_from_another_thread() -> None:
     assert inbox.get(timeout=0.05) is None and time.monotonic() - t0 >= 0.04
 
 
+@pytest.mark.slow
 def test_bench_transport_measures_real_round_trips() -> None:
     """scripts/bench_transport.py: a server and client processes echo over Zenoh; round trips are real."""
     script = Path(__file__).resolve().parents[1] / "scripts" / "bench_transport.py"
@@ -80,6 +83,7 @@ def test_a_direct_handler_takes_samples_on_zenohs_thread_and_its_failures_reach_
     assert (queued[1].tag, queued[1].payload) == ("d", b"queue me")
 
 
+@pytest.mark.slow
 def test_must_arrive_puts_survive_a_flood_forwarded_by_the_same_peer() -> None:
     """The fleet's shape: a flooder sends 64 MB messages through a router to a peer (the world),
     which forwards them to its client (a robot) while putting its own ticks to it. Ticks put with
@@ -155,6 +159,7 @@ def _zenoh_threads(runtime: str | None) -> dict:
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_sessions_run_zenohs_receive_runtime_on_one_thread_unless_the_environment_says_otherwise() -> None:
     """Node sets ZENOH_RUNTIME (one worker per runtime) before the first session opens; a user's value wins."""
     from fleet.transport import LEAN_RUNTIME

@@ -180,6 +180,7 @@ def test_parallel_env_takes_map_names_and_paths(room_yaml: Path) -> None:
         parallel_env(map="no_such_map")
 
 
+@pytest.mark.slow
 def test_train_json_summary_matches_train_csv(tmp_path: Path) -> None:
     p = subprocess.run([sys.executable, "-m", "fleet.cli", "train", "--map", "office", "--episodes", "3",
                         "--envs", "2", "--max-steps", "4", "--eval-every", "100", "--eval-episodes", "1",
@@ -195,6 +196,7 @@ def test_train_json_summary_matches_train_csv(tmp_path: Path) -> None:
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error on a machine without a GPU")
+@pytest.mark.slow
 def test_cuda_without_a_gpu_is_a_clear_error(tmp_path: Path) -> None:
     p = subprocess.run([sys.executable, "-m", "fleet.cli", "train", "--map", "office", "--episodes", "1",
                         "--device", "cuda", "--out", str(tmp_path), "--quiet"], capture_output=True, text=True,
