@@ -69,14 +69,16 @@ class Config:
     device: str = "cpu"  # "cpu", "cuda" or "auto" (cuda when present)
     overlap: bool = True  # run a step's updates on a second thread while the environments step (same results)
 
+    ALGOS = ("maddpg", "ddpg")  # what this config trains (not a field: agents.scorer.ScorerConfig trains "scorer")
+
     @classmethod
     def paper(cls, **overrides) -> Config:
         """The paper's schedule: one environment, one update per transition (with its other defaults)."""
         return cls(**{"utd": 1.0, "envs": 1, **overrides})
 
     def __post_init__(self) -> None:
-        if self.algo not in ("maddpg", "ddpg"):
-            raise ValueError(f"algo must be maddpg or ddpg, got {self.algo!r}")
+        if self.algo not in self.ALGOS:
+            raise ValueError(f"algo must be {' or '.join(self.ALGOS)}, got {self.algo!r}")
         if not self.utd > 0 or self.batch_size < 1 or self.envs < 1:
             raise ValueError("utd must be > 0, batch_size and envs >= 1")
         if self.device not in ("cpu", "cuda", "auto"):

@@ -315,7 +315,10 @@ def _cells(cells: list[tuple[int, int]] | None) -> list[str] | None:
 
 
 def add_learner_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--algo", choices=["maddpg", "ddpg"], default="maddpg")
+    p.add_argument("--algo", choices=["maddpg", "ddpg", "scorer"], default="maddpg",
+                   help="scorer: the attention frontier scorer (agents/scorer.py; in process only)")
+    p.add_argument("--temperature", type=positive_float,
+                   help="scorer: softmax temperature of the relaxed choice and of exploration (default 0.5)")
     p.add_argument("--episodes", type=positive_int, default=1000)
     p.add_argument("--eval-every", type=positive_int, default=10, help="episodes between evaluations and checkpoints")
     p.add_argument("--eval-episodes", type=positive_int, default=5,
@@ -478,6 +481,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     from agents.actor_numpy import NumpyActor
     from agents.env import EnvConfig, ExplorationEnv
     from agents.maddpg import CheckpointError, Config, resolve_device, train
+    from agents.scorer import ScorerConfig
+    from agents.scorer import train as train_scorer
+    from agents.scorer_numpy import NumpyScorer
 
     try:
         ObsSpec.of(args.obs, args.obs_size, args.obs_scales)
@@ -498,7 +504,15 @@ def cmd_train(args: argparse.Namespace) -> int:
     eval_env = ExplorationEnv(maps, replace(env_cfg, start_jitter=EVAL_JITTER), seed=args.seed + 1)
     hyper = {k: getattr(args, k) for k in ("gamma", "tau", "lr_actor", "lr_critic", "utd", "batch_size", "envs")
              if getattr(args, k) is not None}
-    make = Config.paper if args.paper else Config
+    scorer = args.algo == "scorer"
+    if scorer and getattr(args, "distributed", False):
+        print("fleet train: error: --algo scorer trains in process only (no --distributed, no fleet trainer)",
+              file=sys.stderr)
+        return 2
+    if scorer and args.temperature is not None:
+        hyper["temperature"] = args.temperature
+    kind = ScorerConfig if scorer else Config
+    make = kind.paper if args.paper else kind
     try:
         cfg = make(algo=args.algo, episodes=args.episodes, seed=args.seed, eval_every=args.eval_every,
                    eval_episodes=args.eval_episodes, noise_rate=args.noise_rate, device=args.device,
@@ -546,7 +560,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                     f"{summary['updates']} updates ({summary['updates_per_s']:.1f}/s)")
         else:
             env = ExplorationEnv(maps, env_cfg, seed=args.seed)
-            trainer = train(cfg, env, eval_env, out, resume=args.resume, progress=progress)
+            trainer = (train_scorer if scorer else train)(cfg, env, eval_env, out, resume=args.resume,
+                                                          progress=progress)
             episodes, transitions, updates = trainer.episode, trainer.env_steps, trainer.updates
             done = f"{transitions} transitions, {updates} updates"
     except CheckpointError as exc:
@@ -563,9 +578,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     report.plot_training(out / "train.csv", out / "reward_curve.png", f"{args.algo.upper()}, {len(maps)} map(s)")
     print(f"trained {episodes} episodes{'; ' + done if done else ''}; actors, checkpoint, train.csv and "
           f"reward_curve.png in {out}/")
-    best = out / "best" / "actor_0.npz"
+    best = out / "best" / ("scorer.npz" if scorer else "actor_0.npz")
     if best.exists():
-        meta = NumpyActor.load(best).meta
+        meta = (NumpyScorer if scorer else NumpyActor).load(best).meta
         print(f"best evaluation: {meta.get('selected_by', '')}, episode {meta['episode']}: actors in {best.parent}/")
     if args.json:
         wall = time.perf_counter() - STARTED

@@ -13,6 +13,7 @@ from agents.policies.cost_function import CostFunction
 from agents.policies.greedy import Greedy
 from agents.policies.learned import DDPGPolicy, Learned, MADDPGPolicy
 from agents.policies.mmpf import MMPF
+from agents.policies.scorer import Scorer
 from agents.policies.tuned import tuned_params
 
 POLICIES: dict[str, type[Policy]] = {
@@ -24,11 +25,12 @@ POLICIES: dict[str, type[Policy]] = {
     MADDPGPolicy.name: MADDPGPolicy,
     DDPGPolicy.name: DDPGPolicy,
     Learned.name: Learned,
+    Scorer.name: Scorer,
 }
 #: Policies that need no trained weights.
 CLASSICAL = ("greedy", "cost_function", "coordinated", "coordinated_assignment", "mmpf")
 #: Policies that run a trained actor (shipped in ``agents/trained/`` or given with ``weights``).
-LEARNED = ("maddpg", "ddpg", "learned")
+LEARNED = ("maddpg", "ddpg", "learned", "scorer")
 
 
 def make_policy(name: str, untuned: bool = False, **kwargs) -> Policy:

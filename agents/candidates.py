@@ -1,0 +1,95 @@
+"""Candidate frontiers and their per-candidate features: what the ``scorer`` actor sees (numpy only).
+
+For one robot: the ``k_max`` reachable frontier clusters nearest by path cost (from a
+:class:`~agents.navigation.Surveyor`, as :class:`~agents.policies.cost_function.CostFunction`
+searches), each described by a fixed-width, map-agnostic vector (``FEATURES``), with a mask for
+the padding rows. Distances are in sensor ranges, counts in fractions, so the same vector means
+the same thing on any map, for any number of frontiers and teammates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agents.frontiers import disk_cells, unknown_within
+from agents.navigation import Surveyor
+from agents.observation import bearing
+from world.grid import Cell
+from world.sensor import DEFAULT_RANGE
+
+K_MAX = 12  # candidates per decision
+FAR = 10.0  # distance feature (in sensor ranges) when there is no teammate / claimed goal, and its cap
+FEATURES = ("cost", "info", "log_size", "cos_bearing", "sin_bearing", "mate_dist", "claim_dist", "overlap",
+            "extra_cost")
+N_FEATURES = len(FEATURES)
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """``features`` (k_max, N_FEATURES) float32, ``mask`` (k_max,) True for real rows, ``goals`` (k_max, 2)
+    goal cells (the cluster's nearest cell; padding rows -1); real rows come first, nearest first."""
+
+    features: np.ndarray
+    mask: np.ndarray
+    goals: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.mask.sum())
+
+
+def candidate_set(sv: Surveyor, teammates: list[Cell], claimed: list[Cell], k_max: int = K_MAX,
+                  sensor_range: int = DEFAULT_RANGE) -> Candidates:
+    """The ``k_max`` nearest reachable clusters of ``sv`` (ties: lowest cluster id) and their features.
+
+    Features, per candidate with goal g (its nearest cell), path cost d, R = ``sensor_range``:
+    d / R; unknown cells within R of g / cells of that disk; log(1 + cluster size) / 5; cos and sin
+    of the bearing from the robot to g; distance from g to the nearest teammate pose and to the
+    nearest claimed goal / R (``FAR`` when none, capped there); Burgard's overlap of g with the
+    claimed goals (the cost function's proximity term); (d - least d) / R.
+    """
+    s = sv.nearest(k_max)
+    feats = np.zeros((k_max, N_FEATURES), np.float32)
+    mask = np.zeros(k_max, bool)
+    goals = np.full((k_max, 2), -1, np.int64)
+    if len(s) == 0:
+        return Candidates(feats, mask, goals)
+    pick = np.argsort(s.cluster_cost, kind="stable")[:k_max]
+    w = s.known.shape[1]
+    g = np.stack([s.cluster_goal[pick] // w, s.cluster_goal[pick] % w], axis=1)
+    cost = s.cluster_cost[pick]
+    r = float(sensor_range)
+    k = len(pick)
+    ang = bearing(sv.pose, g)
+    f = feats[:k]
+    f[:, 0] = cost / r
+    f[:, 1] = unknown_within(s.known, g, sensor_range) / disk_cells(sensor_range)
+    f[:, 2] = np.log1p(s.frontiers.sizes[pick]) / 5.0
+    f[:, 3], f[:, 4] = np.cos(ang), np.sin(ang)
+    f[:, 5] = _nearest(g, teammates) / r
+    f[:, 6] = _nearest(g, claimed) / r
+    np.minimum(f[:, 5:7], FAR, out=f[:, 5:7])
+    if claimed:  # Burgard's overlap, as agents.policies.coordinated.visibility_loss (not imported: no cycle)
+        d = np.linalg.norm(g[:, None, :] - np.asarray(claimed, float)[None, :, :], axis=2)
+        f[:, 7] = np.clip(1.0 - d / r, 0.0, None).sum(axis=1)
+    f[:, 8] = (cost - cost.min()) / r
+    mask[:k] = True
+    goals[:k] = g
+    return Candidates(feats, mask, goals)
+
+
+def observe(known: np.ndarray, pose: Cell, teammates: list[Cell], claimed: list[Cell], min_frontier: int = 5,
+            k_max: int = K_MAX, sensor_range: int = DEFAULT_RANGE) -> Candidates:
+    """:func:`candidate_set` on a fresh search of ``known`` from ``pose``."""
+    with Surveyor(known, pose, min_frontier) as sv:
+        return candidate_set(sv, teammates, claimed, k_max, sensor_range)
+
+
+def _nearest(goals: np.ndarray, cells: list[Cell]) -> np.ndarray:
+    """Euclidean distance from each goal (k, 2) to the nearest of ``cells`` (inf when there are none)."""
+    if not cells:
+        return np.full(len(goals), np.inf)
+    d = goals[:, None, :].astype(float) - np.asarray(cells, float)[None, :, :]
+    return np.sqrt((d * d).sum(axis=2)).min(axis=1)

@@ -1,0 +1,404 @@
+"""The frontier scorer, trained with a centralised critic (CTDE): the torch actor, critics and training loop.
+
+- **Actor** (:class:`ScorerNet`, numpy twin :class:`~agents.scorer_numpy.NumpyScorer`): scores
+  the ``k_max`` candidate frontiers of one robot from their features (:mod:`agents.candidates`)
+  with a per-candidate MLP, one single-head masked self-attention layer and a score head. One
+  weight set for every robot (parameter sharing): the robots are alike and their features are
+  robot-relative (teammates enter as distances), so one actor serves any number of robots and
+  learns from all of their transitions. Execution: the highest score.
+- **Relaxed choice**: a choice among candidates is discrete; MADDPG needs a differentiable action.
+  The action is the feature vector of the chosen candidate. Exploring, a robot samples a candidate
+  from ``softmax(scores / temperature)`` (Gumbel-max); the buffer stores the executed candidate's
+  features. In the actor update, robot u's action is the softmax-weighted feature vector (the
+  gradient reaches the scores), the others' the executed ones, as MADDPG's Eq. (5) replaces only
+  robot u's action; the target actor's softmax-weighted features give the bootstrapped actions.
+- **Critics** (CTDE, training only): one per robot (rewards are per robot), Q_u(s, a_1..a_n) with
+  s the environment's global state (:meth:`agents.env.ExplorationEnv.state`) and a_v robot v's
+  action as above; all robots' critics in one module with a robot axis (:class:`agents.networks.Linears`).
+- **Stepping**: each robot's chosen candidate is its goal; the environment plans the optimal path
+  there (:meth:`agents.env.ExplorationEnv.advance`). Teammates' poses are the true ones, their
+  claimed goals those they chose at the previous step (what a fleet shares).
+
+Only in-process training: no distributed arenas.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from agents.candidates import K_MAX, N_FEATURES, Candidates, observe
+from agents.env import ExplorationEnv
+from agents.explore import ExploreConfig, Explorer
+from agents.maddpg import CheckpointError, Config, TrainLog, resolve_device, selection_score, soft_update
+from agents.navigation import Surveyor
+from agents.networks import Linears
+from agents.policies.scorer import Scorer
+from agents.scorer_numpy import MASKED, PARAMS, NumpyScorer, param_shapes
+from agents.vector_env import episode_summary
+from world.sim import World, WorldConfig
+
+CHECKPOINT_FORMAT = "fleet-scorer-checkpoint-v1"
+TRAIN_FIELDS = ["episode", "env", "reward", "coverage", "d98", "overlap", "steps", "transitions", "updates",
+                "critic_loss", "actor_loss", "eval_coverage", "eval_d98", "eval_overlap", "eval_short", "wall_s"]
+
+
+@dataclass
+class ScorerConfig(Config):
+    """:class:`agents.maddpg.Config` with the scorer's own settings and defaults (ours, not the paper's)."""
+
+    algo: str = "scorer"
+    lr_actor: float = 3e-4
+    lr_critic: float = 1e-3
+    tau: float = 0.05
+    batch_size: int = 64
+    buffer_size: int = 20000
+    temperature: float = 0.5  # softmax temperature of the relaxed choice (and of exploration sampling)
+    reward_scale: float = 0.1  # rewards (cells per cell travelled) times this, for the critic's targets
+    scorer_hidden: int = 64
+    k_max: int = K_MAX
+
+    ALGOS = ("scorer",)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.temperature > 0 or self.k_max < 1 or self.scorer_hidden < 1:
+            raise ValueError("temperature must be > 0, k_max and scorer_hidden >= 1")
+
+
+class ScorerNet(nn.Module):
+    """Scores (B, K) for candidate features (B, K, F) and mask (B, K); the same maths as NumpyScorer."""
+
+    def __init__(self, n_features: int = N_FEATURES, hidden: int = 64) -> None:
+        super().__init__()
+        shapes = param_shapes(n_features, hidden)
+        self.p = nn.ParameterDict()
+        for name in PARAMS:  # uniform within 1 / sqrt(fan-in), as torch.nn.Linear
+            bound = 1.0 / math.sqrt(n_features if name.startswith("e1") else hidden)
+            self.p[name] = nn.Parameter(torch.empty(shapes[name]).uniform_(-bound, bound))
+
+    def forward(self, features: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        p = self.p
+        e = torch.relu(torch.relu(features @ p["e1_w"] + p["e1_b"]) @ p["e2_w"] + p["e2_b"])
+        q, k, v = e @ p["q_w"], e @ p["k_w"], e @ p["v_w"]
+        logits = (q @ k.transpose(-1, -2) / math.sqrt(q.shape[-1])).masked_fill(~mask[..., None, :], MASKED)
+        h = e + (torch.softmax(logits, dim=-1) @ v) @ p["o_w"] + p["o_b"]
+        s = (torch.relu(h @ p["s1_w"] + p["s1_b"]) @ p["s2_w"] + p["s2_b"]).squeeze(-1)
+        return s.masked_fill(~mask, MASKED)
+
+    def to_numpy(self, meta: dict | None = None) -> NumpyScorer:
+        """The actor as plain arrays (what robots run)."""
+        return NumpyScorer({k: self.p[k].detach().cpu().numpy() for k in PARAMS}, meta)
+
+
+class ScorerCritics(nn.Module):
+    """Q_u(s, a_1..a_n) for every robot u: state (B, S), actions (B, n, F) -> (n, B)."""
+
+    def __init__(self, n: int, state_dim: int, n_features: int, hidden: tuple[int, ...] = (128, 64)) -> None:
+        super().__init__()
+        self.n = n
+        sizes = [state_dim + n * n_features, *hidden, 1]
+        self.layers = nn.ModuleList(Linears(n, a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+
+    def forward(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([state, actions.flatten(1)], dim=-1)
+        return self.judge(x.unsqueeze(0).expand(self.n, *x.shape))
+
+    def judge(self, x: torch.Tensor) -> torch.Tensor:
+        """Q from per-robot inputs (n, B, S + n F) (each robot's own joint action)."""
+        for layer in self.layers[:-1]:
+            x = torch.relu(layer(x))
+        return self.layers[-1](x).squeeze(-1)
+
+
+def soft_choice(scores: torch.Tensor, features: torch.Tensor, temperature: float) -> torch.Tensor:
+    """The relaxed action: softmax(scores / T)-weighted candidate features (..., K, F) -> (..., F)."""
+    return (torch.softmax(scores / temperature, dim=-1).unsqueeze(-1) * features).sum(-2)
+
+
+class Buffer:
+    """Transitions in preallocated tensors, oldest overwritten first (fields named in ``shapes``)."""
+
+    def __init__(self, size: int, shapes: dict[str, tuple[int, ...]], device: torch.device) -> None:
+        self.size, self.count, self.pos = size, 0, 0
+        self.data = {k: torch.zeros((size, *s), dtype=torch.float32, device=device) for k, s in shapes.items()}
+
+    def add(self, rows: dict[str, np.ndarray]) -> None:
+        """k transitions: each array's first axis is the transition."""
+        k = len(next(iter(rows.values())))
+        idx = torch.from_numpy((self.pos + np.arange(k)) % self.size)
+        for name, t in self.data.items():
+            t[idx.to(t.device)] = torch.as_tensor(np.asarray(rows[name], np.float32)).to(t.device)
+        self.pos = int((self.pos + k) % self.size)
+        self.count = min(self.count + k, self.size)
+
+    def sample(self, batch: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        idx = torch.from_numpy(rng.integers(0, self.count, size=batch))
+        return {k: t[idx.to(t.device)] for k, t in self.data.items()}
+
+
+class ScorerTrainer:
+    """The shared scorer actor, per-robot centralised critics, their targets, buffer and counters."""
+
+    def __init__(self, cfg: ScorerConfig, n: int, state_dim: int) -> None:
+        torch.manual_seed(cfg.seed)
+        self.cfg, self.n, self.state_dim = cfg, n, state_dim
+        self.device = resolve_device(cfg.device)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.sample_rng = np.random.default_rng([cfg.seed, 1])
+        f, k = N_FEATURES, cfg.k_max
+        self.actor = ScorerNet(f, cfg.scorer_hidden).to(self.device)
+        self.critic = ScorerCritics(n, state_dim, f, cfg.hidden).to(self.device)
+        self.actor_target = ScorerNet(f, cfg.scorer_hidden).to(self.device)
+        self.critic_target = ScorerCritics(n, state_dim, f, cfg.hidden).to(self.device)
+        self.actor_target.load_state_dict(self.actor.state_dict())
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic)
+        self.buffer = Buffer(cfg.buffer_size, {
+            "state": (state_dim,), "feats": (n, k, f), "mask": (n, k), "action": (n, f), "rewards": (n,),
+            "next_state": (state_dim,), "next_feats": (n, k, f), "next_mask": (n, k), "done": ()}, self.device)
+        self._eye = torch.eye(n, device=self.device)
+        self.episode = self.updates = self.env_steps = 0
+        self.update_credit = 0.0
+        self.best: tuple[int, float] = (1 << 30, float("inf"))
+        self.best_episode = -1
+        self._losses: list[dict[str, float]] = []
+
+    PARTS = ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt")
+
+    def choose(self, feats: np.ndarray, mask: np.ndarray, explore: bool) -> np.ndarray:
+        """Candidate indices (...,) for candidate sets (..., K, F): argmax, or with ``explore`` a sample
+        from softmax(scores / T) (Gumbel-max); a set without candidates gets index 0 (unused)."""
+        with torch.no_grad():
+            s = self.actor(torch.from_numpy(feats).to(self.device), torch.from_numpy(mask).to(self.device))
+            s = s.cpu().numpy().astype(np.float64)
+        if explore:
+            s = np.where(mask, s / self.cfg.temperature + self.rng.gumbel(size=s.shape), MASKED)
+        return np.argmax(s, axis=-1)
+
+    def update(self) -> dict[str, float]:
+        """One step of every robot's critic and of the shared actor, then soft target updates."""
+        cfg, b = self.cfg, self.buffer.sample(self.cfg.batch_size, self.sample_rng)
+        mask, next_mask = b["mask"] > 0.5, b["next_mask"] > 0.5
+        with torch.no_grad():
+            nxt = soft_choice(self.actor_target(b["next_feats"], next_mask), b["next_feats"], cfg.temperature)
+            y = cfg.reward_scale * b["rewards"].T + cfg.gamma * (1.0 - b["done"]) * self.critic_target(
+                b["next_state"], nxt)
+        critic_loss = ((self.critic(b["state"], b["action"]) - y) ** 2).mean(dim=1)
+        self.critic_opt.zero_grad()
+        critic_loss.sum().backward()
+        self.critic_opt.step()
+
+        mine = soft_choice(self.actor(b["feats"], mask), b["feats"], cfg.temperature)  # (B, n, F)
+        eye = self._eye[:, None, :, None]  # robot u's critic: u's action relaxed, the others' executed
+        joint = b["action"].unsqueeze(0) * (1.0 - eye) + mine.unsqueeze(0) * eye  # (n, B, n, F)
+        x = torch.cat([b["state"].unsqueeze(0).expand(self.n, *b["state"].shape), joint.flatten(2)], dim=-1)
+        for p in self.critic.parameters():
+            p.requires_grad_(False)
+        actor_loss = -self.critic.judge(x).mean(dim=1)
+        self.actor_opt.zero_grad()
+        actor_loss.sum().backward()
+        self.actor_opt.step()
+        for p in self.critic.parameters():
+            p.requires_grad_(True)
+        soft_update(self.critic_target, self.critic, cfg.tau)
+        soft_update(self.actor_target, self.actor, cfg.tau)
+        self.updates += 1
+        return {"critic_loss": float(critic_loss.detach().mean()), "actor_loss": float(actor_loss.detach().mean())}
+
+    def numpy_actor(self, meta: dict | None = None) -> NumpyScorer:
+        return self.actor.to_numpy(meta)
+
+    def checkpoint(self, path: Path) -> Path:
+        """Networks, optimizers, counters and RNG states (read back with ``weights_only``)."""
+        blob = {"format": CHECKPOINT_FORMAT, "config": json.dumps(asdict(self.cfg)), "n": self.n,
+                "counters": [self.episode, self.updates, self.env_steps, self.best_episode],
+                "best": list(self.best), "update_credit": self.update_credit,
+                "numpy_rng": json.dumps(self.rng.bit_generator.state),
+                "sample_rng": json.dumps(self.sample_rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
+                "nets": {k: getattr(self, k).state_dict() for k in self.PARTS}}
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save(blob, tmp)
+        tmp.replace(path)
+        return path
+
+    def restore(self, path: Path) -> None:
+        """Load a :meth:`checkpoint` (never unpickling arbitrary objects)."""
+        try:
+            blob = torch.load(path, map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise CheckpointError(f"{path}: file not found") from None
+        except Exception as exc:  # torch raises many types for truncated or foreign files
+            raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
+        if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
+            raise CheckpointError(f"{path}: not a {CHECKPOINT_FORMAT} file")
+        if blob["n"] != self.n:
+            raise CheckpointError(f"{path}: holds {blob['n']} robots, this run has {self.n}")
+        try:
+            for k in self.PARTS:
+                getattr(self, k).load_state_dict(blob["nets"][k])
+        except (RuntimeError, KeyError, ValueError) as exc:
+            raise CheckpointError(f"{path}: networks do not fit this run ({exc})") from None
+        self.episode, self.updates, self.env_steps, self.best_episode = (int(x) for x in blob["counters"])
+        self.best = (int(blob["best"][0]), float(blob["best"][1]))
+        self.update_credit = float(blob["update_credit"])
+        self.rng.bit_generator.state = json.loads(blob["numpy_rng"])
+        self.sample_rng.bit_generator.state = json.loads(blob["sample_rng"])
+        torch.set_rng_state(blob["torch_rng"])
+
+
+class Slot:
+    """One environment in training: its current candidate sets and the goals its robots claimed."""
+
+    def __init__(self, env: ExplorationEnv, k_max: int, seed: int | None = None) -> None:
+        self.env, self.k_max = env, k_max
+        self.reset(seed)
+
+    def reset(self, seed: int | None = None) -> None:
+        self.env.reset(seed=seed)
+        self.claimed: list[tuple[int, int] | None] = [None] * self.env.config.n_robots
+        self.returns = np.zeros(self.env.config.n_robots)
+        self.cands = self.observe()
+
+    def observe(self) -> list[Candidates]:
+        """Every robot's candidates: its own map and pose, the teammates' poses and claimed goals."""
+        w, cfg = self.env.world, self.env.config
+        out = []
+        for u in range(w.n):
+            mates = [w.poses[v] for v in range(w.n) if v != u]
+            claimed = [g for v, g in enumerate(self.claimed) if v != u and g is not None]
+            out.append(observe(w.local_map(u), w.poses[u], mates, claimed, cfg.min_frontier, self.k_max,
+                               cfg.sensor_range))
+        return out
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.stack([c.features for c in self.cands]), np.stack([c.mask for c in self.cands])
+
+    def step(self, choice: np.ndarray) -> tuple[dict, dict | None]:
+        """Every robot drives toward its chosen candidate; the transition's arrays and a summary if it ended."""
+        env, w = self.env, self.env.world
+        feats, mask = self.arrays()
+        state = env.state()
+        paths, action = [], np.zeros((w.n, feats.shape[-1]), np.float32)
+        for u, c in enumerate(self.cands):
+            if not c.mask[choice[u]]:
+                paths.append(None)
+                continue
+            goal = (int(c.goals[choice[u], 0]), int(c.goals[choice[u], 1]))
+            with Surveyor(w.local_map(u), w.poses[u], env.config.min_frontier) as sv:
+                sv.nearest(self.k_max)
+                paths.append(sv.path(goal)[0])
+            action[u] = c.features[choice[u]]
+            self.claimed[u] = goal
+        _, rew, term, trunc, _ = env.advance(paths)
+        rewards = np.array([rew[a] for a in env.possible_agents], np.float32)
+        done, ended = any(term.values()), any(term.values()) or any(trunc.values())
+        self.returns += rewards
+        next_state = env.state()
+        self.cands = self.observe()
+        nf, nm = self.arrays()
+        row = {"state": state, "feats": feats, "mask": mask, "action": action, "rewards": rewards,
+               "next_state": next_state, "next_feats": nf, "next_mask": nm, "done": np.float32(done)}
+        summary = episode_summary(env, self.returns) if ended else None
+        if ended:
+            self.reset()
+        return row, summary
+
+
+def step_slots(trainer: ScorerTrainer, slots: list[Slot], learn: bool) -> list[dict]:
+    """One step of every environment (one batched actor call), its updates; the episodes that ended."""
+    feats, mask = (np.stack(x) for x in zip(*(s.arrays() for s in slots), strict=True))
+    choice = trainer.choose(feats, mask, explore=learn)
+    rows, finished = [], []
+    for e, slot in enumerate(slots):
+        row, summary = slot.step(choice[e])
+        rows.append(row)
+        if summary is not None:
+            finished.append({"env": e, **summary})
+    if learn:
+        trainer.buffer.add({k: np.stack([r[k] for r in rows]) for k in rows[0]})
+        trainer.env_steps += len(slots)
+        if trainer.buffer.count >= trainer.cfg.batch_size:
+            trainer.update_credit += len(slots) * trainer.cfg.utd
+            k = int(trainer.update_credit + 1e-9)
+            trainer.update_credit -= k
+            trainer._losses.extend(trainer.update() for _ in range(k))
+    for row in finished:
+        losses = trainer._losses
+        row["critic_loss"] = float(np.mean([x["critic_loss"] for x in losses])) if losses else None
+        row["actor_loss"] = float(np.mean([x["actor_loss"] for x in losses])) if losses else None
+        trainer._losses = []
+    return finished
+
+
+def scorer_meta(env: ExplorationEnv, trainer: ScorerTrainer) -> dict:
+    """What a robot running the exported scorer needs to know, and where it came from."""
+    return {"algo": "scorer", "k_max": trainer.cfg.k_max, "sensor_range": env.config.sensor_range,
+            "min_frontier": env.config.min_frontier, "episode": trainer.episode}
+
+
+def deployed_run(env: ExplorationEnv, actor: NumpyScorer, seed: int) -> dict:
+    """One run of the scorer as robots run it (:class:`Scorer` in an :class:`Explorer`), ``env.reset(seed)``'s draw."""
+    cfg = env.config
+    truth, starts = env.draw(np.random.default_rng(seed))
+    world = World(truth, starts, WorldConfig(cfg.sensor_range, 1))
+    policies = [Scorer(cfg.min_frontier, actor, robot=u) for u in range(len(starts))]
+    budget = ExploreConfig(target_coverage=cfg.target_coverage, max_steps=cfg.max_steps * cfg.max_moves)
+    return Explorer(world, policies, budget).run().metrics
+
+
+def evaluate_and_save(trainer: ScorerTrainer, eval_env: ExplorationEnv, out: Path) -> dict:
+    """Deployed noise-free runs on fixed seeds; checkpoint, export (the best so far also to ``out/best``)."""
+    meta = scorer_meta(eval_env, trainer)
+    actor = trainer.numpy_actor(meta)
+    runs = [deployed_run(eval_env, actor, 10_000 + i) for i in range(trainer.cfg.eval_episodes)]
+    d98 = [r["d98"] for r in runs if r["d98"] is not None]
+    figures = {"eval_coverage": float(np.mean([r["coverage"] for r in runs])),
+               "eval_d98": float(np.mean(d98)) if d98 else None,
+               "eval_overlap": float(np.mean([r["overlap"] for r in runs])),
+               "eval_short": sum(r["d98"] is None for r in runs)}
+    score = selection_score(figures)
+    if score < trainer.best:
+        trainer.best, trainer.best_episode = score, trainer.episode
+        trainer.numpy_actor({**meta, "selected_by": "fewest evaluation runs short of 98%, then mean D98: "
+                             f"{score[0]}, {score[1]:.1f}"}).save(out / "best" / "scorer.npz")
+    trainer.checkpoint(out / "checkpoint.pt")
+    actor.save(out / "scorer.npz")
+    return figures
+
+
+def train(cfg: ScorerConfig, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path, *,
+          resume: Path | None = None, progress: Callable[[int, dict], None] | None = None) -> ScorerTrainer:
+    """Train ``cfg.episodes`` episodes; ``train.csv``, ``checkpoint.pt``, ``scorer.npz`` (and ``best/``) in ``out``."""
+    torch.set_num_threads(cfg.torch_threads)
+    out.mkdir(parents=True, exist_ok=True)
+    trainer = ScorerTrainer(cfg, env.config.n_robots, env.state_dim)
+    if resume is not None:
+        trainer.restore(resume)
+    log = TrainLog(out / "train.csv", TRAIN_FIELDS, append=resume is not None)
+    envs = [env] + [ExplorationEnv(env.maps, env.config, seed=[cfg.seed, e]) for e in range(1, cfg.envs)]
+    slots = [Slot(e, cfg.k_max) for e in envs]
+    t0 = time.perf_counter()
+    while trainer.episode < cfg.episodes:
+        for row in step_slots(trainer, slots, learn=True):
+            if trainer.episode >= cfg.episodes:
+                break
+            trainer.episode += 1
+            if trainer.episode % cfg.eval_every == 0 or trainer.episode == cfg.episodes:
+                row.update(evaluate_and_save(trainer, eval_env, out))
+            row.update(episode=trainer.episode, transitions=trainer.env_steps, updates=trainer.updates,
+                       wall_s=time.perf_counter() - t0)
+            log.write(row)
+            if progress is not None:
+                progress(trainer.episode, row)
+    return trainer
+

@@ -1,0 +1,156 @@
+"""The frontier scorer: candidate features, numpy == torch, files, CTDE training, fleet explore / up."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from agents.actor_numpy import ActorFileError
+from agents.candidates import FAR, N_FEATURES, observe
+from agents.policies import make_policy
+from agents.policies.base import Observation
+from agents.scorer import ScorerConfig, ScorerNet, ScorerTrainer, Slot, step_slots, train
+from agents.scorer_numpy import MASKED, NumpyScorer
+from world.grid import FREE, UNKNOWN
+
+from .conftest import PAPER_STARTS
+from .test_fleet import COMPARED, fleet, last_json, trajectories
+from .test_learning import small_env
+
+
+def hand_map() -> np.ndarray:
+    """20 x 30, all known free but for columns 15.. and the top-left corner rows 0-1, columns 0-4."""
+    known = np.full((20, 30), FREE, np.uint8)
+    known[:, 15:] = UNKNOWN
+    known[:2, :5] = UNKNOWN
+    return known
+
+
+def test_candidate_features_on_a_hand_made_map() -> None:
+    r = 6
+    c = observe(hand_map(), (10, 2), [(10, 8)], [(7, 14)], min_frontier=5, k_max=4, sensor_range=r)
+    assert c.count == 2 and c.mask.tolist() == [True, True, False, False]
+    assert c.goals[:2].tolist() == [[2, 2], [10, 14]] and (c.goals[2:] == -1).all()
+    corner, east = c.features[0], c.features[1]
+    np.testing.assert_allclose(east, [12 / r, 50 / 113, math.log1p(20) / 5, 1.0, 0.0, 6 / r, 3 / r, 0.5,
+                                      (12 - 8) / r], atol=1e-6)
+    unknown_near_corner = 0  # rows 0-1, columns 0-4 within 6 cells of (2, 2)
+    for dr in range(-2, 0):
+        for dc in range(-2, 3):
+            unknown_near_corner += dr * dr + dc * dc <= r * r
+    np.testing.assert_allclose(corner, [8 / r, unknown_near_corner / 113, math.log1p(8) / 5, 0.0, 1.0, 10 / r,
+                                        13 / r, 0.0, 0.0], atol=1e-6)
+    assert (c.features[2:] == 0).all()
+    alone = observe(hand_map(), (10, 2), [], [], min_frontier=5, k_max=1, sensor_range=r)
+    assert alone.count == 1 and alone.features[0, 5] == FAR and alone.features[0, 6] == FAR
+    assert alone.features[0, 7] == 0.0
+
+
+@pytest.mark.parametrize("k", [1, 3, 12, 20])
+def test_numpy_scorer_equals_torch(k: int) -> None:
+    torch.manual_seed(k)
+    net = ScorerNet(N_FEATURES, 16)
+    rng = np.random.default_rng(k)
+    feats = rng.normal(size=(6, k, N_FEATURES)).astype(np.float32)
+    mask = rng.random((6, k)) < 0.6
+    mask[:, 0] = True
+    mask[1] = False  # a set without candidates stays finite
+    with torch.no_grad():
+        want = net(torch.from_numpy(feats), torch.from_numpy(mask)).numpy()
+    got = net.to_numpy()(feats, mask)
+    assert np.isfinite(got).all()
+    np.testing.assert_allclose(got[mask], want[mask], atol=1e-5, rtol=1e-5)
+    assert (got[~mask] == MASKED).all()
+    one = net.to_numpy()
+    for b in range(6):  # one set at a time, as a robot runs it: the same scores
+        np.testing.assert_allclose(one(feats[b], mask[b])[mask[b]], want[b][mask[b]], atol=1e-5, rtol=1e-5)
+        assert one.choose(feats[b], mask[b]) == (None if not mask[b].any() else int(np.argmax(want[b])))
+
+
+def test_file_round_trip_and_tampering(tmp_path: Path) -> None:
+    actor = ScorerNet(N_FEATURES, 8).to_numpy({"k_max": 5})
+    path = actor.save(tmp_path / "scorer.npz")
+    back = NumpyScorer.load(path)
+    feats, mask = np.random.default_rng(0).normal(size=(5, N_FEATURES)), np.ones(5, bool)
+    np.testing.assert_allclose(back(feats, mask), actor(feats, mask), atol=1e-6)
+    assert back.meta["k_max"] == 5 and back.meta["format"] == "fleet-scorer-v1"
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["o_b"] = arrays["o_b"] + 1.0
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(ActorFileError, match="checksum"):
+        NumpyScorer.load(tmp_path / "bad.npz")
+    (tmp_path / "cut.npz").write_bytes(path.read_bytes()[:100])
+    with pytest.raises(ActorFileError):
+        NumpyScorer.load(tmp_path / "cut.npz")
+
+
+def test_checkpoint_round_trip(tmp_path: Path) -> None:
+    env = small_env()
+    cfg = ScorerConfig(envs=1, batch_size=8, scorer_hidden=16, hidden=(32, 16))
+    a = ScorerTrainer(cfg, 2, env.state_dim)
+    slots = [Slot(env, cfg.k_max, seed=0)]
+    for _ in range(12):
+        step_slots(a, slots, learn=True)
+    assert a.updates > 0
+    a.checkpoint(tmp_path / "checkpoint.pt")
+    b = ScorerTrainer(cfg, 2, env.state_dim)
+    b.restore(tmp_path / "checkpoint.pt")
+    for k in ("actor", "critic", "actor_target", "critic_target"):
+        for x, y in zip(getattr(a, k).parameters(), getattr(b, k).parameters(), strict=True):
+            assert torch.equal(x, y)
+    assert (b.updates, b.env_steps) == (a.updates, a.env_steps)
+    assert b.rng.bit_generator.state == a.rng.bit_generator.state
+
+
+def test_training_fits_the_critic_and_moves_the_actor() -> None:
+    env = small_env()
+    cfg = ScorerConfig(envs=2, batch_size=32, utd=0.0001, scorer_hidden=16, hidden=(64, 32), seed=3)
+    t = ScorerTrainer(cfg, 2, env.state_dim)
+    slots = [Slot(env, cfg.k_max, seed=0), Slot(small_env(), cfg.k_max, seed=1)]
+    for _ in range(40):  # fill the buffer (with utd ~0: no updates yet)
+        step_slots(t, slots, learn=True)
+    before = [p.detach().clone() for p in t.actor.parameters()]
+    losses = [t.update()["critic_loss"] for _ in range(150)]
+    assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:10])
+    assert any(not torch.equal(x, y) for x, y in zip(before, t.actor.parameters(), strict=True))
+
+
+def test_train_exports_a_scorer_that_runs_as_a_policy(tmp_path: Path) -> None:
+    env = small_env()
+    cfg = ScorerConfig(episodes=2, envs=2, batch_size=16, eval_every=2, eval_episodes=1, scorer_hidden=16,
+                       hidden=(32, 16))
+    trainer = train(cfg, env, small_env(), tmp_path)
+    assert trainer.episode == 2 and (tmp_path / "scorer.npz").exists() and (tmp_path / "best" / "scorer.npz").exists()
+    assert (tmp_path / "train.csv").read_text().count("\n") == 3
+    policy = make_policy("scorer", weights=tmp_path)
+    known = hand_map()
+    d = policy.decide(Observation(0, (10, 2), known, {1: (10, 8)}, {1: (7, 14)}))
+    assert d is not None and tuple(d.path[0]) == (10, 2) and d.goal in ((2, 2), (10, 14))
+
+
+@pytest.fixture
+def weights(tmp_path: Path) -> Path:
+    torch.manual_seed(0)
+    ScorerNet(N_FEATURES, 16).to_numpy({"k_max": 12}).save(tmp_path / "w" / "scorer.npz")
+    return tmp_path / "w"
+
+
+def test_fleet_up_equals_fleet_explore(tmp_path: Path, room_yaml: Path, weights: Path) -> None:
+    starts = [f"{r},{c}" for r, c in PAPER_STARTS]
+    common = ["--map", str(room_yaml), "--starts", *starts, "--policy", "scorer", "--weights", str(weights),
+              "--json", "--no-plot"]
+    ex = fleet("explore", *common, "--out", str(tmp_path / "explore"))
+    up = fleet("up", *common, "--out", str(tmp_path / "up"), "--quiet")
+    assert ex.returncode == 0, ex.stderr
+    assert up.returncode == 0, up.stderr
+    a, b = last_json(ex), last_json(up)
+    assert a["coverage"] >= 0.98
+    for k in COMPARED:
+        assert a[k] == b[k], k
+    assert trajectories(tmp_path / "explore") == trajectories(tmp_path / "up")
+    assert b["clock"] == "lockstep" and b["rejected_total"] == 0
