@@ -154,3 +154,17 @@ def test_fleet_up_equals_fleet_explore(tmp_path: Path, room_yaml: Path, weights:
         assert a[k] == b[k], k
     assert trajectories(tmp_path / "explore") == trajectories(tmp_path / "up")
     assert b["clock"] == "lockstep" and b["rejected_total"] == 0
+
+
+def test_fleet_train_algo_scorer_then_explore(tmp_path: Path, room_yaml: Path) -> None:
+    out = tmp_path / "train"
+    p = fleet("train", "--algo", "scorer", "--map", str(room_yaml), "--episodes", "2", "--envs", "2", "--eval-every",
+              "2", "--eval-episodes", "1", "--max-steps", "5", "--out", str(out), "--quiet", "--json")
+    assert p.returncode == 0, p.stderr
+    assert last_json(p)["episodes"] == 2 and (out / "scorer.npz").exists() and (out / "checkpoint.pt").exists()
+    ex = fleet("explore", "--map", str(room_yaml), "--policy", "scorer", "--weights", str(out), "--json", "--no-plot",
+               "--out", str(tmp_path / "explore"))
+    assert ex.returncode == 0, ex.stderr
+    assert last_json(ex)["coverage"] >= 0.98
+    bad = fleet("train", "--algo", "scorer", "--distributed", "--map", str(room_yaml), "--episodes", "1", "--quiet")
+    assert bad.returncode == 2 and "in process only" in bad.stderr
