@@ -107,6 +107,7 @@ def test_checkpoint_round_trip(tmp_path: Path) -> None:
     assert b.rng.bit_generator.state == a.rng.bit_generator.state
 
 
+@pytest.mark.slow
 def test_training_fits_the_critic_and_moves_the_actor() -> None:
     env = small_env()
     cfg = ScorerConfig(envs=2, batch_size=32, utd=0.0001, scorer_hidden=16, hidden=(64, 32), seed=3)
@@ -140,6 +141,7 @@ def weights(tmp_path: Path) -> Path:
     return tmp_path / "w"
 
 
+@pytest.mark.slow
 def test_fleet_up_equals_fleet_explore(tmp_path: Path, room_yaml: Path, weights: Path) -> None:
     starts = [f"{r},{c}" for r, c in PAPER_STARTS]
     common = ["--map", str(room_yaml), "--starts", *starts, "--policy", "scorer", "--weights", str(weights),
@@ -156,6 +158,7 @@ def test_fleet_up_equals_fleet_explore(tmp_path: Path, room_yaml: Path, weights:
     assert b["clock"] == "lockstep" and b["rejected_total"] == 0
 
 
+@pytest.mark.slow
 def test_fleet_train_algo_scorer_then_explore(tmp_path: Path, room_yaml: Path) -> None:
     out = tmp_path / "train"
     p = fleet("train", "--algo", "scorer", "--map", str(room_yaml), "--episodes", "2", "--envs", "2", "--eval-every",
