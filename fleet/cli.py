@@ -216,7 +216,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--robots", type=positive_int, nargs="+", action=Many, default=[2, 4], help="robot counts")
     g.add_argument("--learned", action="append", default=[], metavar="NAME=DIR1,DIR2|GLOB",
                    help="a learned method, one folder of actor_<u>.npz per training seed; repeatable")
-    g.add_argument("--test-maps", nargs="+", action=Many, metavar="NAME", help="only these maps of the test set")
+    g.add_argument("--split", choices=["test", "validation"], default="test",
+                   help="which held-out set: test (reporting) or validation (every choice: checkpoints, settings)")
+    g.add_argument("--test-maps", nargs="+", action=Many, metavar="NAME", help="only these maps of that set")
     g.add_argument("--bench-dir", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "maps" /
                    "explore-bench", help="where the Explore-Bench maps are")
     g.add_argument("--no-ablations", action="store_true", help="skip random-init, constant and rule-only rows")

@@ -104,12 +104,21 @@ def baseline(name: str) -> Method:
 
 
 def learned(name: str, dirs: list[Path]) -> Method:
-    """A learned method: one unit per training seed's folder of ``actor_<u>.npz``."""
+    """A learned method: one unit per training seed's folder, of direction actors (``actor_<u>.npz``,
+    policy ``learned``) or of a frontier scorer (``scorer.npz``, policy ``scorer``), not mixed."""
+    kinds = set()
     for d in dirs:
-        if not sorted(Path(d).glob("actor_*.npz")):
-            raise FileNotFoundError(f"{name}: {d} holds no actor_<u>.npz")
-    units = {str(d): (lambda u, n, d=d: make_policy("learned", weights=Path(d), robot=u)) for d in dirs}
-    return Method(name, units, kind="learned", info={"dirs": [str(d) for d in dirs]})
+        if (Path(d) / "scorer.npz").exists():
+            kinds.add("scorer")
+        elif sorted(Path(d).glob("actor_*.npz")):
+            kinds.add("learned")
+        else:
+            raise FileNotFoundError(f"{name}: {d} holds neither actor_<u>.npz nor scorer.npz")
+    if len(kinds) > 1:
+        raise ValueError(f"{name}: its folders mix direction actors and frontier scorers")
+    policy = kinds.pop()
+    units = {str(d): (lambda u, n, d=d: make_policy(policy, weights=Path(d), robot=u)) for d in dirs}
+    return Method(name, units, kind="learned", info={"dirs": [str(d) for d in dirs], "policy": policy})
 
 
 def shipped(name: str) -> list[Path]:
@@ -374,12 +383,13 @@ def run(args) -> int:
         splits.check_unseen(maps, args.bench_dir)
         title = f"Maps in {args.maps}"
     else:
-        test = splits.refs("test")
-        unknown = sorted(set(args.test_maps or []) - {r.name for r in test})
+        held = splits.refs(args.split)
+        unknown = sorted(set(args.test_maps or []) - {r.name for r in held})
         if unknown:
-            raise MapError(f"not test maps: {', '.join(unknown)} (test: {', '.join(r.name for r in test)})")
-        maps = [r.load(args.bench_dir) for r in test if not args.test_maps or r.name in args.test_maps]
-        title = "Test maps of world.splits"
+            raise MapError(f"not {args.split} maps: {', '.join(unknown)} ({args.split}: "
+                           f"{', '.join(r.name for r in held)})")
+        maps = [r.load(args.bench_dir) for r in held if not args.test_maps or r.name in args.test_maps]
+        title = f"{args.split.capitalize()} maps of world.splits"
     robots = tuple(args.robots)
     eps = episodes(maps, robots, args.seeds)
     base = build_methods(args.methods or default_methods(), args.learned,
@@ -392,7 +402,7 @@ def run(args) -> int:
         search = episodes(val, robots, -(-args.constant_episodes // per_seed))[: args.constant_episodes]
     for m in base:
         methods.append(m)
-        if m.kind == "learned" and search:
+        if m.kind == "learned" and search and m.info["policy"] == "learned":  # direction actors' ablations
             methods += ablations(m, search, args.inits, args.constant_grid, stderr_progress)
     result = evaluate(eps, methods, args.boot, args.boot_seed, stderr_progress)
     title += f": {', '.join(m.name for m in maps)}; {' and '.join(map(str, robots))} robots; {args.seeds} seed(s)"

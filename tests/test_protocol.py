@@ -237,3 +237,29 @@ def test_cli_generalization_on_a_folder(tmp_path: Path) -> None:
                         "--methods", "greedy", "--out", str(out)], capture_output=True, text=True, timeout=120,
                        cwd=ROOT)
     assert p.returncode != 0 and "train:gen3" in p.stderr
+
+
+def test_learned_rows_take_scorer_folders_and_refuse_a_mix(tmp_path: Path) -> None:
+    import torch
+
+    from agents.candidates import N_FEATURES
+    from agents.scorer import ScorerNet
+
+    torch.manual_seed(0)
+    ScorerNet(N_FEATURES, 8).to_numpy({"k_max": 12}).save(tmp_path / "s0" / "scorer.npz")
+    m = gen.learned("mine", [tmp_path / "s0"])
+    assert m.info["policy"] == "scorer" and type(m.units[str(tmp_path / "s0")](0, 2)).__name__ == "Scorer"
+    actor_dir = gen.shipped("maddpg")[0]
+    with pytest.raises(ValueError, match="mix"):
+        gen.learned("mixed", [tmp_path / "s0", actor_dir])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="neither"):
+        gen.learned("none", [tmp_path / "empty"])
+
+
+def test_cli_generalization_on_the_validation_split(tmp_path: Path) -> None:
+    p = subprocess.run([sys.executable, "-m", "fleet.cli", "eval", "--generalization", "--split", "validation",
+                        "--test-maps", "corridor", "--methods", "greedy", "--seeds", "1", "--robots", "2",
+                        "--boot", "50", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert p.returncode == 0, p.stderr
+    assert "Validation maps of world.splits: corridor" in p.stdout and "| greedy | 1 | 1 |" in p.stdout
