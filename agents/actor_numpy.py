@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,42 @@ def weights_digest(arrays: list[np.ndarray]) -> str:
     for a in arrays:
         h.update(np.ascontiguousarray(a, dtype=np.float32).tobytes())
     return h.hexdigest()
+
+
+def save_arrays(path: str | Path, arrays: dict[str, np.ndarray], meta: dict, order: list[str]) -> Path:
+    """Write float32 ``arrays`` and ``meta`` (with the SHA-256 of the arrays in ``order``) as an ``.npz``,
+    atomically (a reader never sees half a file)."""
+    path = Path(path)
+    arrays = {k: np.asarray(v, dtype=np.float32) for k, v in arrays.items()}
+    meta = dict(meta, sha256=weights_digest([arrays[k] for k in order]))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as f:
+        np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
+    tmp.replace(path)
+    return path
+
+
+def load_arrays(path: str | Path, fmt: str, keys: Callable[[dict], list[str]], what: str) -> tuple[dict, dict]:
+    """Read what :func:`save_arrays` wrote: the arrays named by ``keys(meta)`` (in digest order) and the meta,
+    never unpickling; a missing, foreign, truncated or tampered file raises :class:`ActorFileError`."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            if meta.get("format") != fmt:
+                raise ActorFileError(f"{path}: not a {fmt} file (format {meta.get('format')!r})")
+            names = keys(meta)
+            arrays = {k: z[k] for k in names}
+    except FileNotFoundError:
+        raise ActorFileError(f"{path}: file not found") from None
+    except ActorFileError:
+        raise
+    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+        raise ActorFileError(f"{path}: not a readable {what} file ({type(exc).__name__}: {exc})") from None
+    if weights_digest([arrays[k] for k in names]) != meta.get("sha256"):
+        raise ActorFileError(f"{path}: weights do not match their checksum (corrupt or tampered)")
+    return arrays, meta
 
 
 class NumpyActor:
@@ -59,36 +96,16 @@ class NumpyActor:
         return np.pi * np.tanh(x @ self.weights[-1].T + self.biases[-1])
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
         arrays = {}
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            arrays[f"w{i}"] = w.astype(np.float32)
-            arrays[f"b{i}"] = b.astype(np.float32)
-        meta = dict(self.meta, format=FORMAT, layers=len(self.weights),
-                    sha256=weights_digest([arrays[k] for k in sorted(arrays)]))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        with tmp.open("wb") as f:
-            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
-        tmp.replace(path)
-        return path
+            arrays[f"w{i}"], arrays[f"b{i}"] = w, b
+        return save_arrays(path, arrays, dict(self.meta, format=FORMAT, layers=len(self.weights)), sorted(arrays))
 
     @staticmethod
     def load(path: str | Path) -> NumpyActor:
-        path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                meta = json.loads(str(z["meta"]))
-                if meta.get("format") != FORMAT:
-                    raise ActorFileError(f"{path}: not a {FORMAT} file (format {meta.get('format')!r})")
-                n = int(meta["layers"])
-                arrays = {k: z[k] for k in (f"{p}{i}" for i in range(n) for p in "wb")}
-        except FileNotFoundError:
-            raise ActorFileError(f"{path}: file not found") from None
-        except ActorFileError:
-            raise
-        except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
-            raise ActorFileError(f"{path}: not a readable actor file ({type(exc).__name__}: {exc})") from None
-        if weights_digest([arrays[k] for k in sorted(arrays)]) != meta.get("sha256"):
-            raise ActorFileError(f"{path}: weights do not match their checksum (corrupt or tampered)")
+        def names(meta: dict) -> list[str]:
+            return sorted(f"{p}{i}" for i in range(int(meta["layers"])) for p in "wb")
+
+        arrays, meta = load_arrays(path, FORMAT, names, "actor")
+        n = int(meta["layers"])
         return NumpyActor([arrays[f"w{i}"] for i in range(n)], [arrays[f"b{i}"] for i in range(n)], meta)

@@ -377,24 +377,12 @@ class Trainer:
                 "sample_rng": json.dumps(self.sample_rng.bit_generator.state),
                 "n": self.n, "update_credit": self.update_credit,
                 "nets": {k: getattr(self.nets, k).state_dict() for k in Networks.PARTS}}
-        tmp = path.with_name(path.name + ".tmp")
-        torch.save(blob, tmp)
-        tmp.replace(path)
-        return path
+        return save_checkpoint(blob, path)
 
     def restore(self, path: Path) -> None:
         """Load a checkpoint (never unpickling arbitrary objects: ``weights_only``)."""
-        try:
-            blob = torch.load(path, map_location="cpu", weights_only=True)
-        except FileNotFoundError:
-            raise CheckpointError(f"{path}: file not found") from None
-        except Exception as exc:  # torch raises many types for truncated or foreign files
-            raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
-        if isinstance(blob, dict) and blob.get("format") == "fleet-maddpg-checkpoint-v1":
-            raise CheckpointError(f"{path}: a checkpoint of an earlier version (one network per robot); "
-                                  f"this version reads {CHECKPOINT_FORMAT}: train anew")
-        if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
-            raise CheckpointError(f"{path}: not a {CHECKPOINT_FORMAT} file")
+        blob = load_checkpoint(path, CHECKPOINT_FORMAT, {"fleet-maddpg-checkpoint-v1": "a checkpoint of an "
+                                                         "earlier version (one network per robot)"})
         saved = json.loads(blob["config"])
         if saved["algo"] != self.cfg.algo or tuple(saved["hidden"]) != self.cfg.hidden:
             raise CheckpointError(f"{path}: made for algo {saved['algo']} hidden {saved['hidden']}, "
@@ -414,6 +402,31 @@ class Trainer:
         self.sample_rng.bit_generator.state = json.loads(blob["sample_rng"])
         self.sync_behaviour()
         torch.set_rng_state(blob["torch_rng"])
+
+
+def save_checkpoint(blob: dict, path: Path) -> Path:
+    """``torch.save`` to a temporary file, then renamed: a crash never leaves half a checkpoint."""
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(blob, tmp)
+    tmp.replace(path)
+    return path
+
+
+def load_checkpoint(path: Path, fmt: str, older: dict[str, str] | None = None) -> dict:
+    """A checkpoint's contents, read with ``weights_only`` (never unpickling arbitrary objects); a missing,
+    truncated or foreign file, or one of an ``older`` format (format -> what it is), is a :class:`CheckpointError`."""
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointError(f"{path}: file not found") from None
+    except Exception as exc:  # torch raises many types for truncated or foreign files
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
+    found = blob.get("format") if isinstance(blob, dict) else None
+    if found in (older or {}):
+        raise CheckpointError(f"{path}: {older[found]}; this version reads {fmt}: train anew")
+    if found != fmt:
+        raise CheckpointError(f"{path}: not a {fmt} file")
+    return blob
 
 
 def deployed_run(env: ExplorationEnv, actors: list[NumpyActor], seed: int) -> dict:

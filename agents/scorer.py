@@ -38,7 +38,16 @@ from torch import nn
 from agents.candidates import K_MAX, N_FEATURES, Candidates, observe
 from agents.env import ExplorationEnv
 from agents.explore import ExploreConfig, Explorer
-from agents.maddpg import CheckpointError, Config, TrainLog, resolve_device, selection_score, soft_update
+from agents.maddpg import (
+    CheckpointError,
+    Config,
+    TrainLog,
+    load_checkpoint,
+    resolve_device,
+    save_checkpoint,
+    selection_score,
+    soft_update,
+)
 from agents.navigation import Surveyor
 from agents.networks import Linears
 from agents.policies.scorer import Scorer
@@ -226,21 +235,11 @@ class ScorerTrainer:
                 "numpy_rng": json.dumps(self.rng.bit_generator.state),
                 "sample_rng": json.dumps(self.sample_rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
                 "nets": {k: getattr(self, k).state_dict() for k in self.PARTS}}
-        tmp = path.with_name(path.name + ".tmp")
-        torch.save(blob, tmp)
-        tmp.replace(path)
-        return path
+        return save_checkpoint(blob, path)
 
     def restore(self, path: Path) -> None:
         """Load a :meth:`checkpoint` (never unpickling arbitrary objects)."""
-        try:
-            blob = torch.load(path, map_location="cpu", weights_only=True)
-        except FileNotFoundError:
-            raise CheckpointError(f"{path}: file not found") from None
-        except Exception as exc:  # torch raises many types for truncated or foreign files
-            raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
-        if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
-            raise CheckpointError(f"{path}: not a {CHECKPOINT_FORMAT} file")
+        blob = load_checkpoint(path, CHECKPOINT_FORMAT)
         if blob["n"] != self.n:
             raise CheckpointError(f"{path}: holds {blob['n']} robots, this run has {self.n}")
         try:

@@ -9,13 +9,11 @@ candidates (residual), and a per-candidate score head; padding scores ``MASKED``
 
 from __future__ import annotations
 
-import json
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from agents.actor_numpy import ActorFileError, weights_digest
+from agents.actor_numpy import ActorFileError, load_arrays, save_arrays
 
 FORMAT = "fleet-scorer-v1"
 MASKED = -1e9  # score (and attention logit) of a padding candidate: finite, so an all-padding set stays finite
@@ -70,31 +68,9 @@ class NumpyScorer:
         return int(np.argmax(self(features, mask)))
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        arrays = {k: self.p[k].astype(np.float32) for k in PARAMS}
-        meta = dict(self.meta, format=FORMAT, sha256=weights_digest([arrays[k] for k in PARAMS]))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        with tmp.open("wb") as f:
-            np.savez(f, meta=np.array(json.dumps(meta)), **arrays)
-        tmp.replace(path)
-        return path
+        return save_arrays(path, {k: self.p[k] for k in PARAMS}, dict(self.meta, format=FORMAT), list(PARAMS))
 
     @staticmethod
     def load(path: str | Path) -> NumpyScorer:
-        path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                meta = json.loads(str(z["meta"]))
-                if meta.get("format") != FORMAT:
-                    raise ActorFileError(f"{path}: not a {FORMAT} file (format {meta.get('format')!r})")
-                arrays = {k: z[k] for k in PARAMS}
-        except FileNotFoundError:
-            raise ActorFileError(f"{path}: file not found") from None
-        except ActorFileError:
-            raise
-        except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
-            raise ActorFileError(f"{path}: not a readable scorer file ({type(exc).__name__}: {exc})") from None
-        if weights_digest([arrays[k] for k in PARAMS]) != meta.get("sha256"):
-            raise ActorFileError(f"{path}: weights do not match their checksum (corrupt or tampered)")
+        arrays, meta = load_arrays(path, FORMAT, lambda meta: list(PARAMS), "scorer")
         return NumpyScorer(arrays, meta)
