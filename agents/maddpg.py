@@ -506,22 +506,31 @@ def train(cfg: Config, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path,
     if cfg.overlap:  # the learner thread gets the GIL back sooner after each C call (5 ms by default)
         sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:
-        while trainer.episode < cfg.episodes:
-            for row in trainer.step_envs(venv, learn=True):
-                if trainer.episode >= cfg.episodes:
-                    break  # episodes of other environments that end in the same step as the last are dropped
-                trainer.episode += 1
-                if trainer.episode % cfg.eval_every == 0 or trainer.episode == cfg.episodes:
-                    row.update(evaluate_and_save(trainer, eval_env, out))
-                row.update(episode=trainer.episode, transitions=trainer.env_steps, updates=trainer.updates,
-                           wall_s=time.perf_counter() - t0)
-                log.write(row)
-                if progress is not None:
-                    progress(trainer.episode, row)
+        log_episodes(trainer, lambda: trainer.step_envs(venv, learn=True),
+                     lambda: evaluate_and_save(trainer, eval_env, out), log, progress, t0)
     finally:
         trainer.close()
         sys.setswitchinterval(switch)
     return trainer
+
+
+def log_episodes(trainer, step: Callable[[], list[dict]], evaluate: Callable[[], dict], log: TrainLog,
+                 progress: Callable[[int, dict], None] | None, t0: float) -> None:
+    """Call ``step`` (one step of every environment: the summaries of the episodes that ended) until
+    ``trainer.cfg.episodes`` episodes are done; count, evaluate when due, and log each episode."""
+    cfg = trainer.cfg
+    while trainer.episode < cfg.episodes:
+        for row in step():
+            if trainer.episode >= cfg.episodes:
+                break  # episodes of other environments that end in the same step as the last are dropped
+            trainer.episode += 1
+            if trainer.episode % cfg.eval_every == 0 or trainer.episode == cfg.episodes:
+                row.update(evaluate())
+            row.update(episode=trainer.episode, transitions=trainer.env_steps, updates=trainer.updates,
+                       wall_s=time.perf_counter() - t0)
+            log.write(row)
+            if progress is not None:
+                progress(trainer.episode, row)
 
 
 def actor_meta(env: ExplorationEnv) -> dict:

@@ -43,6 +43,7 @@ from agents.maddpg import (
     Config,
     TrainLog,
     load_checkpoint,
+    log_episodes,
     resolve_device,
     save_checkpoint,
     selection_score,
@@ -386,18 +387,7 @@ def train(cfg: ScorerConfig, env: ExplorationEnv, eval_env: ExplorationEnv, out:
     log = TrainLog(out / "train.csv", TRAIN_FIELDS, append=resume is not None)
     envs = [env] + [ExplorationEnv(env.maps, env.config, seed=[cfg.seed, e]) for e in range(1, cfg.envs)]
     slots = [Slot(e, cfg.k_max) for e in envs]
-    t0 = time.perf_counter()
-    while trainer.episode < cfg.episodes:
-        for row in step_slots(trainer, slots, learn=True):
-            if trainer.episode >= cfg.episodes:
-                break
-            trainer.episode += 1
-            if trainer.episode % cfg.eval_every == 0 or trainer.episode == cfg.episodes:
-                row.update(evaluate_and_save(trainer, eval_env, out))
-            row.update(episode=trainer.episode, transitions=trainer.env_steps, updates=trainer.updates,
-                       wall_s=time.perf_counter() - t0)
-            log.write(row)
-            if progress is not None:
-                progress(trainer.episode, row)
+    log_episodes(trainer, lambda: step_slots(trainer, slots, learn=True),
+                 lambda: evaluate_and_save(trainer, eval_env, out), log, progress, time.perf_counter())
     return trainer
 
