@@ -9,7 +9,7 @@ the same thing on any map, for any number of frontiers and teammates.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -29,11 +29,13 @@ N_FEATURES = len(FEATURES)
 @dataclass(frozen=True)
 class Candidates:
     """``features`` (k_max, N_FEATURES) float32, ``mask`` (k_max,) True for real rows, ``goals`` (k_max, 2)
-    goal cells (the cluster's nearest cell; padding rows -1); real rows come first, nearest first."""
+    goal cells (the cluster's nearest cell; padding rows -1); real rows come first, nearest first.
+    ``paths``: the path to each real row's goal, from the same search (filled by :func:`observe`)."""
 
     features: np.ndarray
     mask: np.ndarray
     goals: np.ndarray
+    paths: tuple[np.ndarray, ...] = ()
 
     @property
     def count(self) -> int:
@@ -82,9 +84,11 @@ def candidate_set(sv: Surveyor, teammates: list[Cell], claimed: list[Cell], k_ma
 
 def observe(known: np.ndarray, pose: Cell, teammates: list[Cell], claimed: list[Cell], min_frontier: int = 5,
             k_max: int = K_MAX, sensor_range: int = DEFAULT_RANGE) -> Candidates:
-    """:func:`candidate_set` on a fresh search of ``known`` from ``pose``."""
+    """:func:`candidate_set` on a fresh search of ``known`` from ``pose``, with the path to every candidate
+    (a descent of the same search each: no second search when the robot then drives to one)."""
     with Surveyor(known, pose, min_frontier) as sv:
-        return candidate_set(sv, teammates, claimed, k_max, sensor_range)
+        c = candidate_set(sv, teammates, claimed, k_max, sensor_range)
+        return replace(c, paths=tuple(sv.path((int(r), int(col)))[0] for r, col in c.goals[: c.count]))
 
 
 def _nearest(goals: np.ndarray, cells: list[Cell]) -> np.ndarray:

@@ -121,18 +121,15 @@ class ReplayBuffer:
     def add_block(self, *block: np.ndarray) -> None:
         """k transitions at once: each array's first axis is the transition (in ``FIELDS`` order)."""
         k = len(block[0])
-        idx = (self.pos + np.arange(k)) % self.size
-        rows = torch.from_numpy(idx)
+        dev = self.data["obs"].device
+        rows = torch.from_numpy((self.pos + np.arange(k)) % self.size).to(dev)
         for name, values in zip(FIELDS, block, strict=True):
-            t = self.data[name]
-            t[rows.to(t.device)] = torch.as_tensor(np.asarray(values, np.float32)).to(t.device)
+            self.data[name][rows] = torch.as_tensor(np.asarray(values, np.float32)).to(dev)
         self.pos = int((self.pos + k) % self.size)
         self.count = min(self.count + k, self.size)
 
     def sample(self, batch: int, rng: np.random.Generator) -> dict[str, torch.Tensor]:
-        idx = torch.from_numpy(rng.integers(0, self.count, size=batch))
-        dev = self.data["obs"].device
-        idx = idx.to(dev)
+        idx = torch.from_numpy(rng.integers(0, self.count, size=batch)).to(self.data["obs"].device)
         return {k: t[idx] for k, t in self.data.items()}
 
 
@@ -288,14 +285,6 @@ class Trainer:
         self.updates += 1
         return {"critic_loss": float(critic_loss.detach().mean()), "actor_loss": float(actor_loss.detach().mean())}
 
-    def owed_updates(self) -> int:
-        """Updates due now at ``utd`` for the transitions stored so far (none before a batch is there)."""
-        if self.buffer.count < self.cfg.batch_size:
-            return 0
-        k = int(self.update_credit + 1e-9)
-        self.update_credit -= k
-        return k
-
     def step_envs(self, venv: VectorEnv, learn: bool) -> list[dict]:
         """One step of every environment; the summaries of the episodes that ended, with the mean losses
         of the updates since the previous summary.
@@ -308,7 +297,7 @@ class Trainer:
         """
         actions = self.act(venv.obs, explore=learn)
         obs, state = venv.obs.copy(), venv.state.copy()
-        owed = self.owed_updates() if learn else 0
+        owed = owed_updates(self) if learn else 0
         pending = None
         if owed and self.cfg.overlap:
             self._pool = self._pool or ThreadPoolExecutor(1, thread_name_prefix="learner")
@@ -326,10 +315,7 @@ class Trainer:
                 self.update_credit += len(venv) * self.cfg.utd
         if owed:
             self.sync_behaviour()
-        for row in st.finished:
-            row["critic_loss"] = float(np.mean([x["critic_loss"] for x in self._losses])) if self._losses else None
-            row["actor_loss"] = float(np.mean([x["actor_loss"] for x in self._losses])) if self._losses else None
-            self._losses = []
+        note_losses(st.finished, self._losses)
         return st.finished
 
     def _updates(self, k: int) -> None:
@@ -402,6 +388,25 @@ class Trainer:
         self.sample_rng.bit_generator.state = json.loads(blob["sample_rng"])
         self.sync_behaviour()
         torch.set_rng_state(blob["torch_rng"])
+
+
+def owed_updates(trainer) -> int:
+    """Updates due now at ``trainer.cfg.utd`` for the transitions stored so far (none before a batch is there);
+    their count is taken from ``trainer.update_credit``."""
+    if trainer.buffer.count < trainer.cfg.batch_size:
+        return 0
+    k = int(trainer.update_credit + 1e-9)
+    trainer.update_credit -= k
+    return k
+
+
+def note_losses(rows: list[dict], losses: list[dict[str, float]]) -> None:
+    """Give the first of the episode summaries ``rows`` the mean losses of the updates ``losses`` since the
+    previous summary (the others none), and empty ``losses``."""
+    for row in rows:
+        row["critic_loss"] = float(np.mean([x["critic_loss"] for x in losses])) if losses else None
+        row["actor_loss"] = float(np.mean([x["actor_loss"] for x in losses])) if losses else None
+        losses.clear()
 
 
 def save_checkpoint(blob: dict, path: Path) -> Path:

@@ -18,9 +18,9 @@ from world.grid import Cell
 from world.sensor import DEFAULT_RANGE
 
 
-def block_counts(known: np.ndarray, size: int) -> tuple[np.ndarray, int]:
+def block_counts(known: np.ndarray, size: int) -> tuple[np.ndarray, int, int]:
     """Cells of each state (free, occupied, unknown) per block of ``known`` cut into ``size`` x ``size``
-    blocks of ceil(h / size) x ceil(w / size) cells, and the cells per block: (3, size, size) int32, int.
+    blocks of bh = ceil(h / size) x bw = ceil(w / size) cells: (3, size, size) int32, bh, bw.
 
     Blocks that stick out past the map count the missing cells as none of the three.
     """
@@ -29,14 +29,13 @@ def block_counts(known: np.ndarray, size: int) -> tuple[np.ndarray, int]:
     bh, bw = math.ceil(h / size), math.ceil(w / size)
     counts = np.zeros((3, size, size), dtype=np.int32)
     lib.fx_pool_counts(ptr(known), h, w, size, bh, bw, ptr(counts))
-    return counts, bh * bw
+    return counts, bh, bw
 
 
 def encode_map(known: np.ndarray, positions: list[Cell], size: int) -> np.ndarray:
     """(4, size, size) float32: the fraction of each block that is free, occupied, unknown; 1 where a robot is."""
-    counts, block = block_counts(known, size)
-    h, w = known.shape
-    bh, bw = math.ceil(h / size), math.ceil(w / size)
+    counts, bh, bw = block_counts(known, size)
+    block = bh * bw
     out = np.zeros((4, size, size), dtype=np.float32)
     np.divide(counts, np.float32(block), out=out[:3], dtype=np.float32)
     robots = np.zeros((size, size), dtype=np.float32)

@@ -44,12 +44,13 @@ from agents.maddpg import (
     TrainLog,
     load_checkpoint,
     log_episodes,
+    note_losses,
+    owed_updates,
     resolve_device,
     save_checkpoint,
     selection_score,
     soft_update,
 )
-from agents.navigation import Surveyor
 from agents.networks import Linears
 from agents.policies.scorer import Scorer
 from agents.scorer_numpy import MASKED, PARAMS, NumpyScorer, param_shapes
@@ -293,12 +294,9 @@ class Slot:
             if not c.mask[choice[u]]:
                 paths.append(None)
                 continue
-            goal = (int(c.goals[choice[u], 0]), int(c.goals[choice[u], 1]))
-            with Surveyor(w.local_map(u), w.poses[u], env.config.min_frontier) as sv:
-                sv.nearest(self.k_max)
-                paths.append(sv.path(goal)[0])
+            paths.append(c.paths[choice[u]])
             action[u] = c.features[choice[u]]
-            self.claimed[u] = goal
+            self.claimed[u] = (int(c.goals[choice[u], 0]), int(c.goals[choice[u], 1]))
         _, rew, term, trunc, _ = env.advance(paths)
         rewards = np.array([rew[a] for a in env.possible_agents], np.float32)
         done, ended = any(term.values()), any(term.values()) or any(trunc.values())
@@ -329,14 +327,8 @@ def step_slots(trainer: ScorerTrainer, slots: list[Slot], learn: bool) -> list[d
         trainer.env_steps += len(slots)
         if trainer.buffer.count >= trainer.cfg.batch_size:
             trainer.update_credit += len(slots) * trainer.cfg.utd
-            k = int(trainer.update_credit + 1e-9)
-            trainer.update_credit -= k
-            trainer._losses.extend(trainer.update() for _ in range(k))
-    for row in finished:
-        losses = trainer._losses
-        row["critic_loss"] = float(np.mean([x["critic_loss"] for x in losses])) if losses else None
-        row["actor_loss"] = float(np.mean([x["actor_loss"] for x in losses])) if losses else None
-        trainer._losses = []
+            trainer._losses.extend(trainer.update() for _ in range(owed_updates(trainer)))
+    note_losses(finished, trainer._losses)
     return finished
 
 

@@ -33,7 +33,17 @@ import numpy as np
 import torch
 
 from agents.env import ExplorationEnv
-from agents.maddpg import TRAIN_FIELDS, Config, Trainer, TrainLog, actor_meta, evaluate_and_save, export_actors
+from agents.maddpg import (
+    FIELDS,
+    TRAIN_FIELDS,
+    Config,
+    Trainer,
+    TrainLog,
+    actor_meta,
+    evaluate_and_save,
+    export_actors,
+    owed_updates,
+)
 from fleet import messages as msg
 from fleet.launcher import python_module, reap
 from fleet.options import option_words
@@ -74,7 +84,7 @@ class TrainerNode:
         self.weights_every = weights_every
         self.arenas: dict[int, ArenaStats] = {}
         self.rejected = 0
-        self.fresh = 0  # transitions received since the last acknowledgement
+        self.pending: list[msg.Transition] = []  # received since the last acknowledgement, not yet stored
         self.published_at = -1.0
         self.losses: list[dict[str, float]] = []
         self.events: list[dict] = []
@@ -137,22 +147,25 @@ class TrainerNode:
         st.transitions += 1
         st.episode = t.episode
         st.lags.append(self.version - min(t.versions))
-        tr.buffer.add(t.obs, t.state, t.actions, t.rewards, t.next_obs, t.next_state, float(t.done))
-        tr.env_steps += 1
-        if tr.buffer.count >= self.cfg.batch_size:  # as in-process: learning starts once a batch is there
-            tr.update_credit += self.cfg.utd
-        self.fresh += 1
+        self.pending.append(t)
 
     def learn(self) -> None:
-        """The updates the transitions received so far buy, then one acknowledgement of them all."""
-        tr = self.trainer
-        for _ in range(tr.owed_updates()):
+        """Store the transitions received since the last call as one block, run the updates they buy,
+        then acknowledge them all at once."""
+        tr, k = self.trainer, len(self.pending)
+        before = tr.buffer.count
+        tr.buffer.add_block(*(np.stack([np.asarray(getattr(t, f), np.float32) for t in self.pending])
+                              for f in FIELDS))
+        tr.env_steps += k
+        # As in-process: learning starts once a batch is there; only the transitions from there on buy updates.
+        tr.update_credit += self.cfg.utd * max(0, min(k, before + k - (self.cfg.batch_size - 1)))
+        self.pending = []
+        for _ in range(owed_updates(tr)):
             self.losses.append(tr.update())
             if tr.updates % self.weights_every == 0:
                 self.publish_weights()
         self.node.put(msg.key(self.run, "train", "ack"),
-                      msg.Ack(tr.updates, {k: v.next_seq - 1 for k, v in self.arenas.items()}))
-        self.fresh = 0
+                      msg.Ack(tr.updates, {a: v.next_seq - 1 for a, v in self.arenas.items()}))
 
     def _on_episode(self, e: msg.EpisodeEnd, key: str, progress: Callable[[int, dict], None] | None) -> None:
         if self.trainer.episode >= self.cfg.episodes:
@@ -191,7 +204,7 @@ class TrainerNode:
             self._handle(item, progress)
             handled += 1
             item = self.node.inbox.get(timeout=0) if handled < BLOCK else None
-        if self.fresh:
+        if self.pending:
             self.learn()
         if time.monotonic() - self.published_at > 1.0:
             self.publish_weights()  # weights are not retained by Zenoh: repeat them for late joiners
