@@ -24,6 +24,7 @@ Only in-process training: no distributed arenas.
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import time
@@ -35,9 +36,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from agents.candidates import K_MAX, N_FEATURES, Candidates, observe
+from agents.candidates import FEATURES, K_MAX, N_FEATURES, Candidates, observe
 from agents.env import ExplorationEnv
 from agents.explore import ExploreConfig, Explorer
+from agents.frontiers import disk_cells
 from agents.maddpg import (
     CheckpointError,
     Config,
@@ -55,6 +57,7 @@ from agents.networks import Linears
 from agents.policies.scorer import Scorer
 from agents.scorer_numpy import MASKED, PARAMS, NumpyScorer, param_shapes
 from agents.vector_env import episode_summary
+from world.sensor import DEFAULT_RANGE
 from world.sim import World, WorldConfig
 
 CHECKPOINT_FORMAT = "fleet-scorer-checkpoint-v1"
@@ -76,6 +79,9 @@ class ScorerConfig(Config):
     reward_scale: float = 0.1  # rewards (cells per cell travelled) times this, for the critic's targets
     scorer_hidden: int = 64
     k_max: int = K_MAX
+    prior: str = "none"  # "cost_function": score = the cost function's trade-off on the features + the network's
+
+    PRIORS = ("none", "cost_function")
 
     ALGOS = ("scorer",)
 
@@ -83,18 +89,48 @@ class ScorerConfig(Config):
         super().__post_init__()
         if not self.temperature > 0 or self.k_max < 1 or self.scorer_hidden < 1:
             raise ValueError("temperature must be > 0, k_max and scorer_hidden >= 1")
+        if self.prior not in self.PRIORS:
+            raise ValueError(f"prior must be one of {', '.join(self.PRIORS)}, got {self.prior!r}")
+
+
+def cost_function_prior(sensor_range: int = DEFAULT_RANGE, params: dict | None = None) -> np.ndarray:
+    """The cost function's choice as a linear score on the candidate features (higher is better).
+
+    Its cost ``d - w_info * I + w_prox * overlap``, divided by the sensor range R and negated, in the
+    features' units: ``-cost/R + w_info * disk(R) / R * info - w_prox / R * overlap``. ``params``: its
+    weights (default: the tuned ones, ``agents/policies/tuned.json``, else its constructor's). Exact
+    when its radius ``r`` equals the robots' sensor range; otherwise the features use R, not r.
+    """
+    from agents.policies.cost_function import CostFunction
+    from agents.policies.tuned import tuned_params
+
+    sig = inspect.signature(CostFunction.__init__).parameters
+    p = {k: sig[k].default for k in ("w_info", "w_prox")} | tuned_params("cost_function") | (params or {})
+    r = float(sensor_range)
+    w = np.zeros(N_FEATURES)
+    w[FEATURES.index("cost")] = -1.0
+    w[FEATURES.index("info")] = p["w_info"] * disk_cells(sensor_range) / r
+    w[FEATURES.index("overlap")] = -p["w_prox"] / r
+    return w
 
 
 class ScorerNet(nn.Module):
-    """Scores (B, K) for candidate features (B, K, F) and mask (B, K); the same maths as NumpyScorer."""
+    """Scores (B, K) for candidate features (B, K, F) and mask (B, K); the same maths as NumpyScorer.
 
-    def __init__(self, n_features: int = N_FEATURES, hidden: int = 64) -> None:
+    With a ``prior`` (one fixed weight per feature) the score is the prior's plus the network's, and
+    the score head starts at zero, so the untrained actor chooses as the prior does.
+    """
+
+    def __init__(self, n_features: int = N_FEATURES, hidden: int = 64, prior: np.ndarray | None = None) -> None:
         super().__init__()
         shapes = param_shapes(n_features, hidden)
         self.p = nn.ParameterDict()
         for name in PARAMS:  # uniform within 1 / sqrt(fan-in), as torch.nn.Linear
-            bound = 1.0 / math.sqrt(n_features if name.startswith("e1") else hidden)
+            bound = 0.0 if prior is not None and name.startswith("s2") else 1.0 / math.sqrt(
+                n_features if name.startswith("e1") else hidden)
             self.p[name] = nn.Parameter(torch.empty(shapes[name]).uniform_(-bound, bound))
+        self.register_buffer("prior", torch.zeros(n_features) if prior is None
+                             else torch.as_tensor(np.asarray(prior, np.float32)))  # saved in checkpoints
 
     def forward(self, features: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         p = self.p
@@ -102,11 +138,14 @@ class ScorerNet(nn.Module):
         q, k, v = e @ p["q_w"], e @ p["k_w"], e @ p["v_w"]
         logits = (q @ k.transpose(-1, -2) / math.sqrt(q.shape[-1])).masked_fill(~mask[..., None, :], MASKED)
         h = e + (torch.softmax(logits, dim=-1) @ v) @ p["o_w"] + p["o_b"]
-        s = (torch.relu(h @ p["s1_w"] + p["s1_b"]) @ p["s2_w"] + p["s2_b"]).squeeze(-1)
+        s = (torch.relu(h @ p["s1_w"] + p["s1_b"]) @ p["s2_w"] + p["s2_b"]).squeeze(-1) + features @ self.prior
         return s.masked_fill(~mask, MASKED)
 
     def to_numpy(self, meta: dict | None = None) -> NumpyScorer:
-        """The actor as plain arrays (what robots run)."""
+        """The actor as plain arrays (what robots run), its prior in the meta."""
+        meta = dict(meta or {})
+        if bool(self.prior.any()):
+            meta["prior"] = [float(w) for w in self.prior.cpu()]
         return NumpyScorer({k: self.p[k].detach().cpu().numpy() for k in PARAMS}, meta)
 
 
@@ -159,16 +198,17 @@ class Buffer:
 class ScorerTrainer:
     """The shared scorer actor, per-robot centralised critics, their targets, buffer and counters."""
 
-    def __init__(self, cfg: ScorerConfig, n: int, state_dim: int) -> None:
+    def __init__(self, cfg: ScorerConfig, n: int, state_dim: int, sensor_range: int = DEFAULT_RANGE) -> None:
         torch.manual_seed(cfg.seed)
         self.cfg, self.n, self.state_dim = cfg, n, state_dim
         self.device = resolve_device(cfg.device)
         self.rng = np.random.default_rng(cfg.seed)
         self.sample_rng = np.random.default_rng([cfg.seed, 1])
         f, k = N_FEATURES, cfg.k_max
-        self.actor = ScorerNet(f, cfg.scorer_hidden).to(self.device)
+        prior = cost_function_prior(sensor_range) if cfg.prior == "cost_function" else None
+        self.actor = ScorerNet(f, cfg.scorer_hidden, prior).to(self.device)
         self.critic = ScorerCritics(n, state_dim, f, cfg.hidden).to(self.device)
-        self.actor_target = ScorerNet(f, cfg.scorer_hidden).to(self.device)
+        self.actor_target = ScorerNet(f, cfg.scorer_hidden, prior).to(self.device)
         self.critic_target = ScorerCritics(n, state_dim, f, cfg.hidden).to(self.device)
         self.actor_target.load_state_dict(self.actor.state_dict())
         self.critic_target.load_state_dict(self.critic.state_dict())
@@ -373,7 +413,7 @@ def train(cfg: ScorerConfig, env: ExplorationEnv, eval_env: ExplorationEnv, out:
     """Train ``cfg.episodes`` episodes; ``train.csv``, ``checkpoint.pt``, ``scorer.npz`` (and ``best/``) in ``out``."""
     torch.set_num_threads(cfg.torch_threads)
     out.mkdir(parents=True, exist_ok=True)
-    trainer = ScorerTrainer(cfg, env.config.n_robots, env.state_dim)
+    trainer = ScorerTrainer(cfg, env.config.n_robots, env.state_dim, env.config.sensor_range)
     if resume is not None:
         trainer.restore(resume)
     log = TrainLog(out / "train.csv", TRAIN_FIELDS, append=resume is not None)

@@ -2,7 +2,9 @@
 
 Scores candidate frontiers (:mod:`agents.candidates`) with one weight set for any number of
 candidates: a per-candidate MLP embedding, one single-head self-attention layer over the real
-candidates (residual), and a per-candidate score head; padding scores ``MASKED``. The file is an
+candidates (residual), and a per-candidate score head, plus an optional fixed linear prior on the
+features (``meta["prior"]``, e.g. the cost function's trade-off: the network learns a correction to
+it); padding scores ``MASKED``. The file is an
 ``.npz`` of float32 arrays (``PARAMS``) and a ``meta`` JSON string with their SHA-256, loaded with
 ``allow_pickle=False``; :mod:`agents.scorer` holds the torch twin that trains it.
 """
@@ -28,6 +30,20 @@ def param_shapes(n_features: int, hidden: int) -> dict[str, tuple[int, ...]]:
             "v_w": (h, h), "o_w": (h, h), "o_b": (h,), "s1_w": (h, h), "s1_b": (h,), "s2_w": (h, 1), "s2_b": (1,)}
 
 
+def prior_vector(meta: dict, n_features: int) -> np.ndarray | None:
+    """The linear prior's weights (one per feature) from ``meta["prior"]``; ``None`` when there is none."""
+    raw = meta.get("prior")
+    if raw is None:
+        return None
+    try:
+        w = np.asarray(raw, np.float64)
+    except (TypeError, ValueError):
+        raise ActorFileError(f"prior: expected {n_features} numbers, got {raw!r}") from None
+    if w.shape != (n_features,) or not np.all(np.isfinite(w)):
+        raise ActorFileError(f"prior: expected {n_features} finite numbers, got {raw!r}")
+    return w
+
+
 class NumpyScorer:
     """Candidate scores from features (..., K, F) and mask (..., K); :meth:`choose` is the robot's pick."""
 
@@ -40,6 +56,7 @@ class NumpyScorer:
                 raise ActorFileError(f"{name}: shape {params[name].shape}, expected {shape}")
         self.p = {k: np.asarray(v, np.float64) for k, v in params.items()}
         self.meta = meta or {}
+        self.prior = prior_vector(self.meta, f)
 
     @property
     def n_features(self) -> int:
@@ -59,6 +76,8 @@ class NumpyScorer:
         att /= att.sum(axis=-1, keepdims=True)
         h = e + (att @ v) @ p["o_w"] + p["o_b"]
         s = (np.maximum(h @ p["s1_w"] + p["s1_b"], 0.0) @ p["s2_w"] + p["s2_b"])[..., 0]
+        if self.prior is not None:
+            s = s + x @ self.prior
         return np.where(m, s, MASKED)
 
     def choose(self, features: np.ndarray, mask: np.ndarray) -> int | None:

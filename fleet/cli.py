@@ -272,7 +272,8 @@ def add_training_arguments(p: argparse.ArgumentParser) -> None:
     """The environment options that a trainer and its arenas share (they must agree on them)."""
     p.add_argument("--run", default="train", help="distributed: the run name (key prefix fleet/<run>/)")
     p.add_argument("--map", nargs="+", action=Many, default=["generated"],
-                   help="map files or bundled names, a folder of .yaml maps, or 'generated' (seeded 250x250 layouts)")
+                   help="map files or bundled names, a folder of .yaml maps, 'generated' (seeded 250x250 layouts) or "
+                        "'generated-varied' (the same seeds at their own sizes, 100-400 a side)")
     p.add_argument("--generated", type=positive_int, default=20, help="how many generated maps 'generated' means")
     p.add_argument("--robots", type=positive_int, default=2)
     p.add_argument("--starts", type=parse_cell, nargs="+", action=Many, metavar="R,C",
@@ -321,6 +322,9 @@ def add_learner_arguments(p: argparse.ArgumentParser) -> None:
                    help="scorer: the attention frontier scorer (agents/scorer.py; in process only)")
     p.add_argument("--temperature", type=positive_float,
                    help="scorer: softmax temperature of the relaxed choice and of exploration (default 0.5)")
+    p.add_argument("--prior", choices=["none", "cost_function"],
+                   help="scorer: a fixed linear score the network corrects; cost_function: the (tuned) cost "
+                        "function's trade-off on the candidate features (default none)")
     p.add_argument("--episodes", type=positive_int, default=1000)
     p.add_argument("--eval-every", type=positive_int, default=10, help="episodes between evaluations and checkpoints")
     p.add_argument("--eval-episodes", type=positive_int, default=5,
@@ -513,6 +517,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         return 2
     if scorer and args.temperature is not None:
         hyper["temperature"] = args.temperature
+    if scorer and args.prior is not None:
+        hyper["prior"] = args.prior
     kind = ScorerConfig if scorer else Config
     make = kind.paper if args.paper else kind
     try:

@@ -15,9 +15,13 @@ The protocol, so that no choice can flatter a learned method:
   of the units' mean D98 besides each unit's own, never the best alone.
 - ablations of every learned method, on the same episodes: ``random-init`` (actors of the same
   layer shapes drawn as PyTorch's default Linear init, several seeds), ``constant`` (the best constant
-  direction per robot, searched on validation episodes, never on test) and ``rule-only`` (the selection
-  rule with direction weight 0: the actor's output is ignored). Learning counts only where the learned
-  row's D98 is below each of the three, the paired (same-episode) difference's interval below zero.
+  action, searched on validation episodes, never on test) and ``rule-only`` (the selection rule with
+  the learned term off). Direction actors: the constant is a direction per robot, the rule-only row
+  sets direction weight 0 (the actor's output is ignored). Frontier scorers: the constant is always
+  the candidate of one rank by path cost (0: the nearest), the rule-only row keeps the scorer's fixed
+  prior (e.g. the cost function's trade-off) and drops the network (no prior: the nearest candidate),
+  and random-init keeps the prior too. Learning counts only where the learned row's D98 is below each
+  of the three, the paired (same-episode) difference's interval below zero.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from agents.explore import Explorer
 from agents.policies import make_policy
 from agents.policies.base import Policy
 from agents.policies.learned import TRAINED
+from agents.scorer_numpy import NumpyScorer
 from fleet import report
 from fleet.stats import Estimate, bootstrap_mean, iqm
 from world.grid import Cell
@@ -186,9 +191,62 @@ def search_constant(name: str, actors: list[NumpyActor], search: list[Episode], 
     return constant_method(name, actors, best["theta"], best["spread"]), scores
 
 
+class RankChoice:
+    """A stand-in scorer that ignores the features: always the candidate of ``rank`` by path cost (or the last)."""
+
+    def __init__(self, rank: int, like: NumpyScorer) -> None:
+        self.rank, self.n_features = rank, like.n_features
+        self.meta = dict(like.meta, prior=None)
+
+    def choose(self, features: np.ndarray, mask: np.ndarray) -> int | None:
+        count = int(np.sum(mask))
+        return None if count == 0 else min(self.rank, count - 1)
+
+
+def random_scorer(like: NumpyScorer, seed: tuple[int, ...]) -> NumpyScorer:
+    """A scorer of the same shapes and prior, every parameter drawn U(+-1/sqrt(fan_in)) as torch.nn.Linear."""
+    rng = np.random.default_rng(list(seed))
+    f, h = like.p["e1_w"].shape
+    params = {k: rng.uniform(-1 / math.sqrt(f if k.startswith("e1") else h), 1 / math.sqrt(
+        f if k.startswith("e1") else h), size=v.shape) for k, v in like.p.items()}
+    return NumpyScorer(params, dict(like.meta))
+
+
+def prior_only(like: NumpyScorer) -> NumpyScorer:
+    """The scorer with its network's score head zeroed: the prior alone (no prior: every score 0, the nearest)."""
+    return NumpyScorer({k: np.zeros_like(v) if k.startswith("s2") else v for k, v in like.p.items()},
+                       dict(like.meta))
+
+
+def scorer_ablations(method: Method, search: list[Episode], inits: int = 3, ranks: int = 4,
+                     progress: Callable[[str], None] | None = None) -> list[Method]:
+    """Random-init, best constant rank (ranks 0..``ranks``-1, searched on ``search``) and prior-only rows."""
+    first = NumpyScorer.load(Path(next(iter(method.units))) / "scorer.npz")
+    name = method.name
+
+    def scorer_policy(actor) -> Factory:
+        return lambda u, n: make_policy("scorer", weights=actor, robot=u)
+
+    rand = {f"init{i}": scorer_policy(random_scorer(first, (i,))) for i in range(inits)}
+    scores = []
+    for rank in range(ranks):
+        d98 = [run_episode(ep, scorer_policy(RankChoice(rank, first)))["d98"] for ep in search]
+        scores.append({"rank": rank, "mean_d98": float(np.mean(d98))})
+        if progress is not None:
+            progress(f"{name}/constant search: rank {rank}: D98 {np.mean(d98):.1f}")
+    best = min(scores, key=lambda s: s["mean_d98"])
+    const = Method(f"{name}/constant", {"-": scorer_policy(RankChoice(best["rank"], first))}, kind="ablation",
+                   of=name, info={"rank": best["rank"], "search": scores})
+    rule = Method(f"{name}/rule-only", {"-": scorer_policy(prior_only(first))}, kind="ablation", of=name,
+                  info={"prior": first.meta.get("prior")})
+    return [Method(f"{name}/random-init", rand, kind="ablation", of=name), const, rule]
+
+
 def ablations(method: Method, search: list[Episode], inits: int = 3, grid: int = 8,
               progress: Callable[[str], None] | None = None) -> list[Method]:
     """Random-init, constant and rule-only rows for a learned method (built from its first unit's actors)."""
+    if method.info.get("policy") == "scorer":
+        return scorer_ablations(method, search, inits, progress=progress)
     def shape(folder: str) -> list:
         return [([w.shape for w in a.weights], a.meta.get("obs_size"), a.meta.get("direction_weight"),
                  a.meta.get("info_weight")) for a in load_actors(Path(folder))]
@@ -402,7 +460,7 @@ def run(args) -> int:
         search = episodes(val, robots, -(-args.constant_episodes // per_seed))[: args.constant_episodes]
     for m in base:
         methods.append(m)
-        if m.kind == "learned" and search and m.info["policy"] == "learned":  # direction actors' ablations
+        if m.kind == "learned" and search:
             methods += ablations(m, search, args.inits, args.constant_grid, stderr_progress)
     result = evaluate(eps, methods, args.boot, args.boot_seed, stderr_progress)
     title += f": {', '.join(m.name for m in maps)}; {' and '.join(map(str, robots))} robots; {args.seeds} seed(s)"

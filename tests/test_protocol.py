@@ -263,3 +263,46 @@ def test_cli_generalization_on_the_validation_split(tmp_path: Path) -> None:
                         "--boot", "50", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert p.returncode == 0, p.stderr
     assert "Validation maps of world.splits: corridor" in p.stdout and "| greedy | 1 | 1 |" in p.stdout
+
+
+def toy_scorer(folder: Path, seed: int, prior: bool = True) -> Path:
+    import torch
+
+    from agents.candidates import N_FEATURES
+    from agents.scorer import ScorerNet, cost_function_prior
+
+    torch.manual_seed(seed)
+    net = ScorerNet(N_FEATURES, 8, cost_function_prior() if prior else None)
+    torch.nn.init.uniform_(net.p["s2_w"], -0.1, 0.1)  # a trained-looking correction to the prior
+    net.to_numpy({"k_max": 6}).save(folder / "scorer.npz")
+    return folder
+
+
+def test_scorer_ablation_choosers(tmp_path: Path) -> None:
+    from agents.scorer_numpy import NumpyScorer
+
+    like = NumpyScorer.load(toy_scorer(tmp_path, 0) / "scorer.npz")
+    rng = np.random.default_rng(0)
+    feats = rng.random((6, like.n_features)).astype(np.float32)
+    mask = np.array([True, True, True, False, False, False])
+    assert gen.RankChoice(1, like).choose(feats, mask) == 1 and gen.RankChoice(5, like).choose(feats, mask) == 2
+    assert gen.RankChoice(0, like).choose(feats, np.zeros(6, bool)) is None
+    rule = gen.prior_only(like)  # the prior alone: scores are features @ prior
+    np.testing.assert_allclose(rule(feats, mask)[:3], (feats @ like.prior)[:3], atol=1e-9)
+    r = gen.random_scorer(like, (3,))
+    assert r.meta["prior"] == like.meta["prior"] and not np.array_equal(r.p["e1_w"], like.p["e1_w"])
+    assert np.abs(r.p["e1_w"]).max() <= 1 / math.sqrt(like.n_features) and np.abs(r.p["s2_w"]).max() <= 1 / 8 ** 0.5
+
+
+@pytest.mark.slow
+def test_scorer_ablations_give_all_three_rows(tmp_path: Path) -> None:
+    dirs = [toy_scorer(tmp_path / f"s{s}", s) for s in range(2)]
+    eps = gen.episodes([tiny(2_000_000, "test_a")], robots=(2,), seeds=1)
+    search = gen.episodes([tiny(1_000_000, "val_a")], robots=(2,), seeds=1)
+    toy = gen.learned("sc", dirs)
+    rows = gen.ablations(toy, search, inits=2)
+    assert [m.name for m in rows] == ["sc/random-init", "sc/constant", "sc/rule-only"]
+    assert len(rows[0].units) == 2 and len(rows[1].info["search"]) == 4
+    assert rows[1].info["rank"] == min(rows[1].info["search"], key=lambda s: s["mean_d98"])["rank"]
+    result = gen.evaluate(eps, [toy, *rows], reps=100)
+    assert {v["ablation"] for v in result["verdicts"]} == {m.name for m in rows}

@@ -89,9 +89,74 @@ def test_file_round_trip_and_tampering(tmp_path: Path) -> None:
         NumpyScorer.load(tmp_path / "cut.npz")
 
 
+@pytest.mark.parametrize("w_info,w_prox", [(0.02, 150.0), (0.2, 10.0), (0.001, 400.0)])
+def test_cost_function_prior_chooses_as_the_cost_function(w_info: float, w_prox: float) -> None:
+    """With every cluster a candidate, the prior's best candidate is the cost function's cluster."""
+    from agents.candidates import candidate_set
+    from agents.navigation import Surveyor
+    from agents.policies.coordinated import goal_cells
+    from agents.policies.cost_function import CostFunction
+    from agents.scorer import cost_function_prior
+    from world.maps import load_map, random_starts
+    from world.sim import World
+
+    truth = load_map("office")
+    world = World(truth, random_starts(truth, 2, np.random.default_rng(0)))
+    r = world.config.sensor_range
+    cf = CostFunction(w_info=w_info, w_prox=w_prox, sensor_range=r)
+    prior = cost_function_prior(r, {"w_info": w_info, "w_prox": w_prox})
+    rng = np.random.default_rng(0)
+    checked = 0
+    for _ in range(10):
+        claimed = [world.poses[1]]
+        with Surveyor(world.local_map(0), world.poses[0], 5) as sv:
+            survey = sv.nearest(64)
+            c = candidate_set(sv, [world.poses[1]], claimed, 64, r)
+            if c.count == 0:
+                break
+            if sv.complete:
+                want = tuple(goal_cells(survey)[int(np.argmin(cf.scores(survey, claimed)))])
+                got = int(np.argmax((c.features @ prior)[: c.count]))
+                assert tuple(c.goals[got]) == want
+                checked += 1
+            path = sv.path(tuple(int(x) for x in c.goals[rng.integers(c.count)]))[0]
+        for cell in path[1:30]:
+            world.move(0, tuple(cell))
+        world.end_step()
+    assert checked >= 3
+
+
+def test_scorer_with_a_prior_starts_as_the_prior_and_keeps_it(tmp_path: Path) -> None:
+    from agents.scorer import cost_function_prior
+
+    prior = cost_function_prior()
+    net = ScorerNet(N_FEATURES, 16, prior)
+    rng = np.random.default_rng(1)
+    feats = rng.random((4, 7, N_FEATURES)).astype(np.float32)
+    mask = np.ones((4, 7), bool)
+    with torch.no_grad():
+        want = net(torch.from_numpy(feats), torch.from_numpy(mask)).numpy()
+    np.testing.assert_allclose(want, feats @ prior.astype(np.float32), atol=1e-5)  # the head starts at zero
+    torch.nn.init.uniform_(net.p["s2_w"], -0.5, 0.5)
+    with torch.no_grad():
+        want = net(torch.from_numpy(feats), torch.from_numpy(mask)).numpy()
+    back = NumpyScorer.load(net.to_numpy({"k_max": 7}).save(tmp_path / "scorer.npz"))
+    np.testing.assert_allclose(back.meta["prior"], prior, rtol=1e-6)
+    np.testing.assert_allclose(back(feats, mask), want, atol=1e-5, rtol=1e-5)
+    from agents.actor_numpy import save_arrays
+    from agents.scorer_numpy import FORMAT, PARAMS
+
+    for junk in ([1.0, "x"], [1.0] * 3, [float("nan")] * N_FEATURES):
+        bad = save_arrays(tmp_path / "bad.npz", back.p, dict(back.meta, prior=junk, format=FORMAT), list(PARAMS))
+        with pytest.raises(ActorFileError, match="prior"):
+            NumpyScorer.load(bad)
+    with pytest.raises(ValueError, match="prior"):
+        ScorerConfig(prior="magic")
+
+
 def test_checkpoint_round_trip(tmp_path: Path) -> None:
     env = small_env()
-    cfg = ScorerConfig(envs=1, batch_size=8, scorer_hidden=16, hidden=(32, 16))
+    cfg = ScorerConfig(envs=1, batch_size=8, scorer_hidden=16, hidden=(32, 16), prior="cost_function")
     a = ScorerTrainer(cfg, 2, env.state_dim)
     slots = [Slot(env, cfg.k_max, seed=0)]
     for _ in range(12):

@@ -32,11 +32,11 @@ class Scorer(Policy):
     def __init__(self, min_frontier_size: int = 5, weights: str | Path | NumpyScorer | None = None,
                  robot: int = 0) -> None:
         super().__init__(min_frontier_size)
-        if isinstance(weights, NumpyScorer):
-            self.actor = weights
-        else:
+        if weights is None or isinstance(weights, (str, Path)):
             path = Path(weights) if weights is not None else TRAINED / "scorer"
             self.actor = NumpyScorer.load(path / "scorer.npz" if path.is_dir() else path)
+        else:  # a NumpyScorer, or any chooser with its n_features, meta and choose (the protocol's ablations)
+            self.actor = weights
         if self.actor.n_features != N_FEATURES:
             raise ActorFileError(f"scorer takes {self.actor.n_features} features per candidate, "
                                  f"this version builds {N_FEATURES}")
