@@ -18,7 +18,7 @@ import numpy as np
 
 from agents.explore import ExploreConfig, Explorer
 from agents.observation import DIRECTION_WEIGHT, EGO_SCALES, OBS_KINDS, ObsSpec
-from agents.policies import POLICIES, make_policy
+from agents.policies import DEFAULT_POLICY, POLICIES, make_policy
 from fleet import report
 from fleet.options import (
     TOKEN_ENV,
@@ -64,7 +64,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_policy_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--policy", default="greedy", choices=sorted(POLICIES), help="exploration policy")
+    p.add_argument("--policy", default=DEFAULT_POLICY, choices=sorted(POLICIES),
+                   help=f"exploration policy (default {DEFAULT_POLICY})")
     p.add_argument("--min-frontier", type=positive_int, default=5, help="minimum frontier cluster size")
     p.add_argument("--redecide-distance", type=nonnegative_float, default=0.0,
                    help="also re-decide after this many cells of travel (0: off)")

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.brain import Brain
-from agents.policies import POLICIES, Observation, make_policy
+from agents.policies import DEFAULT_POLICY, POLICIES, Observation, make_policy
 from fleet import messages as msg
 from fleet.options import Many, nonnegative_float, nonnegative_int, parse_cell, positive_float, positive_int
 from fleet.transport import Item, Node, make_config
@@ -250,7 +250,7 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
     """Options of one robot process (``fleet robot``; ``fleet up`` and ``fleet join`` write them)."""
     p.add_argument("--run", required=True, help="run name (the key-expression prefix fleet/<run>/)")
     p.add_argument("--robot", type=nonnegative_int, required=True, help="this robot's id")
-    p.add_argument("--policy", default="greedy", choices=sorted(POLICIES))
+    p.add_argument("--policy", default=DEFAULT_POLICY, choices=sorted(POLICIES))
     p.add_argument("--connect", nargs="+", action=Many, default=[], help="Zenoh endpoints, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--listen", nargs="+", action=Many, default=[], help="Zenoh endpoints to listen on (peer mode)")
     p.add_argument("--start", type=parse_cell, help="start cell R,C")

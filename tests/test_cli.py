@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from agents.policies import DEFAULT_POLICY
 from fleet import report
 from fleet.cli import add_training_arguments, build_parser, training_arguments
 from fleet.options import option_words
@@ -47,7 +48,7 @@ def test_defaults_just_work(tmp_path: Path) -> None:
     p = run_fleet("explore", "--out", str(tmp_path / "d"), "--json", "--no-plot")
     assert p.returncode == 0, p.stderr
     m = json.loads(p.stdout.strip().splitlines()[-1])
-    assert m["map_name"] == "office" and m["policy"] == "greedy" and len(m["robots"]) == 2
+    assert m["map_name"] == "office" and m["policy"] == DEFAULT_POLICY and len(m["robots"]) == 2
     assert m["coverage"] >= 0.98
 
 

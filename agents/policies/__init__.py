@@ -31,6 +31,9 @@ POLICIES: dict[str, type[Policy]] = {
 CLASSICAL = ("greedy", "cost_function", "coordinated", "coordinated_assignment", "mmpf")
 #: Policies that run a trained actor (shipped in ``agents/trained/`` or given with ``weights``).
 LEARNED = ("maddpg", "ddpg", "learned", "scorer")
+#: What ``fleet up`` and ``fleet explore`` run unless told otherwise: the winner of the generalization
+#: protocol (``fleet eval --generalization``; README "Learning that transfers").
+DEFAULT_POLICY = "cost_function"
 
 
 def make_policy(name: str, untuned: bool = False, **kwargs) -> Policy:
@@ -51,4 +54,4 @@ def make_policy(name: str, untuned: bool = False, **kwargs) -> Policy:
     return cls(**params)
 
 
-__all__ = ["CLASSICAL", "LEARNED", "POLICIES", "Decision", "Observation", "Policy", "make_policy"]
+__all__ = ["CLASSICAL", "DEFAULT_POLICY", "LEARNED", "POLICIES", "Decision", "Observation", "Policy", "make_policy"]
