@@ -32,6 +32,7 @@ from fleet.options import (
     positive_int,
     probability,
 )
+from fleet.rosbag import open_map
 from world.maps import MapError, bundled_maps, check_starts, load_map, load_maps, random_starts
 from world.sensor import DEFAULT_RANGE
 from world.sim import World, WorldConfig
@@ -116,6 +117,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_policy_arguments(e)
     e.add_argument("--json", action="store_true", help="print the metrics JSON as the last line of stdout")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.add_argument("--rosbag", type=Path, metavar="BAG",
+                   help="also record the run live as a ROS 2 bag folder (MCAP; see fleet/rosbag.py for the topics)")
+    e.add_argument("--rosbag-every", type=positive_int, default=10, metavar="N",
+                   help="with --rosbag: steps between /map and path messages (poses, tf, coverage every step)")
+    e.add_argument("--rosbag-dt", type=positive_float, default=0.1, metavar="SECONDS",
+                   help="with --rosbag: seconds per step (step k is stamped k * dt)")
     e.set_defaults(func=cmd_explore)
 
     u = sub.add_parser("up", help="start a world process and one process per robot on this host",
@@ -251,6 +258,15 @@ def build_parser() -> argparse.ArgumentParser:
                     help="hosts (IPs or names) the node certificate is valid for")
     sc.add_argument("--user", default="fleet")
     sc.set_defaults(func=cmd_secure)
+
+    x = sub.add_parser("export", help="a run's output folder as a ROS 2 bag (rosbag2, MCAP storage, Jazzy types)",
+                       formatter_class=fmt)
+    x.add_argument("dir", type=Path, help="the output folder of fleet explore / fleet up")
+    x.add_argument("--rosbag", type=Path, required=True, metavar="BAG", help="the bag folder to write (must not exist)")
+    x.add_argument("--dt", type=positive_float, default=0.1, metavar="SECONDS", help="seconds per step (k -> k * dt)")
+    x.add_argument("--every", type=nonnegative_int, default=0, metavar="N",
+                   help="steps between path messages (0: about 50 per robot over the run)")
+    x.set_defaults(func=cmd_export)
 
     m = sub.add_parser("maps", help="list the bundled maps")
     m.set_defaults(func=cmd_maps)
@@ -450,7 +466,7 @@ def cmd_up(args: argparse.Namespace) -> int:
         kills = [KillRule.parse(k) for k in args.kill]
     except ValueError as exc:
         raise MapError(str(exc)) from None
-    truth = load_map(args.map, keep_largest=args.keep_largest)  # fail here, clearly, before spawning anything
+    truth = open_map(args.map, keep_largest=args.keep_largest)  # fail here, clearly, before spawning anything
     if args.starts:
         if len(args.starts) != args.robots:
             raise MapError(f"--starts gives {len(args.starts)} cells for {args.robots} robots")
@@ -666,8 +682,21 @@ def cmd_maps(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from fleet.rosbag import export_run
+
+    t0 = time.perf_counter()
+    done = export_run(args.dir, args.rosbag, dt=args.dt, every=args.every)
+    size = sum(f.stat().st_size for f in args.rosbag.iterdir())
+    print(f"exported {args.dir} to {done['bag']}: {done['messages']} messages on {len(done['topics'])} topics, "
+          f"{done['steps']} steps of {args.dt} s, {size / 1e6:.2f} MB, {time.perf_counter() - t0:.2f} s")
+    for topic, n in done["topics"].items():
+        print(f"  {topic}: {n}")
+    return 0
+
+
 def cmd_explore(args: argparse.Namespace) -> int:
-    truth = load_map(args.map, keep_largest=args.keep_largest)
+    truth = open_map(args.map, keep_largest=args.keep_largest)
     if args.starts:
         if len(args.starts) != args.robots:
             raise MapError(f"--starts gives {len(args.starts)} cells for {args.robots} robots")
@@ -684,13 +713,24 @@ def cmd_explore(args: argparse.Namespace) -> int:
                 for u in range(len(starts))]
     config = ExploreConfig(args.target_coverage, args.max_steps, args.redecide_distance)
     explorer = Explorer(world, policies, config)
-    result = explorer.run(progress=_progress_bar(args.quiet, args.target_coverage))
+    progress = _progress_bar(args.quiet, args.target_coverage)
+    recorder = None
+    if args.rosbag is not None:
+        from fleet.rosbag import ExploreRecorder
+
+        recorder = ExploreRecorder(args.rosbag, explorer, dt=args.rosbag_dt, every=args.rosbag_every)
+        progress = _recording(recorder, progress)
+    result = explorer.run(progress=progress)
+    if recorder is not None:
+        bag = recorder.close()
+        print(f"recorded {bag['messages']} messages to {bag['bag']}", file=sys.stderr)
 
     metrics = result.to_dict()
     metrics.update({"map": str(args.map), "map_name": truth.name, "map_shape": list(truth.shape),
                     "policy": args.policy, "seed": args.seed, "starts": [list(s) for s in starts],
                     "sensor_range": args.sensor_range, "fusion_period": args.fusion_period,
-                    "comm_range": args.comm_range, "drop_rate": args.drop_rate, "resolution": truth.resolution})
+                    "comm_range": args.comm_range, "drop_rate": args.drop_rate, "resolution": truth.resolution,
+                    "origin": list(truth.origin)})
     report.write_metrics(out, metrics)
     report.write_trajectories(out, result.trails)
     report.write_curve(out, result.curve)
@@ -706,6 +746,17 @@ def cmd_explore(args: argparse.Namespace) -> int:
     if result.reason == "interrupted":
         return 130
     return 0 if result.reason in ("coverage", "no_reachable_frontier") else 1
+
+
+def _recording(recorder, progress):
+    """A progress callback that records every step into the bag, then calls ``progress`` (if any)."""
+
+    def update(coverage: float, step: int) -> None:
+        recorder.record()
+        if progress is not None:
+            progress(coverage, step)
+
+    return update
 
 
 def _progress_bar(quiet: bool, target: float):

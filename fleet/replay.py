@@ -19,8 +19,9 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from fleet.report import ROBOT_COLOURS, read_trajectories
+from fleet.rosbag import open_map
 from world.grid import FREE, OCCUPIED, UNKNOWN
-from world.maps import MapError, load_map
+from world.maps import MapError
 from world.sensor import DEFAULT_RANGE, Sensor
 
 GREY = 158
@@ -46,7 +47,7 @@ def render(run_dir: Path, out: Path | None = None, *, frames: int = 200, fps: in
            progress: Callable[[int, int], None] | None = None) -> Path:
     """Write the replay GIF (default ``DIR/replay.gif``); at most ``frames`` frames, evenly spaced in steps."""
     metrics, trails = load_run(run_dir)
-    truth = load_map(metrics["map"])
+    truth = open_map(metrics["map"])
     scanner = Sensor(int(metrics.get("sensor_range", DEFAULT_RANGE))).bind(truth.cells)
     known = np.full(truth.shape, UNKNOWN, dtype=np.uint8)
     flat_known = known.reshape(-1)

@@ -39,9 +39,10 @@ import numpy as np
 from agents.explore import default_max_steps
 from fleet import messages as msg
 from fleet import report
+from fleet.rosbag import open_map
 from fleet.transport import Item, Node, make_config
 from world.grid import Cell, is_valid_move
-from world.maps import MapError, load_map, random_starts
+from world.maps import MapError, random_starts
 from world.sensor import DEFAULT_RANGE
 from world.sim import InvalidMove, World, WorldConfig
 
@@ -114,7 +115,7 @@ class WorldNode:
             raise ValueError(f"clock must be lockstep or realtime, got {settings.clock!r}")
         self.s = settings
         self.node = node
-        self.truth = load_map(settings.map, keep_largest=settings.keep_largest)
+        self.truth = open_map(settings.map, keep_largest=settings.keep_largest)
         self.n_cells = self.truth.cells.size
         self.rng = np.random.default_rng(settings.seed)
         self.starts = settings.starts or random_starts(self.truth, settings.robots, self.rng)
@@ -619,6 +620,7 @@ class WorldNode:
                         "starts": [list(t[0]) for t in w.trails], "sensor_range": self.s.sensor_range,
                         "fusion_period": self.s.fusion_period, "comm_range": self.s.comm_range,
                         "drop_rate": self.s.drop_rate, "resolution": self.truth.resolution,
+                        "origin": list(self.truth.origin),
                         "events": self.events, "rejected": dict(self.rejected),
                         "rejected_total": sum(self.rejected.values()), "early_hellos": self.early_hellos,
                         "inbox_dropped": self.node.inbox.dropped,

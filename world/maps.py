@@ -35,6 +35,7 @@ class GroundTruth:
     cells: np.ndarray
     resolution: float = 0.1
     name: str = "map"
+    origin: tuple[float, float, float] = (0.0, 0.0, 0.0)  # map_server's: x, y (m), yaw (rad) of the lower-left corner
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -85,7 +86,7 @@ def load_map(spec: str | Path, *, keep_largest: bool = False) -> GroundTruth:
     else:
         truth = GroundTruth(_image_to_cells(_read_image(path), path), 0.1, path.stem)
     cells = check_connected(truth.cells, keep_largest=keep_largest, source=str(path))
-    return GroundTruth(cells, truth.resolution, truth.name)
+    return GroundTruth(cells, truth.resolution, truth.name, truth.origin)
 
 
 def _read_image(path: Path) -> np.ndarray:
@@ -139,6 +140,7 @@ def _load_ros_yaml(path: Path) -> GroundTruth:
         raise MapError(f"{path}: resolution, occupied_thresh, free_thresh and negate must be numbers ({exc})") from None
     if not resolution > 0:
         raise MapError(f"{path}: resolution must be positive, got {resolution}")
+    origin = _origin(meta.get("origin", [0.0, 0.0, 0.0]), path)
     if not 0 <= free < occ <= 1:
         raise MapError(f"{path}: need 0 <= free_thresh < occupied_thresh <= 1, got {free} and {occ}")
     mode = meta.get("mode", "trinary")
@@ -150,7 +152,18 @@ def _load_ros_yaml(path: Path) -> GroundTruth:
         raise MapError(f"{path}: image file {image} does not exist")
     cells = _image_to_cells(_read_image(image), image, negate=negate,
                             occupied_thresh=occ, free_thresh=free)
-    return GroundTruth(cells, resolution, path.stem)
+    return GroundTruth(cells, resolution, path.stem, origin)
+
+
+def _origin(value: object, path: Path) -> tuple[float, float, float]:
+    """map_server's ``origin: [x, y, yaw]`` as three finite floats, or a :class:`MapError`."""
+    try:
+        x, y, yaw = (float(v) for v in value)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        raise MapError(f"{path}: origin must be a list of three numbers [x, y, yaw], got {value!r}") from None
+    if not all(np.isfinite((x, y, yaw))):
+        raise MapError(f"{path}: origin must be finite, got {value!r}")
+    return x, y, yaw
 
 
 def free_components(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
