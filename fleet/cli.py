@@ -120,7 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--rosbag", type=Path, metavar="BAG",
                    help="also record the run live as a ROS 2 bag folder (MCAP; see fleet/rosbag.py for the topics)")
     e.add_argument("--rosbag-every", type=positive_int, default=10, metavar="N",
-                   help="with --rosbag: steps between /map and path messages (poses, tf, coverage every step)")
+                   help="with --rosbag: steps between /map messages (poses, tf, coverage every step)")
+    e.add_argument("--rosbag-path-every", type=positive_int, default=100, metavar="N",
+                   help="with --rosbag: steps between path messages (each holds the whole path so far)")
     e.add_argument("--rosbag-dt", type=positive_float, default=0.1, metavar="SECONDS",
                    help="with --rosbag: seconds per step (step k is stamped k * dt)")
     e.set_defaults(func=cmd_explore)
@@ -718,7 +720,8 @@ def cmd_explore(args: argparse.Namespace) -> int:
     if args.rosbag is not None:
         from fleet.rosbag import ExploreRecorder
 
-        recorder = ExploreRecorder(args.rosbag, explorer, dt=args.rosbag_dt, every=args.rosbag_every)
+        recorder = ExploreRecorder(args.rosbag, explorer, dt=args.rosbag_dt, every=args.rosbag_every,
+                                   path_every=args.rosbag_path_every)
         progress = _recording(recorder, progress)
     result = explorer.run(progress=progress)
     if recorder is not None:

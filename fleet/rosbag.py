@@ -21,8 +21,8 @@ RIHS01 type hash of that distro. Stamps come from the run's step clock: step k i
 bag has one ``/map`` (the final map, at the last step); poses come from ``trajectories.csv`` (pose k of a robot is
 its k-th cell, stamped at step k: the world step in lock-step runs where every robot moves every step; a robot
 that waited, or joined late, is stamped by its own cell count), coverage and distance from ``coverage.csv``.
-:class:`ExploreRecorder` records a ``fleet explore`` run live instead: the fused map every N steps, every robot's
-pose every step, goals, all on the true step clock.
+:class:`ExploreRecorder` records a ``fleet explore`` run live instead: the fused map every N steps (10), paths every
+M (100), every robot's pose and coverage every step, goals when they change, all on the true step clock.
 """
 
 from __future__ import annotations
@@ -294,16 +294,18 @@ def export_run(run_dir: Path, out: Path, *, dt: float = DT, every: int = 0) -> d
 class ExploreRecorder:
     """Records a ``fleet explore`` run into a bag as it runs: call :meth:`record` after every step."""
 
-    def __init__(self, out: Path, explorer: Explorer, *, dt: float = DT, every: int = 10) -> None:
+    def __init__(self, out: Path, explorer: Explorer, *, dt: float = DT, every: int = 10,
+                 path_every: int = 100) -> None:
         world = explorer.world
-        self.explorer, self.every = explorer, every
+        self.explorer, self.every, self.path_every = explorer, every, path_every
         self.bag = RunBag(out, world.shape, world.truth.resolution, world.truth.origin, dt)
         self.goals: dict[int, Cell | None] = {}
         self.record()
 
     def record(self) -> None:
-        """The world as it is now, stamped at its step: poses, tf, coverage, goals that changed; map and paths
-        every ``every`` steps."""
+        """The world as it is now, stamped at its step: poses, tf, coverage, goals that changed; the map every
+        ``every`` steps, paths every ``path_every`` (a path holds every pose so far: frequent ones grow the bag
+        quadratically)."""
         w = self.explorer.world
         k = w.steps
         self.bag.poses(k, {u: w.poses[u] for u in range(w.n) if w.alive[u]})
@@ -313,18 +315,21 @@ class ExploreRecorder:
             self.bag.goals(k, goals)
             self.goals = goals
         if k % self.every == 0:
-            self._snapshot(k)
+            self.bag.map(k, w.fused)
+        if k % self.path_every == 0:
+            self._paths(k)
 
-    def _snapshot(self, k: int) -> None:
-        self.bag.map(k, self.explorer.world.fused)
+    def _paths(self, k: int) -> None:
         for u in range(self.explorer.world.n):
             self.bag.path(k, u)
 
     def close(self) -> dict:
         """The final map and paths (unless just written), then finish the bag."""
-        k = self.explorer.world.steps
-        if k % self.every:
-            self._snapshot(k)
+        w = self.explorer.world
+        if w.steps % self.every:
+            self.bag.map(w.steps, w.fused)
+        if w.steps % self.path_every:
+            self._paths(w.steps)
         return self.bag.close()
 
 

@@ -40,7 +40,7 @@ def run(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest
     out, live, bag = tmp / "run", tmp / "live", tmp / "bag"
     code = main(["explore", "--map", str(room), "--starts", "60,60", "150,150", "--policy", "cost_function",
                  "--target-coverage", "0.3", "--out", str(out), "--no-plot", "--quiet", "--rosbag", str(live),
-                 "--rosbag-every", "7"])
+                 "--rosbag-every", "7", "--rosbag-path-every", "20"])
     assert code == 0
     p = run_fleet("export", str(out), "--rosbag", str(bag), "--every", "5")
     assert p.returncode == 0, p.stderr
@@ -159,6 +159,10 @@ def test_live_recording_matches_the_run(run: dict[str, Path]) -> None:
                  if topic == f"/robot_{u}/pose"]
         assert len(poses) == steps + 1  # one pose per step, on the true step clock
         assert [p for k, p in enumerate(poses) if k == 0 or p != poses[k - 1]] == trail
+    for u in range(2):
+        paths = [(t, m) for topic, _, t, m in msgs if topic == f"/robot_{u}/path"]
+        assert [t for t, _ in paths] == [round(k * 0.1 * 1e9) for k in sorted({*range(0, steps + 1, 20), steps})]
+        assert [cell_of(p.pose, fused.shape, 0.1, (-12.5, -12.5)) for p in paths[-1][1].poses] == trails[u]
     goals = [m for topic, _, _, m in msgs if topic == "/exploration/goals"]
     assert goals and {mk.id for mk in goals[-1].markers} == {0, 1}
     coverage = [m.data for topic, _, _, m in msgs if topic == "/exploration/coverage"]
