@@ -389,9 +389,11 @@ def decode(raw: bytes | bytearray | memoryview, expected: type | tuple[type, ...
         raise MessageError(f"not valid msgpack: {type(exc).__name__}: {exc}") from None
     if not isinstance(obj, dict):
         raise MessageError("a message must be a msgpack map")
-    if obj.get("v") != SCHEMA_VERSION:
+    if type(obj.get("v")) is not int or obj["v"] != SCHEMA_VERSION:  # not True, not 1.0
         raise MessageError(f"schema version {obj.get('v')!r}, expected {SCHEMA_VERSION}")
     t = obj.get("t")
+    if not isinstance(t, str):  # a list or map here is unhashable: checked before the lookup below
+        raise MessageError(f"message type must be a string, got {t!r}")
     wanted = {_TYPES[e]: e for e in (expected if isinstance(expected, tuple) else (expected,))}
     if t not in wanted:
         raise MessageError(f"message type {t!r}, expected {' or '.join(map(repr, wanted))}")
@@ -463,6 +465,11 @@ class _Fields:
         return out
 
 
+def _is_int(v: object) -> bool:
+    """An integer and not a bool (msgpack's true is Python's True, an int)."""
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
 def _as_cell(v: object, name: str, shape: tuple[int, int] | None, optional: bool) -> Cell | None:
     if v is None and optional:
         return None
@@ -477,7 +484,7 @@ def _as_cell(v: object, name: str, shape: tuple[int, int] | None, optional: bool
 
 def _shape(f: _Fields, expected: tuple[int, int] | None) -> tuple[int, int]:
     s = f.obj["shape"]
-    if not (isinstance(s, list) and len(s) == 2 and all(isinstance(x, int) and 1 <= x <= MAX_SIDE for x in s)):
+    if not (isinstance(s, list) and len(s) == 2 and all(_is_int(x) and 1 <= x <= MAX_SIDE for x in s)):
         raise MessageError(f"shape must be [rows, cols] within {MAX_SIDE}, got {s!r}")
     if expected is not None and tuple(s) != tuple(expected):
         raise MessageError(f"map shape {s} differs from the expected {list(expected)}")
@@ -504,8 +511,9 @@ def _hello(f: _Fields, n_cells, shape) -> Hello:
 
 def _status(f: _Fields, n_cells, shape) -> Status:
     alive = f.obj["alive"]
-    if not (isinstance(alive, list) and all(isinstance(a, int) and not isinstance(a, bool) for a in alive)):
-        raise MessageError("alive must be a list of robot ids")
+    if not (isinstance(alive, list) and len(alive) <= MAX_ROBOTS
+            and all(_is_int(a) and 0 <= a < MAX_ROBOTS for a in alive)):
+        raise MessageError(f"alive must be a list of robot ids in [0, {MAX_ROBOTS})")
     return Status(f.int("step"), f.float("coverage", 0.0, 1.0), f.float("distance", 0.0), alive,
                   f.float("elapsed_s", 0.0), f.bool("done"), f.str("reason"))
 
