@@ -130,6 +130,12 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--kill", action="append", default=[], metavar="ID@WHEN",
                    help="SIGKILL robot ID (or the world: world@0.5, restarted from its saved state) when coverage "
                         "reaches WHEN (0.4) or after WHEN seconds (20s); repeatable")
+    u.add_argument("--link", default=None, metavar="SPEC",
+                   help="emulate a slow, lossy link between each robot and the world with a userspace relay per "
+                        "robot, e.g. 'delay 50ms jitter 10ms loss 5%% rate 1mbit' (loss moves the links to UDP)")
+    u.add_argument("--partition", action="append", default=[], metavar="ID@WHEN:SECONDS",
+                   help="stall robot ID's link WHEN seconds into the run for SECONDS, then heal it "
+                        "(ID@WHEN:SECONDS:cut closes its connections instead); repeatable")
     u.add_argument("--dashboard", type=port, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve a live web dashboard on 127.0.0.1:PORT (default 8765); the token that guards kill "
                         f"and add is ${TOKEN_ENV} if set, else a fresh random one")
@@ -442,12 +448,17 @@ def cmd_up(args: argparse.Namespace) -> int:
     import signal
 
     from fleet.launcher import KillRule, Launch, up
+    from fleet.link import LinkSpec, Partition
 
     # SIGTERM stops the fleet the way Ctrl-C does (results written, every child reaped), never orphans it.
     signal.signal(signal.SIGTERM, signal.default_int_handler)
 
     try:
         kills = [KillRule.parse(k) for k in args.kill]
+        link = LinkSpec.parse(args.link) if args.link is not None else None
+        partitions = [Partition.parse(p) for p in args.partition]
+        if bad := [p.robot for p in partitions if p.robot >= args.robots]:
+            raise ValueError(f"--partition names robot {bad[0]}, but the fleet has robots 0..{args.robots - 1}")
     except ValueError as exc:
         raise MapError(str(exc)) from None
     truth = load_map(args.map, keep_largest=args.keep_largest)  # fail here, clearly, before spawning anything
@@ -464,7 +475,8 @@ def cmd_up(args: argparse.Namespace) -> int:
                               weights=args.weights)
     launch = Launch(robots=args.robots, policy=args.policy, out=out, world_args=world_args, robot_args=robot_args,
                     speeds=args.speeds, run=args.run, listen=args.listen, connect=args.connect, kills=kills,
-                    quiet=args.quiet, timeout_s=args.timeout, dashboard_port=args.dashboard)
+                    quiet=args.quiet, timeout_s=args.timeout, dashboard_port=args.dashboard, link=link,
+                    partitions=partitions, link_seed=args.seed)
     try:
         code, metrics = up(launch)
     except RuntimeError as exc:

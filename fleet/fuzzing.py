@@ -27,8 +27,12 @@ def _action(seq: int, robot: int, move, cells=(b"", b"")) -> dict:
 
 
 def payloads(run: str, robots: int, shape: tuple[int, int], rng: np.random.Generator,
-             sniffed: list[tuple[str, bytes]] = ()) -> list[tuple[str, str, bytes]]:
-    """One round of bad messages for every key of ``run`` (``sniffed``: real (key, payload) pairs)."""
+             sniffed: list[tuple[str, bytes]] = (), huge: bool = True) -> list[tuple[str, str, bytes]]:
+    """One round of bad messages for every key of ``run`` (``sniffed``: real (key, payload) pairs).
+
+    ``huge``: include the messages just over :data:`~fleet.messages.MAX_MESSAGE_BYTES` (64 MiB each; a long
+    fuzz sends them once a run, not every round).
+    """
     h, w = shape
     keys = [m.key(run, "control"), m.key(run, "world", "status"), m.key(run, "world", "result")]
     for u in range(robots):
@@ -43,7 +47,8 @@ def payloads(run: str, robots: int, shape: tuple[int, int], rng: np.random.Gener
     add("wrong_shape", _pack([1, 2, 3]))
     add("wrong_shape", _pack({"v": m.SCHEMA_VERSION, "t": "action", "seq": "x"}))
     add("wrong_version", _pack(_action(0, 0, [1, 1]) | {"v": 999}))
-    add("oversized", b"\x00" * (m.MAX_MESSAGE_BYTES + 1), only=keys[:3] + [m.key(run, "robot", 0, "action")])
+    if huge:
+        add("oversized", b"\x00" * (m.MAX_MESSAGE_BYTES + 1), only=keys[:3] + [m.key(run, "robot", 0, "action")])
     add("oversized", b"\xdd\xff\xff\xff\xff")  # an array header claiming four billion items
     for u in range(robots):
         action_key = [m.key(run, "robot", u, "action")]

@@ -4,7 +4,9 @@ The launcher opens an embedded Zenoh router on loopback (no server to install or
 start), spawns every process with its own PID (``subprocess``, never fork), shows
 coverage progress, carries out ``--kill ID@WHEN`` fault injections with real
 SIGKILLs, and on exit (or Ctrl-C) stops the fleet, reaps every child and adds each
-process's PID and exit status to the run's ``metrics.json``.
+process's PID and exit status to the run's ``metrics.json``. With ``--link`` or
+``--partition`` each robot reaches the world through its own :mod:`fleet.link` relay
+process (userspace link emulation: delay, jitter, rate, loss over UDP, partitions).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from urllib.parse import quote
 
 from fleet import messages as msg
 from fleet import report
+from fleet.link import MECHANISM, LinkSpec, Partition
 from fleet.options import TOKEN_ENV, option_words
 from fleet.transport import Node, free_port, make_config
 
@@ -123,6 +126,14 @@ class Launch:
     timeout_s: float = 0.0
     world_restarts: int = 3  # times the world process is restarted from its saved state after dying
     dashboard_port: int | None = None
+    link: LinkSpec | None = None  # impair every robot's link to the world (a relay per robot)
+    partitions: list[Partition] = field(default_factory=list)
+    link_seed: int = 0
+
+    @property
+    def relayed(self) -> bool:
+        """Whether robots reach the world through :mod:`fleet.link` relays."""
+        return self.link is not None or bool(self.partitions)
 
 
 def python_module(module: str, *args: str) -> list[str]:
@@ -164,6 +175,10 @@ class Fleet:
         self.world_cmd: list[str] = []
         self.restarts: list[dict] = []
         self.stopping = False  # the launcher asked the world to end the run
+        self.relays: dict[int, Child] = {}  # robot id -> its link relay
+        self.partitions: list[dict] = [{"robot": p.robot, "start_s": p.start_s, "seconds": p.seconds,
+                                        "mode": "cut" if p.cut else "stall", "began_s": None, "healed_s": None}
+                                       for p in launch.partitions]
         self.node.subscribe(msg.key(self.run, "world", "status"), "status")
         self.node.subscribe(msg.key(self.run, "world", "result"), "result")
         self.node.subscribe(msg.key(self.run, "control"), "control")
@@ -197,16 +212,56 @@ class Fleet:
         # The world listens on a port of its own and the robots connect to it directly: one
         # hop per message instead of two through the router. The world also joins the
         # launcher's router, through which the launcher and 'fleet kill/join' reach the run.
-        world_ep = f"tcp/127.0.0.1:{free_port()}"
+        # With a link spec the robots connect to a relay each, which forwards to the world's port.
+        proto = la.link.transport if la.link is not None else "tcp"
+        world_ep = f"{proto}/127.0.0.1:{free_port()}"
         self.world_cmd = python_module("fleet.world_node", *option_words(
             run=self.run, listen=[world_ep], connect=self.endpoints, robots=la.robots, out=la.out,
             policy_name=la.policy), *la.world_args)
         self.world = self.spawn("world", self.world_cmd)
         for u in range(la.robots):
             speed = la.speeds[u % len(la.speeds)] if la.speeds else 0.0
+            ep = self.spawn_relay(u, proto, world_ep) if la.relayed else world_ep
             self.spawn(f"robot-{u}", python_module("fleet.robot_node", *option_words(
-                run=self.run, connect=[world_ep], robot=u, policy=la.policy, speed=speed), *la.robot_args), robot=u)
+                run=self.run, connect=[ep], robot=u, policy=la.policy, speed=speed), *la.robot_args), robot=u)
         self.write_info()
+
+    def spawn_relay(self, robot: int, proto: str, world_ep: str) -> str:
+        """Start robot ``robot``'s link relay to ``world_ep``; the endpoint the robot connects to instead."""
+        ep = f"{proto}/127.0.0.1:{free_port()}"
+        spec = self.launch.link or LinkSpec()
+        cut = any(p.robot == robot and p.cut for p in self.launch.partitions)
+        self.relays[robot] = self.spawn(f"link-{robot}", python_module("fleet.link", *option_words(
+            listen=ep, to=world_ep, spec=spec.text(), seed=self.launch.link_seed * 1009 + robot, cut=cut)))
+        return ep
+
+    def partition_step(self, running: float) -> None:
+        """Stall (or cut) and heal the robots' relays as ``--partition`` says, ``running`` seconds into the run."""
+        for part in self.partitions:
+            relay = self.relays.get(part["robot"])
+            if relay is None or relay.proc.poll() is not None:
+                continue
+            if part["began_s"] is None and running >= part["start_s"]:
+                relay.proc.send_signal(signal.SIGUSR1)
+                part["began_s"] = round(running, 3)
+                self.say(f"partition: robot {part['robot']}'s link {part['mode']} for {part['seconds']:g} s")
+            elif part["began_s"] is not None and part["healed_s"] is None and \
+                    running >= part["start_s"] + part["seconds"]:
+                relay.proc.send_signal(signal.SIGUSR2)
+                part["healed_s"] = round(running, 3)
+                self.say(f"partition: robot {part['robot']}'s link healed")
+
+    def link_record(self) -> dict:
+        """How the links were emulated, for the results: the mechanism, the spec, each relay's counters."""
+        relays = {}
+        for robot, child in self.relays.items():
+            with contextlib.suppress(OSError):
+                for line in child.log.read_text(errors="replace").splitlines():
+                    if line.startswith('{"link_stats"'):
+                        relays[str(robot)] = json.loads(line)["link_stats"]
+        spec = self.launch.link or LinkSpec()
+        return {"mechanism": MECHANISM, "spec": spec.text(), "transport": spec.transport,
+                "seed": self.launch.link_seed, "relays": relays}
 
     def check_start(self, world: bool = False) -> None:
         """Raise :class:`ChildFailed` if a child died while the run was starting.
@@ -295,6 +350,8 @@ class Fleet:
                 self.say(f"time limit of {self.launch.timeout_s:.0f} s reached, stopping")
                 self.node.put(msg.key(self.run, "control"), msg.Control("stop"), must_arrive=True)
                 self.launch.timeout_s = 0.0
+            if started is not None:
+                self.partition_step(running)
             for rule in self.launch.kills:
                 if started is not None and not rule.done and rule.due(coverage, running):
                     rule.done = True
@@ -334,8 +391,11 @@ class Fleet:
         self.node.put(msg.key(self.run, "control"), msg.Control("stop"), must_arrive=True)
 
     def reap(self, grace_s: float = 10.0) -> None:
-        """Wait for every child; SIGTERM, then SIGKILL, whatever is still running."""
-        reap([c.proc for c in self.children], grace_s)
+        """Wait for every child; SIGTERM, then SIGKILL, whatever is still running; link relays last, at once
+        (they never end by themselves, and the robots need them until they have gone)."""
+        links = {id(c) for c in self.relays.values()}
+        reap([c.proc for c in self.children if id(c) not in links], grace_s)
+        reap([c.proc for c in self.relays.values()], 0.0)
 
     def close(self) -> None:
         self.node.close()
@@ -396,6 +456,9 @@ def up(launch: Launch) -> tuple[int, dict]:
     result["processes"] = [c.record() for c in fleet.children]
     result["kills"] = fleet.kills
     result["world_restarts"] = fleet.restarts
+    if launch.relayed:
+        result["link"] = fleet.link_record()
+        result["partitions"] = fleet.partitions
     report.write_metrics(launch.out, result)
     if interrupted:
         return 130, result
