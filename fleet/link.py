@@ -32,12 +32,13 @@ import signal
 import sys
 import time
 from dataclasses import asdict, dataclass, field
+from decimal import Decimal
 
 MECHANISM = "userspace relay (fleet.link)"
 CHUNK = 64 * 1024
 QUEUE_BYTES = 4 * 1024 * 1024  # per direction: a TCP reader stops reading beyond it, a UDP queue drops
-_TIME = {"us": 1e-6, "ms": 1e-3, "s": 1.0}
-_RATE = {"bit": 1.0, "kbit": 1e3, "mbit": 1e6, "gbit": 1e9}
+_TIME = {"us": "1e-6", "ms": "1e-3", "s": "1"}  # decimal: 800us is exactly the double nearest 0.0008
+_RATE = {"bit": "1", "kbit": "1e3", "mbit": "1e6", "gbit": "1e9"}
 GRAMMAR = "delay TIME [jitter TIME] [loss PERCENT%] [rate RATE], TIME like 50ms, 2s or 800us, RATE like 1mbit"
 
 
@@ -65,7 +66,7 @@ class LinkSpec:
             elif name == "loss":
                 if not value.endswith("%"):
                     raise ValueError(f"--link loss must be a percentage such as 5%, got {value!r}")
-                seen[name] = _number(value[:-1], {"": 1.0}, name, "a percentage such as 5%") / 100.0
+                seen[name] = _number(value[:-1], {"": "1"}, name, "a percentage such as 5%") / 100.0
                 if seen[name] > 1.0:
                     raise ValueError(f"--link loss must be at most 100%, got {value!r}")
             elif name == "rate":
@@ -97,12 +98,12 @@ class LinkSpec:
         return " ".join(parts)
 
 
-def _number(value: str, units: dict[str, float], name: str, what: str) -> float:
+def _number(value: str, units: dict[str, str], name: str, what: str) -> float:
     """``value`` (a non-negative number and one of ``units``) in base units, or a ValueError naming ``what``."""
     match = re.fullmatch(r"(\d+(?:\.\d*)?|\.\d+)([a-z]*)", value.lower())
     if match is None or match.group(2) not in units:
         raise ValueError(f"--link {name} must be {what}, got {value!r}")
-    return float(match.group(1)) * units[match.group(2)]
+    return float(Decimal(match.group(1)) * Decimal(units[match.group(2)]))
 
 
 def value_text(seconds: float) -> str:
