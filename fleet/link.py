@@ -92,9 +92,9 @@ class LinkSpec:
         if self.jitter_s:
             parts.append(f"jitter {value_text(self.jitter_s)}")
         if self.loss:
-            parts.append(f"loss {self.loss * 100:g}%")
+            parts.append(f"loss {_plain(self.loss * 100)}%")
         if self.rate_bps:
-            parts.append(f"rate {self.rate_bps / 1e3:g}kbit")
+            parts.append(f"rate {_plain(self.rate_bps)}bit")
         return " ".join(parts)
 
 
@@ -106,9 +106,14 @@ def _number(value: str, units: dict[str, str], name: str, what: str) -> float:
     return float(Decimal(match.group(1)) * Decimal(units[match.group(2)]))
 
 
+def _plain(x: float) -> str:
+    """A number without an exponent (the grammar has none): ``1e-05`` as ``0.00001``."""
+    return format(Decimal(repr(x)).normalize(), "f")
+
+
 def value_text(seconds: float) -> str:
     """Seconds as the grammar writes them (``50ms``)."""
-    return f"{seconds * 1e3:g}ms"
+    return f"{_plain(float(Decimal(repr(seconds)) * 1000))}ms"
 
 
 @dataclass(frozen=True)
@@ -202,6 +207,7 @@ class Relay:
         self.streams = 0  # draws: one seeded generator per direction of each connection or peer
         self.server: asyncio.AbstractServer | None = None
         self.udp: asyncio.DatagramTransport | None = None
+        self.front: _UdpFront | None = None
 
     def _clock(self, ordered: bool) -> Clock:
         self.streams += 1
@@ -213,8 +219,8 @@ class Relay:
         if self.proto == "tcp":
             self.server = await asyncio.start_server(self._tcp_client, self.host, self.port, reuse_address=True)
         else:
-            self.udp, _ = await loop.create_datagram_endpoint(lambda: _UdpFront(self), local_addr=(self.host,
-                                                                                                    self.port))
+            self.front = _UdpFront(self)
+            self.udp, _ = await loop.create_datagram_endpoint(lambda: self.front, local_addr=(self.host, self.port))
 
     def stall(self) -> None:
         """Deliver nothing, in either direction, until :meth:`heal`."""
@@ -242,6 +248,9 @@ class Relay:
             self.server.close()
         if self.udp is not None:
             self.udp.close()
+        for peer in self.front.peers.values() if self.front is not None else ():
+            if peer.transport is not None:
+                peer.transport.close()
         for w in self.conns:
             w.transport.abort()
 

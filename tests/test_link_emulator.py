@@ -29,6 +29,8 @@ def test_link_grammar() -> None:
     assert s.transport == "udp" and LinkSpec.parse("delay 2s").transport == "tcp"
     assert LinkSpec.parse(s.text()) == s
     assert LinkSpec.parse("rate 500kbit delay 800us") == LinkSpec(delay_s=0.0008, rate_bps=5e5)
+    for spec in (LinkSpec(0.0000015, 0.000001, 1e-7, 1.5), LinkSpec(2.5, 0.0, 1.0, 3e9)):
+        assert LinkSpec.parse(spec.text()) == spec  # what the launcher hands its relays reads back exactly
 
 
 @pytest.mark.parametrize(("text", "why"), [
