@@ -223,7 +223,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--room", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "maps" /
                    "explore-bench" / "room.yaml", help="where the Explore-Bench room map is")
     v.add_argument("--seeds", type=positive_int, default=None, help="start seeds (default 1; --generalization 5)")
-    v.add_argument("--methods", nargs="+", action=Many, default=None, help="default: every method")
+    v.add_argument("--methods", nargs="+", action=Many, default=None,
+                   help="policies, NAME@untuned for a tuned one's constructor defaults (default: every method, "
+                        "with an @untuned row beside each tuned one)")
     v.add_argument("--maddpg-weights", type=Path, help="MADDPG actors (default: the shipped ones)")
     v.add_argument("--ddpg-weights", type=Path, help="DDPG actors (default: the shipped ones)")
     v.add_argument("--out", type=Path, default=Path("runs") / "eval")
@@ -646,7 +648,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     maps = ev.table1_maps(args.room) if args.table1 else ev.folder_maps(args.maps)
     if not maps:
         raise MapError(f"{args.maps}: no .yaml maps")
-    methods = args.methods or ev.METHODS
+    methods = args.methods or ev.default_methods()
     weights = {"maddpg": args.maddpg_weights, "ddpg": args.ddpg_weights}
 
     def progress(method: str, name: str, seed: int) -> None:

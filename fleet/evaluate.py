@@ -24,6 +24,7 @@ from world.sim import World
 
 PAPER_STARTS: list[Cell] = [(60, 60), (150, 150)]
 METHODS = ["maddpg", "cost_function", "greedy", "ddpg", "coordinated", "coordinated_assignment", "mmpf"]
+UNTUNED = "@untuned"  # NAME@untuned: the policy with its constructor's defaults, not agents/policies/tuned.json
 PAPER_TABLE = {"maddpg": (404.4, 525.4, 0.129), "cost_function": (464.2, 568.4, 0.187),
                "greedy": (673.2, 865.2, 0.463), "ddpg": (852.4, 1013.0, 0.689)}
 
@@ -41,9 +42,18 @@ class Run:
 
 def run_one(truth: GroundTruth, starts: list[Cell], method: str, weights: dict[str, Path | None]) -> Run:
     world = World(truth, starts)
-    policies = [make_policy(method, robot=u, weights=weights.get(method)) for u in range(len(starts))]
+    base = method.removesuffix(UNTUNED)
+    policies = [make_policy(base, untuned=method.endswith(UNTUNED), robot=u, weights=weights.get(base))
+                for u in range(len(starts))]
     result = Explorer(world, policies).run()
     return Run(method, truth.name, -1, result.to_dict(), result.trails, result.curve, world.known_map())
+
+
+def default_methods() -> list[str]:
+    """Every method, and beside each one tuned on the training maps its untuned row."""
+    from agents.policies.tuned import tuned_params
+
+    return [m for name in METHODS for m in (name, f"{name}{UNTUNED}") if m == name or tuned_params(name)]
 
 
 def summarize(runs: list[Run]) -> dict:
@@ -70,7 +80,7 @@ def table(summary: dict[str, dict], paper: bool) -> str:
     for method, s in summary.items():
         row = f"| {method} | {fmt(s['d90'])} | {fmt(s['d98'])} | {fmt(s['overlap'], pct=True)} |"
         if paper:
-            p = PAPER_TABLE.get(method)
+            p = PAPER_TABLE.get(method.removesuffix(UNTUNED))
             row += f" {p[0]} / {p[1]} / {100 * p[2]:.1f}% |" if p else " - |"
         lines.append(row)
     return "\n".join(lines)

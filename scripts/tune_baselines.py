@@ -10,6 +10,7 @@ reads as defaults (``NAME@untuned`` rows of ``fleet eval --generalization`` keep
 
     python scripts/tune_baselines.py --budget 40 --episodes 6 --write     # the full tuning (hours on 2 cores)
     python scripts/tune_baselines.py --budget 3 --episodes 2 --side 100   # a quick check of the mechanism
+    python scripts/tune_baselines.py --methods cost_function --from-log LOG --confirm 5 --write  # re-score a search
 
 The cost function's ``sensor_range`` is its ``r`` (the radius of its information and overlap terms), not
 the robots' sensor. MMPF's ``k_att`` stays 1: descending the potential depends only on ``k_rep / k_att``.
@@ -95,6 +96,23 @@ def tune(method: str, eps: list[Episode], budget: int, rng: np.random.Generator)
     return sorted(tried, key=lambda t: (t["score"], not t["default"]))
 
 
+def confirm(method: str, tried: list[dict], eps: list[Episode], top: int) -> list[dict]:
+    """Re-score the ``top`` configurations of a search (and the defaults) on fresh episodes, best first.
+
+    A search over many configurations on a few episodes picks partly by luck; the fresh episodes'
+    score decides, so the winner's advantage is not the noise it was picked for.
+    """
+    keep = tried[:top] + [t for t in tried[top:] if t["default"]]
+    base = score(method, next(t for t in keep if t["default"])["params"], eps)
+    out = []
+    for i, t in enumerate(keep):
+        d98 = base if t["default"] else score(method, t["params"], eps)
+        out.append({**t, "search_score": t["score"], "score": float(np.mean(d98 / base)),
+                    "mean_d98": float(d98.mean())})
+        print(f"  {method} confirm {i + 1}/{len(keep)}: {t['params']} -> {out[-1]['score']:.3f}", flush=True)
+    return sorted(out, key=lambda t: (t["score"], not t["default"]))
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--methods", nargs="+", default=list(SPACES), choices=list(SPACES))
@@ -108,18 +126,38 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--write", action="store_true", help="merge the tuned values into --tuned-file")
     p.add_argument("--tuned-file", type=Path, default=tuned.TUNED_FILE)
     p.add_argument("--log", type=Path, help="also write every configuration tried as JSON here")
+    p.add_argument("--confirm", type=int, default=0, metavar="K",
+                   help="re-score the K best configurations and the defaults on --confirm-episodes fresh training "
+                        "episodes, which pick the winner (0: the search's scores pick it)")
+    p.add_argument("--confirm-episodes", type=int, default=24)
+    p.add_argument("--from-log", type=Path, help="take the searched configurations from this --log instead of "
+                                                 "searching again (with --confirm)")
     a = p.parse_args(argv)
-    if a.budget < 1 or a.episodes < 1:
-        p.error("--budget and --episodes must be at least 1")
+    if a.budget < 1 or a.episodes < 1 or a.confirm < 0 or a.confirm_episodes < 1:
+        p.error("--budget, --episodes and --confirm-episodes must be at least 1, --confirm at least 0")
     eps = training_episodes(a.episodes, tuple(a.robots), a.seed, a.side, not a.no_bench, a.bench_dir)
     rng = np.random.default_rng(a.seed)
-    results = {m: tune(m, eps, a.budget, rng) for m in a.methods}
+    if a.from_log:
+        logged = json.loads(a.from_log.read_text())
+        results = {m: logged["tried"][m] for m in a.methods}
+        eps_keys = logged["how"]["episodes"]
+    else:
+        results = {m: tune(m, eps, a.budget, rng) for m in a.methods}
+        eps_keys = [list(e.key) for e in eps]
+    fresh: list[Episode] = []
+    if a.confirm:
+        fresh = training_episodes(a.confirm_episodes, tuple(a.robots), a.seed + 1, a.side, not a.no_bench,
+                                  a.bench_dir)
+        fresh = [e for e in fresh if list(e.key) not in eps_keys] or fresh
+        results = {m: confirm(m, tried, fresh, a.confirm) for m, tried in results.items()}
     print("\n| method | untuned | tuned | mean D98 untuned -> tuned | score (D98 / untuned's) |\n|---|---|---|---|---|")
     for m, tried in results.items():
         best, base = tried[0], next(t for t in tried if t["default"])
         print(f"| {m} | {base['params']} | {best['params']} | {base['mean_d98']:.1f} -> {best['mean_d98']:.1f} "
               f"| {best['score']:.3f} |")
-    how = {"budget": a.budget, "episodes": [list(e.key) for e in eps], "seed": a.seed, "side": a.side}
+    how = {"budget": a.budget, "episodes": eps_keys, "seed": a.seed, "side": a.side}
+    if a.confirm:
+        how |= {"confirm": a.confirm, "confirm_episodes": [list(e.key) for e in fresh]}
     entries = {m: {"params": t[0]["params"], "score": t[0]["score"], "untuned": defaults(m), **how}
                for m, t in results.items()}
     if a.write:

@@ -86,15 +86,15 @@ def test_bad_inputs_give_clear_errors(tmp_path: Path, room_yaml: Path) -> None:
 
 
 def test_eval_table1_prints_table_and_figures(tmp_path: Path, room_yaml: Path) -> None:
-    p = run_fleet("eval", "--table1", "--room", str(room_yaml), "--methods", "greedy", "cost_function", "--seeds", "2",
-                  "--out", str(tmp_path / "ev"), "--json")
+    p = run_fleet("eval", "--table1", "--room", str(room_yaml), "--methods", "greedy", "cost_function@untuned",
+                  "--seeds", "2", "--out", str(tmp_path / "ev"), "--json")
     assert p.returncode == 0, p.stderr
     r = json.loads(p.stdout.strip().splitlines()[-1])
-    assert set(r["summary"]) == {"greedy", "cost_function"} and r["seeds"] == 2
+    assert set(r["summary"]) == {"greedy", "cost_function@untuned"} and r["seeds"] == 2
     assert len(r["runs"]) == 4 and {x["seed"] for x in r["runs"]} == {0, 1}
-    assert r["summary"]["cost_function"]["d98"]["mean"] < r["summary"]["greedy"]["d98"]["mean"]
-    assert "| greedy |" in p.stderr and "865.2" in p.stderr  # the paper's figures beside ours
-    for name in ("fig6_greedy.png", "fig6_cost_function.png", "coverage_vs_distance.png", "eval.json"):
+    assert r["summary"]["cost_function@untuned"]["d98"]["mean"] < r["summary"]["greedy"]["d98"]["mean"]
+    assert "| greedy |" in p.stderr and "865.2" in p.stderr and "568.4" in p.stderr  # the paper's figures beside ours
+    for name in ("fig6_greedy.png", "fig6_cost_function@untuned.png", "coverage_vs_distance.png", "eval.json"):
         assert (tmp_path / "ev" / name).exists()
 
 
