@@ -27,6 +27,7 @@ M (100), every robot's pose and coverage every step, goals when they change, all
 
 from __future__ import annotations
 
+import abc
 import csv
 import functools
 import json
@@ -98,27 +99,19 @@ def _yaw(q: Any) -> float:
     return math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
 
 
-class RunBag:
-    """A rosbag2 folder being written: one call per topic and step, in step order; ``close`` finishes it."""
+class RosMessages(abc.ABC):
+    """The run's ROS 2 messages built from cells and steps; :meth:`emit` says where each goes (a bag, a live link)."""
 
-    def __init__(self, out: Path, shape: tuple[int, int], resolution: float, origin: Sequence[float],
-                 dt: float = DT) -> None:
-        from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
-
-        if out.exists():
-            raise BagError(f"{out}: already exists (a bag is written as a new folder)")
-        if not out.parent.is_dir():
-            raise BagError(f"{out}: its folder {out.parent} does not exist")
-        self.out, self.shape, self.resolution, self.dt = out, shape, float(resolution), float(dt)
+    def __init__(self, shape: tuple[int, int], resolution: float, origin: Sequence[float], dt: float = DT) -> None:
+        self.shape, self.resolution, self.dt = shape, float(resolution), float(dt)
         self.origin = (float(origin[0]), float(origin[1]), float(origin[2]))
         self.ts = typestore()
-        self.writer: Writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
-        self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        self.writer.open()
-        self.connections: dict[str, Any] = {}
-        self.counts: dict[str, int] = {}
         self.trails: dict[int, list[Any]] = {}  # robot -> its PoseStamped messages (the path so far)
         self.last: dict[int, tuple[Cell, float]] = {}  # robot -> last cell and heading
+
+    @abc.abstractmethod
+    def emit(self, topic: str, msgtype: str, step: int, message: Any, latched: bool = False) -> None:
+        """Deliver one built message (``latched``: transient-local, the map)."""
 
     def ns(self, step: int) -> int:
         """The stamp of ``step`` in nanoseconds: ``step * dt`` seconds."""
@@ -126,14 +119,6 @@ class RunBag:
 
     def _header(self, step: int) -> Any:
         return self.ts.types["std_msgs/msg/Header"](stamp=_stamp(self.ns(step)), frame_id=FRAME)
-
-    def _write(self, topic: str, msgtype: str, step: int, message: Any, latched: bool = False) -> None:
-        if topic not in self.connections:
-            self.connections[topic] = self.writer.add_connection(
-                topic, msgtype, typestore=self.ts, offered_qos_profiles=[_qos(latched)])
-            self.counts[topic] = 0
-        self.writer.write(self.connections[topic], self.ns(step), self.ts.serialize_cdr(message, msgtype))
-        self.counts[topic] += 1
 
     def position(self, cell: Cell) -> tuple[float, float]:
         """The centre of ``cell`` (row, col; row 0 at the top) in the ``map`` frame, metres."""
@@ -150,11 +135,11 @@ class RunBag:
             map_load_time=_stamp(self.ns(step)), resolution=self.resolution, width=cells.shape[1],
             height=cells.shape[0], origin=t["geometry_msgs/msg/Pose"](
                 position=t["geometry_msgs/msg/Point"](x=x0, y=y0, z=0.0), orientation=_quaternion(yaw)))
-        self._write(MAP_TOPIC, GRID, step, t[GRID](header=self._header(step), info=info, data=to_ros(cells)),
+        self.emit(MAP_TOPIC, GRID, step, t[GRID](header=self._header(step), info=info, data=to_ros(cells)),
                     latched=True)
 
-    def pose(self, step: int, u: int, cell: Cell) -> Any:
-        """``/robot_<u>/pose`` at ``step``; a new cell also extends the robot's path. Returns the transform."""
+    def track(self, step: int, u: int, cell: Cell) -> tuple[Any, Any]:
+        """Robot ``u`` is on ``cell`` at ``step``: its heading and path follow; (PoseStamped, its transform)."""
         t = self.ts.types
         prev = self.last.get(u)
         heading = self.origin[2] if prev is None else prev[1]
@@ -164,31 +149,36 @@ class RunBag:
         q = _quaternion(heading)
         pose = t["geometry_msgs/msg/PoseStamped"](header=self._header(step), pose=t["geometry_msgs/msg/Pose"](
             position=t["geometry_msgs/msg/Point"](x=x, y=y, z=0.0), orientation=q))
-        self._write(f"/robot_{u}/pose", "geometry_msgs/msg/PoseStamped", step, pose)
         if prev is None or prev[0] != cell:
             self.trails.setdefault(u, []).append(pose)
         self.last[u] = (cell, heading)
-        return t["geometry_msgs/msg/TransformStamped"](
+        return pose, t["geometry_msgs/msg/TransformStamped"](
             header=self._header(step), child_frame_id=f"robot_{u}/base_link", transform=t[
                 "geometry_msgs/msg/Transform"](translation=t["geometry_msgs/msg/Vector3"](x=x, y=y, z=0.0), rotation=q))
+
+    def pose(self, step: int, u: int, cell: Cell) -> Any:
+        """``/robot_<u>/pose`` at ``step``; a new cell also extends the robot's path. Returns the transform."""
+        pose, transform = self.track(step, u, cell)
+        self.emit(f"/robot_{u}/pose", "geometry_msgs/msg/PoseStamped", step, pose)
+        return transform
 
     def poses(self, step: int, cells: dict[int, Cell]) -> None:
         """Every robot's pose at ``step``, and one ``/tf`` message with all their transforms."""
         transforms = [self.pose(step, u, cell) for u, cell in cells.items()]
         if transforms:
             tf = self.ts.types["tf2_msgs/msg/TFMessage"](transforms=transforms)
-            self._write("/tf", "tf2_msgs/msg/TFMessage", step, tf)
+            self.emit("/tf", "tf2_msgs/msg/TFMessage", step, tf)
 
     def path(self, step: int, u: int) -> None:
         """``/robot_<u>/path``: every cell robot ``u`` has been on so far."""
         msg = self.ts.types["nav_msgs/msg/Path"](header=self._header(step), poses=list(self.trails.get(u, [])))
-        self._write(f"/robot_{u}/path", "nav_msgs/msg/Path", step, msg)
+        self.emit(f"/robot_{u}/path", "nav_msgs/msg/Path", step, msg)
 
     def progress(self, step: int, coverage: float, distance: float) -> None:
         """``/exploration/coverage`` (fraction) and ``/exploration/distance`` (cells)."""
         f32 = self.ts.types["std_msgs/msg/Float32"]
-        self._write("/exploration/coverage", "std_msgs/msg/Float32", step, f32(data=float(coverage)))
-        self._write("/exploration/distance", "std_msgs/msg/Float32", step, f32(data=float(distance)))
+        self.emit("/exploration/coverage", "std_msgs/msg/Float32", step, f32(data=float(coverage)))
+        self.emit("/exploration/distance", "std_msgs/msg/Float32", step, f32(data=float(distance)))
 
     def goals(self, step: int, goals: dict[int, Cell | None]) -> None:
         """``/exploration/goals``: a sphere per robot at its goal (DELETE for a robot without one)."""
@@ -212,8 +202,36 @@ class RunBag:
                 uv_coordinates=[], text="", mesh_resource="",
                 mesh_file=t["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
                 mesh_use_embedded_materials=False))
-        self._write("/exploration/goals", "visualization_msgs/msg/MarkerArray", step,
+        self.emit("/exploration/goals", "visualization_msgs/msg/MarkerArray", step,
                     t["visualization_msgs/msg/MarkerArray"](markers=markers))
+
+class RunBag(RosMessages):
+    """A rosbag2 folder being written: one call per topic and step, in step order; ``close`` finishes it."""
+
+    def __init__(self, out: Path, shape: tuple[int, int], resolution: float, origin: Sequence[float],
+                 dt: float = DT) -> None:
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+
+        if out.exists():
+            raise BagError(f"{out}: already exists (a bag is written as a new folder)")
+        if not out.parent.is_dir():
+            raise BagError(f"{out}: its folder {out.parent} does not exist")
+        super().__init__(shape, resolution, origin, dt)
+        self.out = out
+        self.writer: Writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self.writer.open()
+        self.connections: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+
+    def emit(self, topic: str, msgtype: str, step: int, message: Any, latched: bool = False) -> None:
+        """Write the message into the bag at the step's stamp (its connection added on first use)."""
+        if topic not in self.connections:
+            self.connections[topic] = self.writer.add_connection(
+                topic, msgtype, typestore=self.ts, offered_qos_profiles=[_qos(latched)])
+            self.counts[topic] = 0
+        self.writer.write(self.connections[topic], self.ns(step), self.ts.serialize_cdr(message, msgtype))
+        self.counts[topic] += 1
 
     def close(self) -> dict:
         """Finish the bag (metadata.yaml); returns the folder and each topic's message count."""
