@@ -143,6 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--dashboard", type=port, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve a live web dashboard on 127.0.0.1:PORT (default 8765); the token that guards kill "
                         f"and add is ${TOKEN_ENV} if set, else a fresh random one")
+    u.add_argument("--foxglove", type=port, nargs="?", const=8766, default=None, metavar="PORT",
+                   help="serve the run live to Foxglove (WebSocket, ROS 2 CDR: /map, poses, paths, /tf, coverage) "
+                        "on 127.0.0.1:PORT (default 8766)")
     u.add_argument("--run", default="", help="run name (default: a fresh unique one)")
     u.add_argument("--listen", nargs="+", action=Many, default=[],
                    help="endpoints for the embedded router (default tcp/127.0.0.1:<free port>)")
@@ -487,7 +490,8 @@ def cmd_up(args: argparse.Namespace) -> int:
                               weights=args.weights)
     launch = Launch(robots=args.robots, policy=args.policy, out=out, world_args=world_args, robot_args=robot_args,
                     speeds=args.speeds, run=args.run, listen=args.listen, connect=args.connect, kills=kills,
-                    quiet=args.quiet, timeout_s=args.timeout, dashboard_port=args.dashboard)
+                    quiet=args.quiet, timeout_s=args.timeout, dashboard_port=args.dashboard,
+                    foxglove_port=args.foxglove, map=str(args.map))
     try:
         code, metrics = up(launch)
     except RuntimeError as exc:

@@ -29,7 +29,7 @@ from fleet.options import TOKEN_ENV, option_words
 from fleet.transport import Node, free_port, make_config
 
 WORLD = -1  # the world process, as a --kill target
-DASHBOARD_START_S = 60.0  # how long the launcher waits for its dashboard to answer
+DASHBOARD_START_S = 60.0  # how long the launcher waits for its dashboard (or Foxglove server) to answer
 
 
 class ChildFailed(RuntimeError):
@@ -123,6 +123,8 @@ class Launch:
     timeout_s: float = 0.0
     world_restarts: int = 3  # times the world process is restarted from its saved state after dying
     dashboard_port: int | None = None
+    foxglove_port: int | None = None  # serve the run live to Foxglove (fleet.live) on 127.0.0.1:PORT
+    map: str = ""  # the run's --map (the Foxglove server reads its resolution and origin)
 
 
 def python_module(module: str, *args: str) -> list[str]:
@@ -194,6 +196,15 @@ class Fleet:
             self.await_dashboard(dash, la.dashboard_port)
             print(f"fleet: dashboard on http://127.0.0.1:{la.dashboard_port}/?token={quote(token, safe='')} "
                   f"(the token guards kill and add)", file=sys.stderr, flush=True)
+        if la.foxglove_port is not None:
+            from fleet.live import ready_key
+
+            fox = self.spawn("foxglove", python_module("fleet.live", *option_words(
+                run=self.run, connect=self.endpoints, map=la.map or None, foxglove=la.foxglove_port,
+                until_done=True)))
+            self.await_token(fox, ready_key(self.run, fox.proc.pid), f"the Foxglove server on port {la.foxglove_port}")
+            print(f"fleet: Foxglove live on ws://127.0.0.1:{la.foxglove_port} (Foxglove: Open connection, "
+                  f"Foxglove WebSocket)", file=sys.stderr, flush=True)
         # The world listens on a port of its own and the robots connect to it directly: one
         # hop per message instead of two through the router. The world also joins the
         # launcher's router, through which the launcher and 'fleet kill/join' reach the run.
@@ -242,6 +253,15 @@ class Fleet:
             if time.monotonic() > deadline:
                 raise ChildFailed(f"the dashboard did not answer on port {port} within {DASHBOARD_START_S:.0f} s; "
                                   f"see {dash.log}")
+            time.sleep(0.1)
+
+    def await_token(self, child: Child, key: str, what: str) -> None:
+        """Block until ``child`` declares the liveliness token ``key`` (it serves), or fail if it dies first."""
+        deadline = time.monotonic() + DASHBOARD_START_S
+        while not self.node.alive_tokens(key, timeout=0.5):
+            self.check_start()
+            if time.monotonic() > deadline:
+                raise ChildFailed(f"{what} did not start within {DASHBOARD_START_S:.0f} s; see {child.log}")
             time.sleep(0.1)
 
     def write_info(self) -> None:
