@@ -274,6 +274,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="steps between path messages (0: about 50 per robot over the run)")
     x.set_defaults(func=cmd_export)
 
+    ro = sub.add_parser("ros2", help="EXPERIMENTAL: publish a running fleet's ROS 2 topics over Zenoh as rmw_zenoh "
+                                     "does (for ROS 2 nodes behind an rmw_zenohd router)", formatter_class=fmt)
+    ro.add_argument("--connect", nargs="+", action=Many, required=True, metavar="ENDPOINT",
+                    help="the rmw_zenohd router, e.g. tcp/ROS_HOST:7447")
+    ro.add_argument("--fleet", type=Path, help="the output folder of a running 'fleet up' (reads fleet.json)")
+    ro.add_argument("--run", default="", help="run name (instead of --fleet)")
+    ro.add_argument("--fleet-connect", nargs="+", action=Many, default=[], metavar="ENDPOINT",
+                    help="the fleet's Zenoh endpoints (with --run; default: --connect, a fleet on the same router)")
+    ro.add_argument("--map", default=None, help="the run's map, for its resolution and origin")
+    ro.add_argument("--domain", type=nonnegative_int, default=0, help="ROS_DOMAIN_ID of the topics")
+    ro.add_argument("--dt", type=positive_float, default=0.1, metavar="SECONDS", help="seconds per step (k -> k * dt)")
+    ro.set_defaults(func=cmd_ros2)
+
     m = sub.add_parser("maps", help="list the bundled maps")
     m.set_defaults(func=cmd_maps)
     return p
@@ -288,6 +301,9 @@ def add_watch_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--token", default=None,
                    help=f"the kill/add token (default: ${TOKEN_ENV}, which keeps it out of ps listings, else a fresh "
                         "random one)")
+    p.add_argument("--foxglove", type=port, nargs="?", const=8766, default=None, metavar="PORT",
+                   help="also serve the run live to Foxglove (WebSocket, ROS 2 CDR) on HOST:PORT (default 8766)")
+    p.add_argument("--map", default=None, help="with --foxglove: the run's map, for its resolution and origin")
 
 
 def add_training_arguments(p: argparse.ArgumentParser) -> None:
@@ -706,6 +722,19 @@ def cmd_export(args: argparse.Namespace) -> int:
     for topic, n in done["topics"].items():
         print(f"  {topic}: {n}")
     return 0
+
+
+def cmd_ros2(args: argparse.Namespace) -> int:
+    from fleet.live import main as live_main
+
+    if args.fleet is not None:
+        run, fleet_connect = locate(args)
+    elif args.run:
+        run, fleet_connect = args.run, args.fleet_connect or args.connect
+    else:
+        raise MapError("say which fleet: --fleet DIR, or --run NAME [--fleet-connect ENDPOINT]")
+    return live_main(option_words(run=run, connect=list(fleet_connect), map=args.map, ros2=list(args.connect),
+                                  domain=args.domain, dt=args.dt))
 
 
 def cmd_explore(args: argparse.Namespace) -> int:

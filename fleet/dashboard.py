@@ -11,8 +11,10 @@ coverage and distance, each robot's liveness and message rate, and fault events.
 Killing a robot and adding one (the same operations as ``fleet kill`` and
 ``fleet join``) are POST requests guarded by a token printed on the terminal.
 
-    fleet watch --connect tcp/HOST:PORT --run NAME [--port 8765]
+    fleet watch --connect tcp/HOST:PORT --run NAME [--port 8765] [--foxglove [PORT]]
     fleet up ... --dashboard [PORT]
+
+``--foxglove`` also serves the run to Foxglove from this process (:mod:`fleet.live`, in a thread of its own).
 """
 
 from __future__ import annotations
@@ -24,8 +26,10 @@ import os
 import secrets
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 from urllib.parse import quote
 
 import numpy as np
@@ -35,6 +39,9 @@ from agents.frontiers import detect_frontiers
 from fleet import messages as msg
 from fleet.options import TOKEN_ENV, option_words
 from fleet.transport import Node, make_config
+
+if TYPE_CHECKING:
+    from fleet.live import FoxgloveLink
 
 PAGE = Path(__file__).with_name("dashboard.html")
 
@@ -239,7 +246,11 @@ def main(argv: list[str] | None = None) -> int:
     def listening(_: str) -> None:  # run_app calls it once the port is bound
         print(f"fleet watch: {url}  (the token guards kill and add)", file=sys.stderr, flush=True)
 
+    stop = threading.Event()
+    live = None
     try:
+        if a.foxglove is not None:
+            live = start_foxglove(a, stop)
         dash = Dashboard(Feed(node, a.run), a.connect, token)
         try:
             web.run_app(dash.app, host=a.host, port=a.port, print=listening, handle_signals=True)
@@ -248,8 +259,27 @@ def main(argv: list[str] | None = None) -> int:
             print(f"fleet watch: error: cannot serve on {a.host}:{a.port}: {why}", file=sys.stderr, flush=True)
             return 3
         return 0
+    except RuntimeError as exc:  # the Foxglove port is taken
+        print(f"fleet watch: error: {exc}", file=sys.stderr, flush=True)
+        return 3
     finally:
+        stop.set()
+        if live is not None:
+            live[0].join(timeout=5)
+            live[1].close()
         node.close()
+
+
+def start_foxglove(a: argparse.Namespace, stop: threading.Event) -> tuple[threading.Thread, FoxgloveLink]:
+    """The Foxglove server and its bridge thread (its own Zenoh session), until ``stop`` is set."""
+    from fleet.live import FoxgloveLink, serve
+
+    link = FoxgloveLink(a.host, a.foxglove)
+    thread = threading.Thread(target=serve, args=(a.run, a.connect, [link], a.map), kwargs={"stop": stop},
+                              name="foxglove", daemon=True)
+    thread.start()
+    print(f"fleet watch: Foxglove on ws://{a.host}:{link.port}", file=sys.stderr, flush=True)
+    return thread, link
 
 
 if __name__ == "__main__":
