@@ -196,15 +196,13 @@ class Fleet:
             self.await_dashboard(dash, la.dashboard_port)
             print(f"fleet: dashboard on http://127.0.0.1:{la.dashboard_port}/?token={quote(token, safe='')} "
                   f"(the token guards kill and add)", file=sys.stderr, flush=True)
+        # The Foxglove bridge starts next, and the world and robots while it imports: they take longer to
+        # begin stepping than it takes to serve, so it misses nothing and adds no start-up time.
+        fox = None
         if la.foxglove_port is not None:
-            from fleet.live import ready_key
-
             fox = self.spawn("foxglove", python_module("fleet.live", *option_words(
                 run=self.run, connect=self.endpoints, map=la.map or None, foxglove=la.foxglove_port,
                 until_done=True)))
-            self.await_token(fox, ready_key(self.run, fox.proc.pid), f"the Foxglove server on port {la.foxglove_port}")
-            print(f"fleet: Foxglove live on ws://127.0.0.1:{la.foxglove_port} (Foxglove: Open connection, "
-                  f"Foxglove WebSocket)", file=sys.stderr, flush=True)
         # The world listens on a port of its own and the robots connect to it directly: one
         # hop per message instead of two through the router. The world also joins the
         # launcher's router, through which the launcher and 'fleet kill/join' reach the run.
@@ -217,6 +215,12 @@ class Fleet:
             speed = la.speeds[u % len(la.speeds)] if la.speeds else 0.0
             self.spawn(f"robot-{u}", python_module("fleet.robot_node", *option_words(
                 run=self.run, connect=[world_ep], robot=u, policy=la.policy, speed=speed), *la.robot_args), robot=u)
+        if fox is not None:
+            from fleet.live import ready_key
+
+            self.await_token(fox, ready_key(self.run, fox.proc.pid), f"the Foxglove server on port {la.foxglove_port}")
+            print(f"fleet: Foxglove live on ws://127.0.0.1:{la.foxglove_port} (Foxglove: Open connection, "
+                  f"Foxglove WebSocket)", file=sys.stderr, flush=True)
         self.write_info()
 
     def check_start(self, world: bool = False) -> None:
