@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import socket
 import struct
 import subprocess
 import sys
@@ -133,3 +134,14 @@ def test_fleet_up_with_foxglove(tmp_path: Path, room_yaml: Path) -> None:
     live = next(p for p in json.loads((tmp_path / "run" / "metrics.json").read_text())["processes"]
                 if p["name"] == "foxglove")
     assert live["exit_code"] == 0  # it ended with the run, by itself
+
+
+@pytest.mark.slow
+def test_up_fails_at_once_when_the_foxglove_port_is_taken(tmp_path: Path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        r = subprocess.run([*FLEET, "up", "--map", "office", "--foxglove", str(s.getsockname()[1]), "--out",
+                            str(tmp_path / "run"), "--quiet", "--no-plot"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1
+    assert "Failed to bind port" in r.stderr and "the run could not start" in r.stderr
