@@ -32,7 +32,7 @@ from fleet.options import TOKEN_ENV, option_words
 from fleet.transport import Node, free_port, make_config
 
 WORLD = -1  # the world process, as a --kill target
-DASHBOARD_START_S = 60.0  # how long the launcher waits for its dashboard to answer
+DASHBOARD_START_S = 60.0  # how long the launcher waits for its dashboard (or Foxglove server) to answer
 
 
 class ChildFailed(RuntimeError):
@@ -134,6 +134,8 @@ class Launch:
     def relayed(self) -> bool:
         """Whether robots reach the world through :mod:`fleet.link` relays."""
         return self.link is not None or bool(self.partitions)
+    foxglove_port: int | None = None  # serve the run live to Foxglove (fleet.live) on 127.0.0.1:PORT
+    map: str = ""  # the run's --map (the Foxglove server reads its resolution and origin)
 
 
 def python_module(module: str, *args: str) -> list[str]:
@@ -209,6 +211,13 @@ class Fleet:
             self.await_dashboard(dash, la.dashboard_port)
             print(f"fleet: dashboard on http://127.0.0.1:{la.dashboard_port}/?token={quote(token, safe='')} "
                   f"(the token guards kill and add)", file=sys.stderr, flush=True)
+        # The Foxglove bridge starts next, and the world and robots while it imports: they take longer to
+        # begin stepping than it takes to serve, so it misses nothing and adds no start-up time.
+        fox = None
+        if la.foxglove_port is not None:
+            fox = self.spawn("foxglove", python_module("fleet.live", *option_words(
+                run=self.run, connect=self.endpoints, map=la.map or None, foxglove=la.foxglove_port,
+                until_done=True)))
         # The world listens on a port of its own and the robots connect to it directly: one
         # hop per message instead of two through the router. The world also joins the
         # launcher's router, through which the launcher and 'fleet kill/join' reach the run.
@@ -224,6 +233,12 @@ class Fleet:
             ep = self.spawn_relay(u, proto, world_ep) if la.relayed else world_ep
             self.spawn(f"robot-{u}", python_module("fleet.robot_node", *option_words(
                 run=self.run, connect=[ep], robot=u, policy=la.policy, speed=speed), *la.robot_args), robot=u)
+        if fox is not None:
+            from fleet.live import ready_key
+
+            self.await_token(fox, ready_key(self.run, fox.proc.pid), f"the Foxglove server on port {la.foxglove_port}")
+            print(f"fleet: Foxglove live on ws://127.0.0.1:{la.foxglove_port} (Foxglove: Open connection, "
+                  f"Foxglove WebSocket)", file=sys.stderr, flush=True)
         self.write_info()
 
     def spawn_relay(self, robot: int, proto: str, world_ep: str) -> str:
@@ -297,6 +312,15 @@ class Fleet:
             if time.monotonic() > deadline:
                 raise ChildFailed(f"the dashboard did not answer on port {port} within {DASHBOARD_START_S:.0f} s; "
                                   f"see {dash.log}")
+            time.sleep(0.1)
+
+    def await_token(self, child: Child, key: str, what: str) -> None:
+        """Block until ``child`` declares the liveliness token ``key`` (it serves), or fail if it dies first."""
+        deadline = time.monotonic() + DASHBOARD_START_S
+        while not self.node.alive_tokens(key, timeout=0.5):
+            self.check_start()
+            if time.monotonic() > deadline:
+                raise ChildFailed(f"{what} did not start within {DASHBOARD_START_S:.0f} s; see {child.log}")
             time.sleep(0.1)
 
     def write_info(self) -> None:
