@@ -79,9 +79,10 @@ class ScorerConfig(Config):
     reward_scale: float = 0.1  # rewards (cells per cell travelled) times this, for the critic's targets
     scorer_hidden: int = 64
     k_max: int = K_MAX
-    prior: str = "none"  # "cost_function": score = the cost function's trade-off on the features + the network's
+    prior: str = "none"  # "cost_function": score = the (tuned) cost function's trade-off on the features + the
+    # network's; "cost_function@untuned": its constructor's weights instead of agents/policies/tuned.json's
 
-    PRIORS = ("none", "cost_function")
+    PRIORS = ("none", "cost_function", "cost_function@untuned")
 
     ALGOS = ("scorer",)
 
@@ -93,19 +94,22 @@ class ScorerConfig(Config):
             raise ValueError(f"prior must be one of {', '.join(self.PRIORS)}, got {self.prior!r}")
 
 
-def cost_function_prior(sensor_range: int = DEFAULT_RANGE, params: dict | None = None) -> np.ndarray:
+def cost_function_prior(sensor_range: int = DEFAULT_RANGE, params: dict | None = None,
+                        untuned: bool = False) -> np.ndarray:
     """The cost function's choice as a linear score on the candidate features (higher is better).
 
     Its cost ``d - w_info * I + w_prox * overlap``, divided by the sensor range R and negated, in the
     features' units: ``-cost/R + w_info * disk(R) / R * info - w_prox / R * overlap``. ``params``: its
-    weights (default: the tuned ones, ``agents/policies/tuned.json``, else its constructor's). Exact
+    weights (default: the tuned ones, ``agents/policies/tuned.json``, unless ``untuned``; else its
+    constructor's). Exact
     when its radius ``r`` equals the robots' sensor range; otherwise the features use R, not r.
     """
     from agents.policies.cost_function import CostFunction
     from agents.policies.tuned import tuned_params
 
     sig = inspect.signature(CostFunction.__init__).parameters
-    p = {k: sig[k].default for k in ("w_info", "w_prox")} | tuned_params("cost_function") | (params or {})
+    p = {k: sig[k].default for k in ("w_info", "w_prox")} | ({} if untuned else tuned_params("cost_function"))
+    p |= params or {}
     r = float(sensor_range)
     w = np.zeros(N_FEATURES)
     w[FEATURES.index("cost")] = -1.0
@@ -205,7 +209,8 @@ class ScorerTrainer:
         self.rng = np.random.default_rng(cfg.seed)
         self.sample_rng = np.random.default_rng([cfg.seed, 1])
         f, k = N_FEATURES, cfg.k_max
-        prior = cost_function_prior(sensor_range) if cfg.prior == "cost_function" else None
+        prior = None if cfg.prior == "none" else cost_function_prior(sensor_range,
+                                                                       untuned=cfg.prior.endswith("@untuned"))
         self.actor = ScorerNet(f, cfg.scorer_hidden, prior).to(self.device)
         self.critic = ScorerCritics(n, state_dim, f, cfg.hidden).to(self.device)
         self.actor_target = ScorerNet(f, cfg.scorer_hidden, prior).to(self.device)

@@ -368,9 +368,10 @@ def add_learner_arguments(p: argparse.ArgumentParser) -> None:
                    help="scorer: the attention frontier scorer (agents/scorer.py; in process only)")
     p.add_argument("--temperature", type=positive_float,
                    help="scorer: softmax temperature of the relaxed choice and of exploration (default 0.5)")
-    p.add_argument("--prior", choices=["none", "cost_function"],
+    p.add_argument("--prior", choices=["none", "cost_function", "cost_function@untuned"],
                    help="scorer: a fixed linear score the network corrects; cost_function: the (tuned) cost "
-                        "function's trade-off on the candidate features (default none)")
+                        "function's trade-off on the candidate features, @untuned: with its constructor's "
+                        "weights (default none)")
     p.add_argument("--episodes", type=positive_int, default=1000)
     p.add_argument("--eval-every", type=positive_int, default=10, help="episodes between evaluations and checkpoints")
     p.add_argument("--eval-episodes", type=positive_int, default=5,

@@ -245,6 +245,6 @@ def test_unknown_within_matches_the_window_count() -> None:
 @pytest.mark.parametrize("name", sorted(REFERENCES) + ["maddpg", "ddpg"])
 def test_decisions_match_the_reference(name: str) -> None:
     ref = REFERENCES[name] if name in REFERENCES else ref_learned(name)
-    pol = make_policy(name)
+    pol = make_policy(name, untuned=True)  # the references hold the constructors' defaults
     for obs in OBSERVATIONS:
         assert same(pol.decide(obs), ref(obs)), (obs.robot, obs.pose)

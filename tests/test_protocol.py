@@ -200,8 +200,19 @@ def test_policies_read_tuned_defaults(tmp_path: Path, monkeypatch: pytest.Monkey
     assert "cost_function@untuned" in gen.default_methods()
 
 
-def test_shipped_defaults_are_untuned() -> None:
-    assert tuned.load() == {}
+def test_shipped_tuned_values_say_how_they_were_found() -> None:
+    """Every shipped entry names parameters its policy takes, its budget and training episodes only."""
+    import inspect
+
+    from agents.policies import POLICIES
+
+    for name, entry in tuned.load().items():
+        accepted = inspect.signature(POLICIES[name].__init__).parameters
+        assert set(entry["params"]) <= set(accepted) and entry["budget"] >= 1 and entry["score"] <= 1.0
+        for map_name, _, _ in entry["episodes"] + entry.get("confirm_episodes", []):
+            named = map_name in splits.EXPLORE_BENCH["train"] + splits.BUNDLED["train"]
+            assert named or splits.which_set(int(map_name[3:].split("_")[0])) == "train", map_name
+        assert make_policy(name).__dict__ != make_policy(name, untuned=True).__dict__
 
 
 def test_tune_baselines_tiny_budget_writes_what_policies_read(tmp_path: Path) -> None:
