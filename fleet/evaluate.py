@@ -42,18 +42,28 @@ class Run:
 
 def run_one(truth: GroundTruth, starts: list[Cell], method: str, weights: dict[str, Path | None]) -> Run:
     world = World(truth, starts)
-    base = method.removesuffix(UNTUNED)
-    policies = [make_policy(base, untuned=method.endswith(UNTUNED), robot=u, weights=weights.get(base))
-                for u in range(len(starts))]
+    base = method.partition("@")[0]
+    policies = [make_policy(method, robot=u, weights=weights.get(base)) for u in range(len(starts))]
     result = Explorer(world, policies).run()
     return Run(method, truth.name, -1, result.to_dict(), result.trails, result.curve, world.known_map())
 
 
-def default_methods() -> list[str]:
-    """Every method, and beside each one tuned on the training maps its untuned row."""
-    from agents.policies.tuned import tuned_params
+def with_tuning_rows(names: list[str] | tuple[str, ...]) -> list[str]:
+    """Each name, and beside each one tuned on the training maps its other row: ``NAME@untuned`` where the
+    tuned values were adopted as defaults, ``NAME@tuned`` where they were not."""
+    from agents.policies import tuned
 
-    return [m for name in METHODS for m in (name, f"{name}{UNTUNED}") if m == name or tuned_params(name)]
+    out = []
+    for name in names:
+        out.append(name)
+        if tuned.tuned_params(name):
+            out.append(f"{name}{UNTUNED}" if tuned.adopted(name) else f"{name}@tuned")
+    return out
+
+
+def default_methods() -> list[str]:
+    """Every method and its other tuning row (:func:`with_tuning_rows`)."""
+    return with_tuning_rows(METHODS)
 
 
 def summarize(runs: list[Run]) -> dict:
@@ -80,7 +90,7 @@ def table(summary: dict[str, dict], paper: bool) -> str:
     for method, s in summary.items():
         row = f"| {method} | {fmt(s['d90'])} | {fmt(s['d98'])} | {fmt(s['overlap'], pct=True)} |"
         if paper:
-            p = PAPER_TABLE.get(method.removesuffix(UNTUNED))
+            p = PAPER_TABLE.get(method.partition("@")[0])
             row += f" {p[0]} / {p[1]} / {100 * p[2]:.1f}% |" if p else " - |"
         lines.append(row)
     return "\n".join(lines)

@@ -100,12 +100,10 @@ def run_episode(ep: Episode, make: Factory) -> dict:
 
 
 def baseline(name: str) -> Method:
-    """A classical policy with its tuned defaults, or ``NAME@untuned`` with its constructor's."""
-    base, _, tag = name.partition("@")
-    if tag not in ("", "untuned"):
-        raise ValueError(f"{name}: the only tag is @untuned")
-    make_policy(base, untuned=bool(tag))  # fail early on an unknown name
-    return Method(name, {"-": lambda u, n: make_policy(base, untuned=bool(tag), robot=u)})
+    """A classical policy with its defaults (adopted tuned values), ``NAME@untuned`` with its constructor's,
+    ``NAME@tuned`` with its tuned values even where they were not adopted."""
+    make_policy(name)  # fail early on an unknown name or tag
+    return Method(name, {"-": lambda u, n: make_policy(name, robot=u)})
 
 
 def learned(name: str, dirs: list[Path]) -> Method:
@@ -415,11 +413,11 @@ def parse_learned(spec: str) -> tuple[str, list[Path]]:
 
 
 def default_methods() -> list[str]:
-    """Every classical policy (tuned), its untuned row where tuned.json has an entry, and the shipped actors."""
+    """Every classical policy, its other tuning row where tuned.json has an entry, and the shipped actors."""
     from agents.policies import CLASSICAL
-    from agents.policies.tuned import tuned_params
+    from fleet.evaluate import with_tuning_rows
 
-    return [*CLASSICAL, *(f"{n}@untuned" for n in CLASSICAL if tuned_params(n)), "maddpg", "ddpg"]
+    return [*with_tuning_rows(CLASSICAL), "maddpg", "ddpg"]
 
 
 def build_methods(names: list[str], learned_specs: list[str], weights: dict[str, Path | None]) -> list[Method]:

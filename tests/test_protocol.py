@@ -198,6 +198,12 @@ def test_policies_read_tuned_defaults(tmp_path: Path, monkeypatch: pytest.Monkey
     assert make_policy("cost_function", untuned=True).w_info == 0.02
     assert make_policy("cost_function", w_info=0.1).w_info == 0.1
     assert "cost_function@untuned" in gen.default_methods()
+    tuned.write({"cost_function": {"params": {"w_info": 0.5}, "adopted": False}}, path)  # lost on validation
+    assert make_policy("cost_function").w_info == 0.02 and make_policy("cost_function@tuned").w_info == 0.5
+    assert make_policy("cost_function@untuned").w_info == 0.02
+    assert "cost_function@tuned" in gen.default_methods() and "cost_function@untuned" not in gen.default_methods()
+    with pytest.raises(ValueError, match="tags"):
+        make_policy("cost_function@best")
 
 
 def test_shipped_tuned_values_say_how_they_were_found() -> None:
@@ -212,7 +218,10 @@ def test_shipped_tuned_values_say_how_they_were_found() -> None:
         for map_name, _, _ in entry["episodes"] + entry.get("confirm_episodes", []):
             named = map_name in splits.EXPLORE_BENCH["train"] + splits.BUNDLED["train"]
             assert named or splits.which_set(int(map_name[3:].split("_")[0])) == "train", map_name
-        assert make_policy(name).__dict__ != make_policy(name, untuned=True).__dict__
+        if entry["params"] != entry["untuned"]:
+            assert make_policy(f"{name}@tuned").__dict__ != make_policy(name, untuned=True).__dict__
+        assert make_policy(name).__dict__ == make_policy(f"{name}@{'tuned' if tuned.adopted(name) else 'untuned'}"
+                                                         ).__dict__
 
 
 def test_tune_baselines_tiny_budget_writes_what_policies_read(tmp_path: Path) -> None:

@@ -42,15 +42,21 @@ def make_policy(name: str, untuned: bool = False, **kwargs) -> Policy:
     Keyword arguments a policy does not take (``robot``, ``weights`` for learned
     actors) are dropped, so callers can pass them to every policy alike. Parameters
     tuned on the training maps (``agents/policies/tuned.json``) are the defaults
-    unless ``untuned``; explicit keyword arguments win over both.
+    where they were adopted (they also won on the validation maps), unless ``untuned``
+    or the name ends in ``@untuned``; ``NAME@tuned`` takes them even where they were
+    not adopted. Explicit keyword arguments win over all of these.
     """
+    base, _, tag = name.partition("@")
+    if tag not in ("", "tuned", "untuned"):
+        raise ValueError(f"{name!r}: the only tags are @tuned and @untuned")
     try:
-        cls = POLICIES[name]
+        cls = POLICIES[base]
     except KeyError:
-        raise ValueError(f"unknown policy {name!r}; choose from {', '.join(sorted(POLICIES))}") from None
+        raise ValueError(f"unknown policy {base!r}; choose from {', '.join(sorted(POLICIES))}") from None
     accepted = inspect.signature(cls.__init__).parameters
     given = {k: v for k, v in kwargs.items() if k in accepted and v is not None}
-    params = ({} if untuned else tuned_params(name)) | given
+    untuned = untuned or tag == "untuned"
+    params = ({} if untuned else tuned_params(base, adopted_only=tag != "tuned")) | given
     return cls(**params)
 
 
