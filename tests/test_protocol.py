@@ -326,3 +326,25 @@ def test_scorer_ablations_give_all_three_rows(tmp_path: Path) -> None:
     assert rows[1].info["rank"] == min(rows[1].info["search"], key=lambda s: s["mean_d98"])["rank"]
     result = gen.evaluate(eps, [toy, *rows], reps=100)
     assert {v["ablation"] for v in result["verdicts"]} == {m.name for m in rows}
+
+
+def test_adopt_tuned_keeps_tuned_values_only_where_validation_agrees(tmp_path: Path) -> None:
+    spec = importlib.util.spec_from_file_location("adopt_tuned", ROOT / "scripts" / "adopt_tuned.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    path = tmp_path / "tuned.json"
+    tuned.write({"cost_function": {"params": {"w_info": 0.5}}, "mmpf": {"params": {"k_rep": 2.0}}}, path)
+    result = {"runs": [{"map": "corridor"}, {"map": "gen1000001_297x327"}], "summary": {
+                         "cost_function@tuned": {"d98": {"value": 10.0}, "runs": 3},
+                         "cost_function@untuned": {"d98": {"value": 9.0}, "runs": 3},
+                         "mmpf@tuned": {"d98": {"value": 8.0}, "runs": 3},
+                         "mmpf@untuned": {"d98": {"value": 9.0}, "runs": 3}}}
+    (tmp_path / "val.json").write_text(json.dumps(result))
+    mod.main([str(tmp_path / "val.json"), "--tuned-file", str(path)])
+    assert not tuned.adopted("cost_function", path) and tuned.adopted("mmpf", path)
+    assert tuned.tuned_params("cost_function", path) == {"w_info": 0.5}  # kept for NAME@tuned
+    for r in result["runs"]:
+        r["map"] = "loop"  # a test map: refused
+    (tmp_path / "test.json").write_text(json.dumps(result))
+    with pytest.raises(SystemExit, match="validation"):
+        mod.main([str(tmp_path / "test.json"), "--tuned-file", str(path)])
