@@ -394,6 +394,37 @@ def write(out: Path, result: dict, title: str, extra: dict) -> str:
     return text
 
 
+def merge(results: list[dict], reps: int = 2000, seed: int = 0) -> dict:
+    """One result from several runs of the same episodes (rows split across processes or hosts).
+
+    Every run must list the same episodes; a row in several runs must have the same runs in each (it
+    is kept once). Summaries and verdicts are recomputed from the runs, as :func:`evaluate` makes them.
+    """
+    if not results:
+        raise ValueError("nothing to merge")
+    episodes = results[0]["episodes"]
+    key = [(e["map"], e["robots"], e["seed"]) for e in episodes]
+    methods: dict[str, dict] = {}
+    runs: list[dict] = []
+    for i, r in enumerate(results):
+        if [(e["map"], e["robots"], e["seed"]) for e in r["episodes"]] != key:
+            raise ValueError(f"result {i + 1} ran other episodes than result 1: not comparable")
+        for name, info in r["methods"].items():
+            mine = [x for x in r["runs"] if x["method"] == name]
+            if name in methods:
+                kept = [x for x in runs if x["method"] == name]
+                if [x["d98"] for x in kept] != [x["d98"] for x in mine]:
+                    raise ValueError(f"row {name} differs between the results (other weights or code?)")
+                continue
+            methods[name] = info
+            runs += mine
+    rows = {n: Method(n, dict.fromkeys(info["units"]), info["kind"], info["of"]) for n, info in methods.items()}
+    summary = {n: summarize(m, [x for x in runs if x["method"] == n], reps, seed) for n, m in rows.items()}
+    verdicts = [compare(m, a, runs, reps, seed) for m in rows.values() if m.kind == "learned"
+                for a in rows.values() if a.of == m.name]
+    return {"summary": summary, "verdicts": verdicts, "runs": runs, "methods": methods, "episodes": episodes}
+
+
 def stderr_progress(text: str) -> None:
     print(f"  {text}", file=sys.stderr, flush=True)
 

@@ -348,3 +348,18 @@ def test_adopt_tuned_keeps_tuned_values_only_where_validation_agrees(tmp_path: P
     (tmp_path / "test.json").write_text(json.dumps(result))
     with pytest.raises(SystemExit, match="validation"):
         mod.main([str(tmp_path / "test.json"), "--tuned-file", str(path)])
+
+
+def test_merging_split_runs_gives_the_joint_result() -> None:
+    eps = gen.episodes([tiny(2_000_000, "test_a")], robots=(2,), seeds=2)
+    rows = [gen.baseline("greedy"), gen.baseline("cost_function@untuned")]
+    both = gen.evaluate(eps, rows, reps=100)
+    parts = [gen.evaluate(eps, [r], reps=100) for r in rows] + [gen.evaluate(eps, rows[:1], reps=100)]  # a repeat
+    plain = json.loads(json.dumps(parts, default=lambda x: x.__dict__))
+    merged = gen.merge(plain, reps=100)
+    assert list(merged["summary"]) == ["greedy", "cost_function@untuned"] and len(merged["runs"]) == len(both["runs"])
+    for name, s in both["summary"].items():
+        assert merged["summary"][name]["d98"] == s["d98"] and merged["summary"][name]["overlap"] == s["overlap"]
+    other = json.loads(json.dumps(gen.evaluate(eps[:1], rows[:1], reps=100), default=lambda x: x.__dict__))
+    with pytest.raises(ValueError, match="other episodes"):
+        gen.merge([plain[0], other])
