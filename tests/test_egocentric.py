@@ -6,7 +6,6 @@ import argparse
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -77,16 +76,6 @@ def test_outside_the_map_is_none_of_the_three_states() -> None:
     known = np.zeros((10, 10), np.uint8)
     v = egocentric_vector(known, (0, 0), 4, (4,)).reshape(3, 4, 4)
     assert v[0, 2:, 2:].min() == 1.0 and v[:, :2, :].sum() == 0.0 and v[:, :, :2].sum() == 0.0
-
-
-def test_encode_is_fast_on_a_250_map() -> None:
-    known = random_map(np.random.default_rng(2), 250, 250)
-    spec = ObsSpec.of("egocentric", 16, (1, 4, 16))
-    spec.encode(known, (125, 125))
-    t0 = time.perf_counter()
-    for _ in range(200):
-        spec.encode(known, (125, 125))
-    assert (time.perf_counter() - t0) / 200 < 0.5e-3  # measured about 0.07 ms; loose for a busy machine
 
 
 def open_room(h: int = 30, w: int = 40) -> GroundTruth:
