@@ -155,7 +155,8 @@ def main(argv: list[str] | None = None) -> dict:
         best, base = tried[0], next(t for t in tried if t["default"])
         print(f"| {m} | {base['params']} | {best['params']} | {base['mean_d98']:.1f} -> {best['mean_d98']:.1f} "
               f"| {best['score']:.3f} |")
-    how = {"budget": a.budget, "episodes": eps_keys, "seed": a.seed, "side": a.side}
+    budget = logged["how"]["budget"] if a.from_log else a.budget
+    how = {"budget": budget, "episodes": eps_keys, "seed": a.seed, "side": a.side}
     if a.confirm:
         how |= {"confirm": a.confirm, "confirm_episodes": [list(e.key) for e in fresh]}
     entries = {m: {"params": t[0]["params"], "score": t[0]["score"], "untuned": defaults(m), **how}
