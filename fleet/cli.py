@@ -73,6 +73,18 @@ def add_policy_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", type=Path, help="learned policies: a folder of actor_<u>.npz files (or one file)")
 
 
+def add_rosbag_arguments(p: argparse.ArgumentParser, what: str = "the run") -> None:
+    """``--rosbag`` and its periods (``fleet explore``, ``fleet up``, ``fleet world``)."""
+    p.add_argument("--rosbag", type=Path, metavar="BAG",
+                   help=f"also record {what} live as a ROS 2 bag folder (MCAP; see fleet/rosbag.py for the topics)")
+    p.add_argument("--rosbag-every", type=positive_int, default=10, metavar="N",
+                   help="with --rosbag: steps between /map messages (poses, tf, coverage every step)")
+    p.add_argument("--rosbag-path-every", type=positive_int, default=100, metavar="N",
+                   help="with --rosbag: steps between path messages (each holds the whole path so far)")
+    p.add_argument("--rosbag-dt", type=positive_float, default=0.1, metavar="SECONDS",
+                   help="with --rosbag: seconds per step (step k is stamped k * dt)")
+
+
 def add_world_arguments(p: argparse.ArgumentParser) -> None:
     """Options of the world-simulator process (``fleet world``)."""
     add_run_arguments(p)
@@ -89,6 +101,7 @@ def add_world_arguments(p: argparse.ArgumentParser) -> None:
                    help="and at least this many seconds between two saves (the first comes after --state-every steps)")
     p.add_argument("--resume", type=Path, default=None,
                    help="continue a run from a saved world state (after the world process died)")
+    add_rosbag_arguments(p, "what the world completes each step (a resumed world: BAG.1, BAG.2, ...)")
 
 
 def world_settings(args: argparse.Namespace):
@@ -102,7 +115,9 @@ def world_settings(args: argparse.Namespace):
                          target_coverage=args.target_coverage, max_steps=args.max_steps, tick_s=args.tick,
                          startup_timeout_s=args.startup_timeout, keep_largest=args.keep_largest,
                          plot=not args.no_plot, policy=args.policy_name, state_every=args.state_every,
-                         state_interval_s=args.state_interval, resume=args.resume)
+                         state_interval_s=args.state_interval, resume=args.resume, rosbag=args.rosbag,
+                         rosbag_every=args.rosbag_every, rosbag_path_every=args.rosbag_path_every,
+                         rosbag_dt=args.rosbag_dt)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -118,14 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_policy_arguments(e)
     e.add_argument("--json", action="store_true", help="print the metrics JSON as the last line of stdout")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
-    e.add_argument("--rosbag", type=Path, metavar="BAG",
-                   help="also record the run live as a ROS 2 bag folder (MCAP; see fleet/rosbag.py for the topics)")
-    e.add_argument("--rosbag-every", type=positive_int, default=10, metavar="N",
-                   help="with --rosbag: steps between /map messages (poses, tf, coverage every step)")
-    e.add_argument("--rosbag-path-every", type=positive_int, default=100, metavar="N",
-                   help="with --rosbag: steps between path messages (each holds the whole path so far)")
-    e.add_argument("--rosbag-dt", type=positive_float, default=0.1, metavar="SECONDS",
-                   help="with --rosbag: seconds per step (step k is stamped k * dt)")
+    add_rosbag_arguments(e)
     e.set_defaults(func=cmd_explore)
 
     u = sub.add_parser("up", help="start a world process and one process per robot on this host",
@@ -160,6 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop the run after this many seconds of exploring (0: none)")
     u.add_argument("--json", action="store_true", help="print the metrics JSON as the last line of stdout")
     u.add_argument("--quiet", action="store_true", help="no progress bar or messages")
+    add_rosbag_arguments(u, "the fleet (by its world process: what it fused, every step in lock-step)")
     u.set_defaults(func=cmd_up)
 
     w = sub.add_parser("world", help="run the world-simulator process (multi-host fleets)", formatter_class=fmt)
@@ -516,6 +525,13 @@ def cmd_up(args: argparse.Namespace) -> int:
                               fusion_period=args.fusion_period, comm_range=args.comm_range, drop_rate=args.drop_rate,
                               target_coverage=args.target_coverage, max_steps=args.max_steps, tick=args.tick,
                               starts=_cells(args.starts), keep_largest=args.keep_largest, no_plot=args.no_plot)
+    if args.rosbag is not None:
+        from fleet.world_node import check_bag_path
+
+        bag = args.rosbag.resolve()  # the world process may run elsewhere one day; here it shares our folder
+        check_bag_path(bag)  # fail here, before spawning anything
+        world_args += option_words(rosbag=bag, rosbag_every=args.rosbag_every,
+                                   rosbag_path_every=args.rosbag_path_every, rosbag_dt=args.rosbag_dt)
     robot_args = option_words(min_frontier=args.min_frontier, redecide_distance=args.redecide_distance,
                               weights=args.weights)
     launch = Launch(robots=args.robots, policy=args.policy, out=out, world_args=world_args, robot_args=robot_args,

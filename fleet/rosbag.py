@@ -32,7 +32,7 @@ import csv
 import functools
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -46,6 +46,7 @@ if TYPE_CHECKING:
     from rosbags.typesys.store import Typestore
 
     from agents.explore import Explorer
+    from world.sim import World
 
 DISTRO = "ros2_jazzy"  # rosbags.typesys.Stores.ROS2_JAZZY: the types and RIHS01 hashes the bags carry
 DT = 0.1  # seconds per step
@@ -309,46 +310,86 @@ def export_run(run_dir: Path, out: Path, *, dt: float = DT, every: int = 0) -> d
     return {**bag.close(), "steps": last, "dt": dt, "path_every": every}
 
 
-class ExploreRecorder:
-    """Records a ``fleet explore`` run into a bag as it runs: call :meth:`record` after every step."""
+class WorldRecorder:
+    """Records a :class:`world.sim.World` into a bag as it runs: call :meth:`record` after every step.
 
-    def __init__(self, out: Path, explorer: Explorer, *, dt: float = DT, every: int = 10,
-                 path_every: int = 100) -> None:
-        world = explorer.world
-        self.explorer, self.every, self.path_every = explorer, every, path_every
+    ``goals`` says each robot's claimed goal now (robot index -> cell or ``None``); topics use the world's robot
+    indexes (``/robot_<index>/...``, the rows of ``trajectories.csv``), as :func:`export_run` does."""
+
+    def __init__(self, out: Path, world: World, goals: Callable[[], dict[int, Cell | None]] | None = None, *,
+                 dt: float = DT, every: int = 10, path_every: int = 100) -> None:
+        self.world, self.every, self.path_every = world, every, path_every
+        self.goals_of = goals
         self.bag = RunBag(out, world.shape, world.truth.resolution, world.truth.origin, dt)
         self.goals: dict[int, Cell | None] = {}
+        self.step = -1  # the step last recorded
+        self.last_poses: dict[int, Cell] = {}
+        self.last_map: np.ndarray | None = None
         self.record()
+
+    def _poses(self) -> dict[int, Cell]:
+        w = self.world
+        return {u: w.poses[u] for u in range(w.n) if w.alive[u]}
 
     def record(self) -> None:
         """The world as it is now, stamped at its step: poses, tf, coverage, goals that changed; the map every
         ``every`` steps, paths every ``path_every`` (a path holds every pose so far: frequent ones grow the bag
         quadratically)."""
-        w = self.explorer.world
+        w = self.world
         k = w.steps
-        self.bag.poses(k, {u: w.poses[u] for u in range(w.n) if w.alive[u]})
+        self.step, self.last_poses = k, self._poses()
+        self.bag.poses(k, self.last_poses)
         self.bag.progress(k, w.coverage, w.metrics.total_distance)
-        goals = {u: b.goal for u, b in enumerate(self.explorer.brains)}
-        if goals != self.goals:
-            self.bag.goals(k, goals)
-            self.goals = goals
+        if self.goals_of is not None:
+            goals = self.goals_of()
+            if goals != self.goals:
+                self.bag.goals(k, goals)
+                self.goals = goals
         if k % self.every == 0:
-            self.bag.map(k, w.fused)
+            self._map(k)
         if k % self.path_every == 0:
             self._paths(k)
 
+    def _map(self, k: int) -> None:
+        self.bag.map(k, self.world.fused)
+        self.last_map = self.world.fused.copy()
+
     def _paths(self, k: int) -> None:
-        for u in range(self.explorer.world.n):
+        for u in range(self.world.n):
             self.bag.path(k, u)
 
     def close(self) -> dict:
-        """The final map and paths (unless just written), then finish the bag."""
-        w = self.explorer.world
-        if w.steps % self.every:
-            self.bag.map(w.steps, w.fused)
+        """The world as it ends (again at the last step if robots moved or maps fused after it was recorded, as a
+        free-running world's last moves do), the final map and paths unless just written; then finish the bag."""
+        w = self.world
+        if w.steps != self.step or self._poses() != self.last_poses:
+            self.record()
+        if self.last_map is None or not np.array_equal(self.last_map, w.fused):
+            self._map(w.steps)
         if w.steps % self.path_every:
             self._paths(w.steps)
         return self.bag.close()
+
+
+class ExploreRecorder(WorldRecorder):
+    """Records a ``fleet explore`` run into a bag as it runs (goals from its brains): call :meth:`record` after
+    every step."""
+
+    def __init__(self, out: Path, explorer: Explorer, *, dt: float = DT, every: int = 10,
+                 path_every: int = 100) -> None:
+        self.explorer = explorer
+        super().__init__(out, explorer.world, lambda: {u: b.goal for u, b in enumerate(explorer.brains)}, dt=dt,
+                         every=every, path_every=path_every)
+
+
+def next_bag(out: Path) -> Path:
+    """``out`` if it does not exist yet, else the first free ``out.1``, ``out.2``, ... (a restarted world's bag)."""
+    k = 0
+    path = out
+    while path.exists():
+        k += 1
+        path = out.with_name(f"{out.name}.{k}")
+    return path
 
 
 def parse_bag_spec(spec: str) -> tuple[Path, str]:

@@ -18,6 +18,14 @@ Two clocks:
 Robot processes are tracked with liveliness tokens: a robot that dies is removed
 at once (its map contributions stay, its goal is released) and the event is
 recorded. Malformed, forged, replayed or illegal messages are counted and dropped.
+
+With ``--rosbag BAG`` the world records what it owns into a ROS 2 bag as it runs (:class:`fleet.rosbag.WorldRecorder`,
+the topics of ``fleet explore --rosbag``): every world step it completes (lock-step: every step; real time: every
+world tick, i.e. what it fused, not each robot's own moves in between), stamped ``step * dt``. The bag is finished
+before the results are written, also when the run is stopped (``fleet stop``, Ctrl-C, SIGTERM: a recording world
+ends the run as ``fleet stop`` does). A world restarted from its saved state records into a new bag ``BAG.1``
+(``BAG.2``, ...) from the step it resumes at; the bag of a world that was killed is left unfinished (no
+``metadata.yaml``). A bag that cannot be written is reported and closed, and the run goes on without it.
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import secrets
+import signal
 import sys
 import threading
 import time
@@ -39,7 +48,7 @@ import numpy as np
 from agents.explore import default_max_steps
 from fleet import messages as msg
 from fleet import report
-from fleet.rosbag import open_map
+from fleet.rosbag import BagError, WorldRecorder, next_bag, open_map
 from fleet.transport import Item, Node, make_config
 from world.grid import Cell, is_valid_move
 from world.maps import MapError, random_starts
@@ -74,6 +83,10 @@ class WorldSettings:
     state_interval_s: float = 0.5  # and at least this long between two saves (the first comes after state_every steps)
     resume: Path | None = None
     rejoin_grace_s: float = 10.0  # after a restart: how long robots have to show they are still alive
+    rosbag: Path | None = None  # record the run into this bag folder (fleet.rosbag.WorldRecorder)
+    rosbag_every: int = 10  # steps between /map messages
+    rosbag_path_every: int = 100  # steps between path messages
+    rosbag_dt: float = 0.1  # seconds per step in the bag's stamps
 
     def world_config(self) -> WorldConfig:
         return WorldConfig(self.sensor_range, self.fusion_period, self.comm_range, self.drop_rate, self.seed)
@@ -155,6 +168,10 @@ class WorldNode:
         self.applied: set[int] = set()
         self.moved = False
         self.deadline = 0.0
+        self.recorder: WorldRecorder | None = None
+        self.bag: dict = {}  # the bag's summary (or why it failed) for the results
+        if settings.rosbag is not None and settings.resume is None:
+            check_bag_path(settings.rosbag)  # before any robot waits on this world
         run = settings.run
         node.subscribe(msg.key(run, "robot", "*", "action"), "action", self._action_direct)
         node.subscribe(msg.key(run, "robot", "*", "hello"), "hello")
@@ -341,6 +358,7 @@ class WorldNode:
         self.max_steps = meta["max_steps"]
         self.saved_step = self.world.steps
         self._event("world restarted", -1)
+        self.start_recording()
 
     def await_members(self) -> None:
         """After a restart: robots whose liveliness token does not come back in time are gone."""
@@ -360,6 +378,58 @@ class WorldNode:
         if (self.s.state_every and self.world.steps - self.saved_step >= self.s.state_every
                 and time.monotonic() - self.saved_at >= gap):
             self.save_state()
+
+    # ------------------------------------------------------------------ recording
+
+    def start_recording(self) -> None:
+        """Open the bag once the world exists (a restarted world: the next free ``BAG.<k>``) and record step 0."""
+        s = self.s
+        if s.rosbag is None:
+            return
+        path = next_bag(s.rosbag) if s.resume is not None else s.rosbag
+        self.recorder = WorldRecorder(path, self.world, self._goals, dt=s.rosbag_dt, every=s.rosbag_every,
+                                      path_every=s.rosbag_path_every)
+        self.bag = {"bag": str(path)}
+
+    def _goals(self) -> dict[int, Cell | None]:
+        """Each live robot's claimed goal by world index (its last action's), ``None`` for none."""
+        return {m.index: m.last_action.goal if m.last_action is not None else None for m in self.live()}
+
+    def record(self) -> None:
+        """The step just completed into the bag, if recording; a failure stops the recording, not the run."""
+        if self.recorder is None:
+            return
+        try:
+            self.recorder.record()
+        except Exception as exc:  # noqa: BLE001 - whatever the writer raised: say it, keep exploring
+            self._bag_failed(exc)
+
+    def _bag_failed(self, exc: BaseException) -> None:
+        rec, self.recorder = self.recorder, None
+        self.bag["error"] = f"step {self.world.steps}: {type(exc).__name__}: {exc}"
+        print(f"world: recording the bag {self.bag.get('bag')} failed at {self.bag['error']}; the run goes on "
+              f"without it (what was written is kept)", file=sys.stderr, flush=True)
+        if rec is not None:
+            try:
+                rec.bag.abort()
+            except Exception as again:  # noqa: BLE001 - the writer is broken; the message above says why
+                print(f"world: closing the broken bag failed too: {again}", file=sys.stderr, flush=True)
+
+    def stop_recording(self) -> None:
+        """Finish the bag (the final map and paths, ``metadata.yaml``); its summary goes into the results."""
+        if self.recorder is None:
+            return
+        try:
+            self.bag.update(self.recorder.close())
+            self.recorder = None
+            print(f"world: recorded {self.bag['messages']} messages to {self.bag['bag']}", file=sys.stderr,
+                  flush=True)
+        except Exception as exc:  # noqa: BLE001
+            self._bag_failed(exc)
+
+    def terminate(self, signum: int, frame: object) -> None:
+        """SIGTERM while recording: end the run as ``fleet stop`` does, so that the bag is finished."""
+        self.stop_reason = "stopped"
 
     # ------------------------------------------------------------------ membership
 
@@ -382,6 +452,7 @@ class WorldNode:
         for i, h in enumerate(hellos):
             self._admit(h, i)
         self.max_steps = self.s.max_steps or default_max_steps(self.world)
+        self.start_recording()
 
     def _admit(self, h: msg.Hello, index: int) -> None:
         m = Member(h.robot, index, h.policy, h.uses_shared, h.pid, msg.key(self.s.run, "robot", h.robot, "tick"))
@@ -563,9 +634,10 @@ class WorldNode:
                 self.end_reason = self.finished() or "no_reachable_frontier"
             return
         w.end_step()
-        self._begin_step()  # the next ticks first: saving and status can wait while the robots decide
+        self._begin_step()  # the next ticks first: saving, status and the bag can wait while the robots decide
         self.maybe_save()
         self.status()
+        self.record()
 
     def run_realtime(self) -> str:
         """Every robot at its own pace: each action is answered at once on its subscription's thread
@@ -589,6 +661,7 @@ class WorldNode:
                 self.maybe_save()
                 self.admit_joiners()
                 self.status()
+                self.record()
                 idle = all(m.last_action is not None and m.last_action.move is None for m in self.live())
                 quiet_s = time.monotonic() - self.last_move
                 if idle and quiet_s > max(1.0, 20 * self.s.tick_s) and not self.pending_joins:
@@ -625,6 +698,8 @@ class WorldNode:
                         "rejected_total": sum(self.rejected.values()), "early_hellos": self.early_hellos,
                         "inbox_dropped": self.node.inbox.dropped,
                         "messages_sent": self.sent, "messages_received": self.received})
+        if self.bag:
+            metrics["rosbag"] = dict(self.bag)
         decisions = 0
         for r in metrics["robots"]:
             m = self.by_index[r["id"]]
@@ -679,11 +754,20 @@ class WorldNode:
         self.status(force=True, done=True, reason=reason)
         self.send_ticks(self.live(), done=True)
         self.node.put(msg.key(self.s.run, "control"), msg.Control("stop"), must_arrive=True)
+        self.stop_recording()
         metrics = self.results(reason)
         self.wait_saved()
         self.write(metrics)
         self.node.put(msg.key(self.s.run, "world", "result"), msg.Result(report._jsonable(metrics)), must_arrive=True)
         return metrics
+
+
+def check_bag_path(out: Path) -> None:
+    """Refuse a bag folder that exists or has no parent folder, before the run starts."""
+    if out.exists():
+        raise BagError(f"--rosbag {out}: already exists (a bag is written as a new folder)")
+    if not out.parent.is_dir():
+        raise BagError(f"--rosbag {out}: its folder {out.parent} does not exist")
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -704,12 +788,18 @@ def main(argv: list[str] | None = None) -> int:
     except ConnectionError as exc:
         print(f"fleet world: error: {exc}", file=sys.stderr)
         return 2
+    world: WorldNode | None = None
     try:
-        metrics = WorldNode(world_settings(args), node).run()
+        world = WorldNode(world_settings(args), node)
+        if world.s.rosbag is not None:
+            signal.signal(signal.SIGTERM, world.terminate)
+        metrics = world.run()
     except (MapError, TimeoutError, ValueError) as exc:
         print(f"fleet world: error: {exc}", file=sys.stderr)
         return 2
     finally:
+        if world is not None:
+            world.stop_recording()  # an error or Ctrl-C half-way: what was recorded stays readable
         time.sleep(0.2)  # let the last puts leave before the session closes
         node.close()
     return 0 if metrics.get("reason") in ("coverage", "no_reachable_frontier") else 1

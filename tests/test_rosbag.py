@@ -19,7 +19,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from fleet import report
 from fleet.cli import main
-from fleet.rosbag import FREE_MAX, OCCUPIED_MIN, open_map
+from fleet.rosbag import FREE_MAX, OCCUPIED_MIN, open_map, to_ros
 from world.grid import FREE, OCCUPIED, UNKNOWN
 from world.maps import MapError, load_map
 
@@ -272,3 +272,44 @@ def test_yaw_of_the_origin_rotates_poses(tmp_path: Path) -> None:
     x, y = bag.position((9, 0))  # the bottom-left cell: 0.25 m right and up of the origin, turned by 90 degrees
     bag.close()
     assert (x, y) == pytest.approx((1.0 - 0.25, 2.0 + 0.25))
+
+
+@pytest.mark.slow
+def test_fleet_up_records_a_lockstep_run(tmp_path: Path, room_yaml: Path) -> None:
+    """``fleet up --rosbag``: the world process records every lock-step step; the bag ends as the run's files do."""
+    out, bag = tmp_path / "up", tmp_path / "bag"
+    p = run_fleet("up", "--map", str(room_yaml), "--starts", "60,60", "150,150", "--policy", "cost_function",
+                  "--out", str(out), "--no-plot", "--quiet", "--json", "--rosbag", str(bag))
+    assert p.returncode == 0, p.stderr
+    metrics = json.loads(p.stdout.strip().splitlines()[-1])
+    assert metrics["clock"] == "lockstep" and metrics["reason"] == "coverage"
+    steps = metrics["steps"]
+    trails = report.read_trajectories(out / "trajectories.csv")
+    fused = np.load(out / "fused_map.npy")
+    curve = (out / "coverage.csv").read_text().splitlines()[1:]
+    msgs = rosbags_messages(bag)
+    stamps = [t for _, _, t, _ in msgs]
+    assert stamps == sorted(stamps) and stamps[0] == 0 and stamps[-1] == round(steps * 0.1 * 1e9)
+    counts: dict[str, int] = {}
+    for topic, _, _, _ in msgs:
+        counts[topic] = counts.get(topic, 0) + 1
+    assert metrics["rosbag"]["topics"] == counts and metrics["rosbag"]["messages"] == len(msgs)
+    assert counts["/tf"] == counts["/robot_0/pose"] == counts["/robot_1/pose"] == steps + 1
+    assert counts["/exploration/coverage"] == counts["/exploration/distance"] == len(curve) == steps + 1
+    assert counts["/map"] == len(range(0, steps + 1, 10)) + (steps % 10 != 0)
+    assert counts["/robot_0/path"] == len(range(0, steps + 1, 100)) + (steps % 100 != 0)
+    assert counts["/exploration/goals"] >= 1
+    grid = [m for topic, _, _, m in msgs if topic == "/map"][-1]
+    assert (grid.info.height, grid.info.width) == fused.shape
+    np.testing.assert_array_equal(grid.data, to_ros(fused))
+    res, origin = metrics["resolution"], tuple(metrics["origin"][:2])
+    for u, trail in enumerate(trails):
+        poses = [m for topic, _, _, m in msgs if topic == f"/robot_{u}/pose"]
+        assert cell_of(poses[-1].pose, fused.shape, res, origin) == trail[-1]
+        assert cell_of(poses[0].pose, fused.shape, res, origin) == trail[0]
+        path = [m for topic, _, _, m in msgs if topic == f"/robot_{u}/path"][-1]
+        assert cell_of(path.poses[-1].pose, fused.shape, res, origin) == trail[-1]
+    coverage = [m.data for topic, _, _, m in msgs if topic == "/exploration/coverage"]
+    assert coverage[-1] == pytest.approx(metrics["coverage"], abs=1e-6)
+    again = run_fleet("up", "--map", str(room_yaml), "--out", str(tmp_path / "again"), "--rosbag", str(bag))
+    assert again.returncode == 2 and "already exists" in again.stderr  # refused before anything starts
