@@ -22,7 +22,8 @@ bag has one ``/map`` (the final map, at the last step); poses come from ``trajec
 its k-th cell, stamped at step k: the world step in lock-step runs where every robot moves every step; a robot
 that waited, or joined late, is stamped by its own cell count), coverage and distance from ``coverage.csv``.
 :class:`ExploreRecorder` records a ``fleet explore`` run live instead: the fused map every N steps (10), paths every
-M (100), every robot's pose and coverage every step, goals when they change, all on the true step clock.
+M (100), every robot's pose and coverage every step, goals when they change, all on the true step clock;
+it is a :class:`WorldRecorder`, which the fleet's world process (``fleet up --rosbag``) uses the same way.
 """
 
 from __future__ import annotations
