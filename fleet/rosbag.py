@@ -278,9 +278,35 @@ def run_origin(metrics: dict) -> tuple[float, float, float]:
         return 0.0, 0.0, 0.0
 
 
-def export_run(run_dir: Path, out: Path, *, dt: float = DT, every: int = 0) -> dict:
+def rebuild_maps(metrics: dict, trails: list[list[Cell]]) -> Callable[[int], np.ndarray] | None:
+    """A function that, called with steps 0, 1, 2, ... in order, returns the known map after that step, re-sensed
+    along the trajectories with the run's sensor on its map (as ``fleet replay`` does); ``None`` when the run's
+    map cannot be opened here."""
+    from world.sensor import DEFAULT_RANGE, Sensor
+
+    try:
+        truth = open_map(metrics["map"])
+    except (MapError, KeyError, OSError):
+        return None
+    scanner = Sensor(int(metrics.get("sensor_range", DEFAULT_RANGE))).bind(truth.cells)
+    known = np.full(truth.shape, UNKNOWN, dtype=np.uint8)
+    flat = known.reshape(-1)
+
+    def after(step: int) -> np.ndarray:
+        for t in trails:
+            if step < len(t):
+                cells, states = scanner.scan((int(t[step][0]), int(t[step][1])))
+                flat[cells] = states
+        return known
+
+    return after
+
+
+def export_run(run_dir: Path, out: Path, *, dt: float = DT, every: int = 0, map_every: int = 10) -> dict:
     """Write the run folder ``run_dir`` as the bag ``out`` (see the module docstring); paths every ``every`` steps
-    (0: about :data:`PATHS_PER_RUN` per robot). Returns the bag's topics and message counts."""
+    (0: about :data:`PATHS_PER_RUN` per robot); ``/map`` every ``map_every`` steps, rebuilt by re-sensing along
+    the trajectories (0, or a map that cannot be opened here: the final fused map only), and the run's fused
+    map at its last step. Returns the bag's topics and message counts."""
     from fleet.report import read_trajectories
 
     try:
@@ -295,9 +321,17 @@ def export_run(run_dir: Path, out: Path, *, dt: float = DT, every: int = 0) -> d
         raise BagError(f"{run_dir}: fused_map.npy is not a 2-D map, or trajectories.csv is empty")
     last = max(max(len(t) for t in trails) - 1, max(curve, default=0))
     every = every or max(1, math.ceil(last / PATHS_PER_RUN))
+    rebuilt = rebuild_maps(metrics, trails) if map_every else None
+    first = rebuilt(0) if rebuilt is not None else None
+    if first is not None and first.shape != fused.shape:
+        rebuilt = None  # not the map this run explored
     bag = RunBag(out, fused.shape, float(metrics.get("resolution", 1.0)), run_origin(metrics), dt)
     try:
         for k in range(last + 1):
+            if rebuilt is not None:
+                known = first if k == 0 else rebuilt(k)
+                if k % map_every == 0 and k < last:
+                    bag.map(k, known)
             bag.poses(k, {u: t[k] for u, t in enumerate(trails) if k < len(t)})
             for u, t in enumerate(trails):
                 if k < len(t) and (k % every == 0 or k == len(t) - 1):

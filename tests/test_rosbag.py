@@ -17,7 +17,7 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from fleet import report
+from fleet import report, rosbag
 from fleet.cli import main
 from fleet.rosbag import FREE_MAX, OCCUPIED_MIN, open_map, to_ros
 from world.grid import FREE, OCCUPIED, UNKNOWN
@@ -44,7 +44,7 @@ def run(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest
     assert code == 0
     p = run_fleet("export", str(out), "--rosbag", str(bag), "--every", "5")
     assert p.returncode == 0, p.stderr
-    assert "exported" in p.stdout and "/map: 1" in p.stdout
+    assert "exported" in p.stdout and "/map: " in p.stdout
     return {"room": room, "out": out, "live": live, "bag": bag}
 
 
@@ -80,10 +80,20 @@ def test_export_reads_back_with_rosbags(run: dict[str, Path]) -> None:
         counts[topic] = counts.get(topic, 0) + 1
     steps = max(len(t) for t in trails)
     assert counts["/robot_0/pose"] == len(trails[0]) and counts["/robot_1/pose"] == len(trails[1])
-    assert counts["/tf"] == steps and counts["/map"] == 1
+    last = steps - 1
+    assert counts["/tf"] == steps and counts["/map"] == len(range(0, last, 10)) + 1  # rebuilt every 10, then fused
     assert counts["/exploration/coverage"] == counts["/exploration/distance"] == len(curve)
     assert counts["/robot_0/path"] == len(range(0, len(trails[0]), 5)) + ((len(trails[0]) - 1) % 5 != 0)
-    grid = next(m for topic, _, _, m in msgs if topic == "/map")
+    maps = [m for topic, _, _, m in msgs if topic == "/map"]
+    grid = maps[-1]
+    known = [np.asarray(m.data) != -1 for m in maps]
+    assert all((a <= b).all() for a, b in zip(known, known[1:], strict=False))  # the known map only grows
+    assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in maps] == \
+           [round(k * 0.1 * 1e9) for k in [*range(0, last, 10), last]]
+    rebuilt = rosbag.rebuild_maps(json.loads((run["out"] / "metrics.json").read_text()), trails)
+    for k in range(steps):
+        again = rebuilt(k)
+    np.testing.assert_array_equal(again, fused)  # re-sensing along the trajectories gives the run's fused map
     assert grid.header.frame_id == "map" and grid.info.resolution == pytest.approx(0.1)
     assert (grid.info.height, grid.info.width) == fused.shape
     assert (grid.info.origin.position.x, grid.info.origin.position.y) == (-12.5, -12.5)
