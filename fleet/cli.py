@@ -289,9 +289,10 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--dt", type=positive_float, default=0.1, metavar="SECONDS", help="seconds per step (k -> k * dt)")
     x.add_argument("--every", type=nonnegative_int, default=0, metavar="N",
                    help="steps between path messages (0: about 50 per robot over the run)")
-    x.add_argument("--map-every", type=nonnegative_int, default=10, metavar="N",
+    x.add_argument("--map-every", type=nonnegative_int, default=0, metavar="N",
                    help="steps between /map messages, rebuilt by re-sensing along the trajectories on the run's "
-                        "map (0: only the final fused map)")
+                        "map (0: about 50 over the run)")
+    x.add_argument("--final-map-only", action="store_true", help="no rebuilt maps: only the final fused map")
     x.set_defaults(func=cmd_export)
 
     ro = sub.add_parser("ros2", help="EXPERIMENTAL: publish a running fleet's ROS 2 topics over Zenoh as rmw_zenoh "
@@ -748,7 +749,8 @@ def cmd_export(args: argparse.Namespace) -> int:
     from fleet.rosbag import export_run
 
     t0 = time.perf_counter()
-    done = export_run(args.dir, args.rosbag, dt=args.dt, every=args.every, map_every=args.map_every)
+    done = export_run(args.dir, args.rosbag, dt=args.dt, every=args.every, map_every=args.map_every,
+                      rebuild=not args.final_map_only)
     size = sum(f.stat().st_size for f in args.rosbag.iterdir())
     print(f"exported {args.dir} to {done['bag']}: {done['messages']} messages on {len(done['topics'])} topics, "
           f"{done['steps']} steps of {args.dt} s, {size / 1e6:.2f} MB, {time.perf_counter() - t0:.2f} s")

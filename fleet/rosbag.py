@@ -302,11 +302,12 @@ def rebuild_maps(metrics: dict, trails: list[list[Cell]]) -> Callable[[int], np.
     return after
 
 
-def export_run(run_dir: Path, out: Path, *, dt: float = DT, every: int = 0, map_every: int = 10) -> dict:
+def export_run(run_dir: Path, out: Path, *, dt: float = DT, every: int = 0, map_every: int = 0,
+               rebuild: bool = True) -> dict:
     """Write the run folder ``run_dir`` as the bag ``out`` (see the module docstring); paths every ``every`` steps
-    (0: about :data:`PATHS_PER_RUN` per robot); ``/map`` every ``map_every`` steps, rebuilt by re-sensing along
-    the trajectories (0, or a map that cannot be opened here: the final fused map only), and the run's fused
-    map at its last step. Returns the bag's topics and message counts."""
+    (0: about :data:`PATHS_PER_RUN` per robot); with ``rebuild``, ``/map`` every ``map_every`` steps (0: about
+    :data:`PATHS_PER_RUN` over the run), rebuilt by re-sensing along the trajectories (a map that cannot be
+    opened here: none); and the run's fused map at its last step. Returns the bag's topics and message counts."""
     from fleet.report import read_trajectories
 
     try:
@@ -321,7 +322,8 @@ def export_run(run_dir: Path, out: Path, *, dt: float = DT, every: int = 0, map_
         raise BagError(f"{run_dir}: fused_map.npy is not a 2-D map, or trajectories.csv is empty")
     last = max(max(len(t) for t in trails) - 1, max(curve, default=0))
     every = every or max(1, math.ceil(last / PATHS_PER_RUN))
-    rebuilt = rebuild_maps(metrics, trails) if map_every else None
+    map_every = map_every or max(1, math.ceil(last / PATHS_PER_RUN))
+    rebuilt = rebuild_maps(metrics, trails) if rebuild else None
     first = rebuilt(0) if rebuilt is not None else None
     if first is not None and first.shape != fused.shape:
         rebuilt = None  # not the map this run explored

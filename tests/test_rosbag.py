@@ -42,7 +42,7 @@ def run(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest
                  "--target-coverage", "0.3", "--out", str(out), "--no-plot", "--quiet", "--rosbag", str(live),
                  "--rosbag-every", "7", "--rosbag-path-every", "20"])
     assert code == 0
-    p = run_fleet("export", str(out), "--rosbag", str(bag), "--every", "5")
+    p = run_fleet("export", str(out), "--rosbag", str(bag), "--every", "5", "--map-every", "10")
     assert p.returncode == 0, p.stderr
     assert "exported" in p.stdout and "/map: " in p.stdout
     return {"room": room, "out": out, "live": live, "bag": bag}
