@@ -127,7 +127,7 @@ class Arena:
                 if item.alive:  # a (re)started trainer: what was sent while it was gone is lost, not owed
                     self.acked = self.seq - 1
             elif item.tag == "robot":
-                rid = int(item.key.rsplit("/", 1)[-1])
+                rid = msg.key_id(item.key, "alive/robot")
                 (self.robot_tokens.add if item.alive else self.robot_tokens.discard)(rid)
             elif item.tag == "ack":
                 acked = msg.decode(item.payload, msg.Ack).seqs.get(self.s.arena, -1)
@@ -141,7 +141,8 @@ class Arena:
                 if self.env.world is None:
                     raise msg.MessageError("plan before the first episode")
                 p = msg.decode(item.payload, msg.Plan, n_cells=self.env.world.truth.cells.size)
-                if str(p.robot) != item.key.split("/")[-2] or p.seq != self.decide_seq or p.episode != self.episode:
+                if (p.robot != msg.key_id(item.key, "robot/plan") or p.seq != self.decide_seq
+                        or p.episode != self.episode):
                     raise msg.MessageError("forged, stale or replayed plan")
                 self.plans[p.robot] = p
         except (msg.MessageError, ValueError):

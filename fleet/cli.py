@@ -478,7 +478,7 @@ def cmd_join(args: argparse.Namespace) -> int:
         alive = node.alive_tokens(msg.key(run, "alive", "robot", "*"))
         raw = node.query(msg.key(run, "world", "members"), timeout=2.0)
     if rid is None:
-        used = {int(k.rsplit("/", 1)[-1]) for k in alive}
+        used = {msg.key_id(k, "alive/robot") for k in alive}
         if raw is not None:
             used |= set(msg.decode(raw, msg.Status).alive)
         rid = max(used, default=-1) + 1

@@ -88,7 +88,7 @@ class Feed:
                 elif item.tag == "status":
                     self.status = msg.decode(item.payload, msg.Status)
                 elif item.tag == "alive":
-                    rid = int(item.key.rsplit("/", 1)[-1])
+                    rid = msg.key_id(item.key, "alive/robot")
                     (self.alive.add if item.alive else self.alive.discard)(rid)
                     self.events.append({"t": round(time.monotonic(), 2), "robot": rid,
                                         "event": "up" if item.alive else "gone"})

@@ -395,7 +395,7 @@ class Fleet:
                     if c.command == "kill":
                         self.sigkill(c.robot, "fleet kill", coverage, running)
                 elif item.tag == "alive":
-                    rid = item.key.rsplit("/", 1)[-1]
+                    rid = msg.key_id(item.key, "alive/robot")
                     self.say(f"robot {rid} {'up' if item.alive else 'gone'}")
             except msg.MessageError:
                 continue

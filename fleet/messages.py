@@ -12,10 +12,11 @@ Key expressions, all under ``fleet/<run>/``:
 - ``robot/<id>/tick``    world -> robot: step, sensed and fused cells, teammates
 - ``robot/<id>/action``  robot -> world: the move it makes and its map delta
 - ``world/map``          queryable: the fused map, for a joining robot
+- ``world/members``      queryable: the robots in the run (a :class:`Status`), for ``fleet join``
 - ``world/status``       world -> anyone: coverage, step, live robots
 - ``world/result``       world -> launcher: final metrics
 - ``control``            anyone -> world/robots: stop, kill
-- ``alive/robot/<id>``, ``alive/world``  liveliness tokens
+- ``alive/robot/<id>``, ``alive/world``  liveliness tokens (and ``alive/live/<pid>``: a live bridge is up)
 
 Distributed training (:mod:`fleet.arena`, :mod:`fleet.trainer`) adds, under the
 training run's prefix ``fleet/<run>/``:
@@ -31,12 +32,15 @@ training run's prefix ``fleet/<run>/``:
 
 and each arena's own world and robots talk under ``fleet/<run>-a<arena>/``:
 ``robot/<id>/decide`` (world -> robot) and ``robot/<id>/plan`` (robot -> world).
+
+:func:`key` builds them all and :func:`parse_key`, its inverse, splits one into run, kind and id.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import msgpack
 import numpy as np
@@ -68,6 +72,74 @@ def check_run_name(run: str) -> str:
     if not run or len(run) > 64 or not all(ch.isalnum() or ch in "-_" for ch in run):
         raise ValueError(f"run name must be 1-64 letters, digits, '-' or '_', got {run!r}")
     return run
+
+
+ID = "<id>"  # where a key's template holds a number: a robot, an arena or a process id
+KEY_TEMPLATES: tuple[tuple[str, ...], ...] = (
+    ("robot", ID, "tick"), ("robot", ID, "action"), ("robot", ID, "hello"), ("robot", ID, "decide"),
+    ("robot", ID, "plan"),
+    ("world", "map"), ("world", "members"), ("world", "status"), ("world", "result"),
+    ("control",),
+    ("alive", "robot", ID), ("alive", "world"), ("alive", "trainer"), ("alive", "arena", ID), ("alive", "live", ID),
+    ("train", "transition", ID), ("train", "weights", ID), ("train", "ack"), ("train", "control"),
+)
+"""Every key the fleet uses, after ``fleet/<run>/``, as :func:`key`'s parts."""
+
+
+def _kind(template: tuple[str, ...]) -> str:
+    """A template's name: its fixed parts, e.g. ``robot/action`` for ``robot/<id>/action``."""
+    return "/".join(p for p in template if p != ID)
+
+
+KINDS: dict[str, tuple[str, ...]] = {_kind(t): t for t in KEY_TEMPLATES}
+
+
+class ParsedKey(NamedTuple):
+    """A key split by :func:`parse_key`: its run, its kind (a name in :data:`KINDS`) and its id, if it has one."""
+
+    run: str
+    kind: str
+    id: int | None = None
+
+    def key(self) -> str:
+        """The key again (:func:`key` of the parts)."""
+        return key(self.run, *(self.id if p == ID else p for p in KINDS[self.kind]))
+
+
+def parse_key(text: str) -> ParsedKey:
+    """The inverse of :func:`key` on :data:`KEY_TEMPLATES`; :class:`MessageError` for a key that is not ours.
+
+    Ids are canonical non-negative decimals (``7``, not ``07`` or ``+7``), so that
+    ``parse_key(k).key() == k`` for every key accepted.
+    """
+    parts = text.split("/")
+    if len(parts) < 3 or parts[0] != "fleet":
+        raise MessageError(f"not a fleet key: {text!r}")
+    try:
+        run = check_run_name(parts[1])
+    except ValueError as exc:
+        raise MessageError(f"bad run name in a key: {text!r} ({exc})") from None
+    rest = parts[2:]
+    for template in KEY_TEMPLATES:
+        if len(template) == len(rest) and all(t in (ID, r) for t, r in zip(template, rest, strict=True)):
+            ids = [r for t, r in zip(template, rest, strict=True) if t == ID]
+            if not all(_canonical_id(v) for v in ids):
+                raise MessageError(f"bad id in a key (not a non-negative integer): {text!r}")
+            return ParsedKey(run, _kind(template), int(ids[0]) if ids else None)
+    raise MessageError(f"not a fleet key: {text!r}")
+
+
+def key_id(text: str, *kinds: str) -> int:
+    """The id of a key of one of ``kinds`` (e.g. ``alive/robot``); :class:`MessageError` for any other key."""
+    parsed = parse_key(text)
+    if parsed.kind not in kinds or parsed.id is None:
+        raise MessageError(f"not a key of {' or '.join(kinds)}: {text!r}")
+    return parsed.id
+
+
+def _canonical_id(text: str) -> bool:
+    """Decimal ASCII digits without a leading zero (what ``str`` of a non-negative int writes)."""
+    return text.isascii() and text.isdigit() and (text == "0" or text[0] != "0")
 
 
 # ----------------------------------------------------------------------------- cells

@@ -110,7 +110,7 @@ class TrainerNode:
     def _handle(self, item: Item, progress: Callable[[int, dict], None] | None) -> None:
         try:
             if item.tag == "arena":
-                aid = int(item.key.rsplit("/", 1)[-1])
+                aid = msg.key_id(item.key, "alive/arena")
                 self.arenas.setdefault(aid, ArenaStats())
                 self.events.append({"event": "arena up" if item.alive else "arena gone", "arena": aid,
                                     "episode": self.trainer.episode, "wall_s": time.perf_counter() - self.t0})
@@ -126,7 +126,7 @@ class TrainerNode:
             self.rejected += 1
 
     def _arena_of(self, aid: int, key: str) -> ArenaStats:
-        if key.rsplit("/", 1)[-1] != str(aid):
+        if msg.key_id(key, "train/transition") != aid:
             raise msg.MessageError("arena id does not match its key")
         return self.arenas.setdefault(aid, ArenaStats())
 

@@ -218,8 +218,8 @@ class WorldNode:
 
     def _robot_of_key(self, key: str) -> int:
         try:
-            return int(key.split("/")[-2])
-        except (ValueError, IndexError):
+            return msg.key_id(key, "robot/hello", "robot/action")
+        except msg.MessageError:
             raise msg.MessageError("bad robot key") from None
 
     def _on_hello(self, hello: msg.Hello, key: str) -> None:
@@ -258,7 +258,10 @@ class WorldNode:
         self.actions[a.robot] = a
 
     def _on_liveliness(self, item: Item) -> None:
-        rid = int(item.key.split("/")[-1]) if item.key.split("/")[-1].isdigit() else -1
+        try:
+            rid = msg.key_id(item.key, "alive/robot")
+        except msg.MessageError:
+            rid = -1
         if item.alive:
             self.tokens.add(rid)
         else:

@@ -8,6 +8,8 @@ import math
 import msgpack
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from fleet import messages as m
 
@@ -215,3 +217,48 @@ def test_plan_path_bounded_by_the_receivers_map() -> None:
         m.decode(m.encode(m.Plan(1, 0, 0, 0.0, np.array([N]), 0)), m.Plan, n_cells=N)
     with pytest.raises(m.MessageError):
         m.decode(m.encode(m.Plan(1, 0, 0, 0.0, np.array([1]), 0)).replace(b"action", b"actiom"), m.Plan)
+
+
+# ----------------------------------------------------------------------------- keys
+
+_RUNS = st.from_regex(r"[A-Za-z0-9_-]{1,64}", fullmatch=True)
+_IDS = st.integers(0, 10**9)
+
+
+@given(run=_RUNS, template=st.sampled_from(m.KEY_TEMPLATES), ident=_IDS)
+def test_parse_key_inverts_key(run: str, template: tuple[str, ...], ident: int) -> None:
+    k = m.key(run, *(ident if p == m.ID else p for p in template))
+    parsed = m.parse_key(k)
+    has_id = m.ID in template
+    assert parsed == m.ParsedKey(run, "/".join(p for p in template if p != m.ID), ident if has_id else None)
+    assert m.KINDS[parsed.kind] == template
+    assert parsed.key() == k
+
+
+def test_parse_key_examples() -> None:
+    assert m.parse_key("fleet/r1/robot/3/action") == ("r1", "robot/action", 3)
+    assert m.parse_key("fleet/train-a2/robot/0/plan").run == "train-a2"
+    assert m.parse_key("fleet/train/alive/arena/7").id == 7
+    assert m.parse_key("fleet/r/control") == ("r", "control", None)
+    assert len(m.KINDS) == len(m.KEY_TEMPLATES)  # every kind names one template
+
+
+@pytest.mark.parametrize("k", [
+    "", "fleet", "fleet/r", "fleet/r/", "other/r/control", "fleet//control", "fleet/a b/control",
+    "fleet/r/robot/x/action", "fleet/r/robot/-1/action", "fleet/r/robot/07/action", "fleet/r/robot/+7/action",
+    "fleet/r/robot/*/action", "fleet/r/robot/1/unknown", "fleet/r/robot/1", "fleet/r/robot/1/action/x",
+    "fleet/r/world", "fleet/r/world/map/x", "fleet/r/alive/robot", "fleet/r/train/weights", "fleet/r/control/1",
+    "fleet/r/robot/\u0663/action", "@ros2_lv/0/robot/1/action",
+])
+def test_parse_key_rejects_foreign_keys(k: str) -> None:
+    with pytest.raises(m.MessageError):
+        m.parse_key(k)
+
+
+@given(st.text(st.sampled_from("fleet/rob0t1acin-_*"), max_size=40))
+def test_parse_key_accepts_only_what_key_writes(text: str) -> None:
+    try:
+        parsed = m.parse_key(text)
+    except m.MessageError:
+        return
+    assert parsed.key() == text
