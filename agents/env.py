@@ -47,8 +47,9 @@ from pettingzoo import ParallelEnv
 from agents.navigation import Surveyor
 from agents.observation import DIRECTION_WEIGHT, EGO_SCALES, ObsSpec, encode_map, frontier_for
 from world.grid import Cell
-from world.maps import GroundTruth, jittered_starts, load_maps, random_starts
+from world.maps import GroundTruth, jittered_starts, random_starts
 from world.sim import InvalidMove, World, WorldConfig
+from world.splits import load_maps
 
 
 @dataclass(frozen=True)

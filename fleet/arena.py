@@ -36,7 +36,8 @@ from fleet.launcher import python_module, reap
 from fleet.options import Many, nonnegative_int, option_words, positive_float
 from fleet.transport import Item, Node, free_port, make_config
 from world.grid import Cell
-from world.maps import MapError, check_starts, load_maps
+from world.maps import MapError, check_starts
+from world.splits import load_maps
 
 
 class ArenaStopped(Exception):

@@ -33,9 +33,10 @@ from fleet.options import (
     probability,
 )
 from fleet.rosbag import open_map
-from world.maps import MapError, bundled_maps, check_starts, load_map, load_maps, random_starts
+from world.maps import MapError, bundled_maps, check_starts, load_map, random_starts
 from world.sensor import DEFAULT_RANGE
 from world.sim import World, WorldConfig
+from world.splits import load_maps
 
 DEFAULT_MAP = "office"
 NOISE_RATE = 0.1  # the paper's; agents.maddpg.Config.noise_rate (not imported here: it needs torch)

@@ -19,7 +19,7 @@ from fleet.stats import bootstrap_mean, iqm
 from tests.conftest import EXPLORE_BENCH
 from world import splits
 from world.generate import generate_indoor
-from world.maps import GroundTruth, MapError, load_map, load_maps, save_map
+from world.maps import GroundTruth, MapError, load_map, save_map
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -75,8 +75,8 @@ def test_check_unseen_refuses_a_training_map_under_another_name_or_retouched() -
 
 def test_training_cannot_generate_validation_or_test_maps() -> None:
     with pytest.raises(MapError, match="training range"):
-        load_maps(["generated"], generated=2, seed=splits.TEST_SEEDS.start)
-    assert len(load_maps(["generated"], generated=1, seed=0)) == 1
+        splits.load_maps(["generated"], generated=2, seed=splits.TEST_SEEDS.start)
+    assert len(splits.load_maps(["generated"], generated=1, seed=0)) == 1
 
 
 def test_generated_maps_are_seeded() -> None:

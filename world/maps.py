@@ -249,33 +249,3 @@ def save_map(truth: GroundTruth, yaml_path: str | Path, image_format: str = "pgm
             "negate": 0, "occupied_thresh": 0.65, "free_thresh": 0.196}
     yaml_path.write_text(yaml.safe_dump(meta, sort_keys=False))
     return yaml_path
-
-
-def load_maps(specs: list[str], generated: int = 20, seed: int = 0) -> list[GroundTruth]:
-    """Map specs -> ground truths: files, bundled names, folders of .yaml maps, ``generated`` or
-    ``generated-varied``.
-
-    ``generated`` stands for that many seeded 250x250 layouts (seeds ``seed``, ``seed + 1``, ...), which
-    must be training seeds of ``world.splits`` (the validation and test seeds stay unseen);
-    ``generated-varied`` for the same seeds at their own sizes, 100-400 cells a side
-    (``world.splits.generated``, as the test set's generated maps are drawn).
-    """
-    from world.generate import generate_indoor
-    from world.splits import TRAIN_SEEDS
-    from world.splits import generated as varied
-
-    maps: list[GroundTruth] = []
-    for spec in specs:
-        if spec in ("generated", "generated-varied"):
-            if not (seed in TRAIN_SEEDS and seed + generated - 1 in TRAIN_SEEDS):
-                raise MapError(f"generated seeds {seed}-{seed + generated - 1} leave the training range "
-                               f"{TRAIN_SEEDS.start}-{TRAIN_SEEDS.stop - 1} (world.splits)")
-            maps += [GroundTruth(generate_indoor(250, 250, seed + i), 0.1, f"generated{seed + i}")
-                     if spec == "generated" else varied(seed + i) for i in range(generated)]
-        elif Path(spec).is_dir():
-            maps += [load_map(p) for p in sorted(Path(spec).glob("*.yaml"))]
-        else:
-            maps.append(load_map(spec))
-    if not maps:
-        raise MapError(f"no maps found in {specs}")
-    return maps

@@ -88,6 +88,9 @@ def generated(seed: int, side: int | None = None) -> GroundTruth:
     return GroundTruth(generate_indoor(h, w, seed), 0.1, f"gen{seed}_{h}x{w}")
 
 
+_varied = generated  # for load_maps, whose ``generated`` argument (a count) hides the function
+
+
 def which_set(seed: int) -> str | None:
     """The set a generator seed belongs to (``None``: no set's)."""
     return next((s for s, r in SEEDS.items() if seed in r), None)
@@ -115,7 +118,7 @@ def seen_maps(bench_dir: Path = EXPLORE_BENCH_DIR, generated_maps: int = 20) -> 
     """``set:name`` -> grid of the training and validation maps a test map must not be.
 
     Training generated maps are a range too large to list: the first ``generated_maps`` seeds at
-    their split size and at the 250 x 250 of ``world.maps.load_maps("generated")`` stand in for it.
+    their split size and at the 250 x 250 of ``load_maps(["generated"])`` stand in for it.
     """
     from world.generate import generate_indoor
 
@@ -146,3 +149,32 @@ def check_unseen(maps: list[GroundTruth], bench_dir: Path = EXPLORE_BENCH_DIR) -
     hits = [f"{m.name} (= {hit})" for m in maps if (hit := match(m, seen)) is not None]
     if hits:
         raise MapError(f"not test maps, they are (nearly) training or validation maps: {', '.join(hits)}")
+
+
+def load_maps(specs: list[str], generated: int = 20, seed: int = 0) -> list[GroundTruth]:
+    """Map specs -> ground truths: files, bundled names, folders of .yaml maps, ``generated`` or
+    ``generated-varied``.
+
+    ``generated`` stands for that many seeded 250x250 layouts (seeds ``seed``, ``seed + 1``, ...), which
+    must be training seeds (:data:`TRAIN_SEEDS`: the validation and test seeds stay unseen);
+    ``generated-varied`` for the same seeds at their own sizes, 100-400 cells a side
+    (:func:`generated`, as the test set's generated maps are drawn). It lives here, not in
+    ``world.maps``, because the seed rule is the split's.
+    """
+    from world.generate import generate_indoor
+
+    maps: list[GroundTruth] = []
+    for spec in specs:
+        if spec in ("generated", "generated-varied"):
+            if not (seed in TRAIN_SEEDS and seed + generated - 1 in TRAIN_SEEDS):
+                raise MapError(f"generated seeds {seed}-{seed + generated - 1} leave the training range "
+                               f"{TRAIN_SEEDS.start}-{TRAIN_SEEDS.stop - 1} (world.splits)")
+            maps += [GroundTruth(generate_indoor(250, 250, seed + i), 0.1, f"generated{seed + i}")
+                     if spec == "generated" else _varied(seed + i) for i in range(generated)]
+        elif Path(spec).is_dir():
+            maps += [load_map(p) for p in sorted(Path(spec).glob("*.yaml"))]
+        else:
+            maps.append(load_map(spec))
+    if not maps:
+        raise MapError(f"no maps found in {specs}")
+    return maps
