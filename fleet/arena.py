@@ -33,7 +33,7 @@ from agents.env import EnvConfig, ExplorationEnv
 from agents.observation import DIRECTION_WEIGHT, EGO_SCALES
 from fleet import messages as msg
 from fleet.launcher import python_module, reap
-from fleet.options import Many, nonnegative_int, option_words, positive_float
+from fleet.options import Many, add_training_arguments, nonnegative_int, option_words, positive_float
 from fleet.transport import Item, Node, free_port, make_config
 from world.grid import Cell
 from world.maps import MapError, check_starts
@@ -272,8 +272,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def add_arena_arguments(p: argparse.ArgumentParser) -> None:
-    from fleet.cli import add_training_arguments
-
     add_training_arguments(p)
     p.add_argument("--arena", type=nonnegative_int, default=None, help="this arena's id (default: random)")
     p.add_argument("--connect", nargs="+", action=Many, required=True, help="the trainer's Zenoh endpoints")

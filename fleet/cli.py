@@ -17,12 +17,17 @@ from pathlib import Path
 import numpy as np
 
 from agents.explore import ExploreConfig, Explorer
-from agents.observation import DIRECTION_WEIGHT, EGO_SCALES, OBS_KINDS, ObsSpec
+from agents.observation import ObsSpec
 from agents.policies import DEFAULT_POLICY, POLICIES, make_policy
 from fleet import report
+from fleet.options import NOISE_RATE as NOISE_RATE  # re-exported (tests check it against agents.maddpg)
 from fleet.options import (
     TOKEN_ENV,
     Many,
+    add_run_arguments,
+    add_training_arguments,
+    add_watch_arguments,
+    add_world_arguments,
     nonnegative_float,
     nonnegative_int,
     option_words,
@@ -34,35 +39,10 @@ from fleet.options import (
 )
 from fleet.rosbag import open_map
 from world.maps import MapError, bundled_maps, check_starts, load_map, random_starts
-from world.sensor import DEFAULT_RANGE
 from world.sim import World, WorldConfig
 from world.splits import load_maps
 
-DEFAULT_MAP = "office"
-NOISE_RATE = 0.1  # the paper's; agents.maddpg.Config.noise_rate (not imported here: it needs torch)
 EVAL_JITTER = 5  # cells: training evaluations move fixed starts this far, as Table I's seeds 1-4 do
-
-
-def add_run_arguments(p: argparse.ArgumentParser) -> None:
-    """Options shared by every command that runs an exploration."""
-    p.add_argument("--map", default=DEFAULT_MAP,
-                   help="a map file (.yaml map_server, .pgm, .png) or a bundled map name (see 'fleet maps')")
-    p.add_argument("--robots", type=positive_int, default=2, help="number of robots")
-    p.add_argument("--starts", type=parse_cell, nargs="+", action=Many, metavar="R,C",
-                   help="start cells (row,col), one per robot; default: drawn from the free cells by the seed")
-    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed for the start cells")
-    p.add_argument("--out", type=Path, help="output folder (default runs/<map>-<policy>-s<seed>)")
-    p.add_argument("--sensor-range", type=positive_int, default=DEFAULT_RANGE, help="sensor range in cells")
-    p.add_argument("--fusion-period", type=nonnegative_int, default=1, help="steps between map fusions (0: never)")
-    p.add_argument("--comm-range", type=nonnegative_float, default=0.0,
-                   help="degraded links: robots farther apart (cells) exchange no maps (0: unlimited)")
-    p.add_argument("--drop-rate", type=probability, default=0.0,
-                   help="degraded links: probability that a robot's link fails for one fusion round")
-    p.add_argument("--target-coverage", type=positive_float, default=0.98, help="coverage that ends the run")
-    p.add_argument("--max-steps", type=nonnegative_int, default=0, help="step limit (0: derived from the map size)")
-    p.add_argument("--keep-largest", action="store_true",
-                   help="if free space is not connected, keep its largest component")
-    p.add_argument("--no-plot", action="store_true", help="skip map.png and coverage.png")
 
 
 def add_policy_arguments(p: argparse.ArgumentParser) -> None:
@@ -72,38 +52,6 @@ def add_policy_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--redecide-distance", type=nonnegative_float, default=0.0,
                    help="also re-decide after this many cells of travel (0: off)")
     p.add_argument("--weights", type=Path, help="learned policies: a folder of actor_<u>.npz files (or one file)")
-
-
-def add_world_arguments(p: argparse.ArgumentParser) -> None:
-    """Options of the world-simulator process (``fleet world``)."""
-    add_run_arguments(p)
-    p.add_argument("--run", required=True, help="run name (the key-expression prefix fleet/<run>/)")
-    p.add_argument("--connect", nargs="+", action=Many, default=[], help="Zenoh endpoints, e.g. tcp/127.0.0.1:7447")
-    p.add_argument("--listen", nargs="+", action=Many, default=[], help="Zenoh endpoints to listen on (peer mode)")
-    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-    p.add_argument("--tick", type=positive_float, default=0.02, help="realtime: seconds per world step")
-    p.add_argument("--startup-timeout", type=positive_float, default=120.0, help="seconds to wait for the robots")
-    p.add_argument("--policy-name", default="", help="policy name for the results (informational)")
-    p.add_argument("--state-every", type=nonnegative_int, default=25,
-                   help="steps between saves of the world's state to OUT/world_state.npz (0: never)")
-    p.add_argument("--state-interval", type=nonnegative_float, default=0.5,
-                   help="and at least this many seconds between two saves (the first comes after --state-every steps)")
-    p.add_argument("--resume", type=Path, default=None,
-                   help="continue a run from a saved world state (after the world process died)")
-
-
-def world_settings(args: argparse.Namespace):
-    from fleet.world_node import WorldSettings
-
-    msg_run = args.run
-    out = args.out or Path("runs") / f"{msg_run}"
-    return WorldSettings(run=msg_run, map=args.map, robots=args.robots, out=out, starts=args.starts, seed=args.seed,
-                         clock=args.clock, sensor_range=args.sensor_range, fusion_period=args.fusion_period,
-                         comm_range=args.comm_range, drop_rate=args.drop_rate,
-                         target_coverage=args.target_coverage, max_steps=args.max_steps, tick_s=args.tick,
-                         startup_timeout_s=args.startup_timeout, keep_largest=args.keep_largest,
-                         plot=not args.no_plot, policy=args.policy_name, state_every=args.state_every,
-                         state_interval_s=args.state_interval, resume=args.resume)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -299,55 +247,6 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("maps", help="list the bundled maps")
     m.set_defaults(func=cmd_maps)
     return p
-
-
-def add_watch_arguments(p: argparse.ArgumentParser) -> None:
-    """Options of ``fleet watch`` (the dashboard process)."""
-    p.add_argument("--run", required=True, help="the fleet's run name")
-    p.add_argument("--connect", nargs="+", action=Many, required=True, help="the fleet's Zenoh endpoints")
-    p.add_argument("--host", default="127.0.0.1", help="address to serve on (loopback by default)")
-    p.add_argument("--port", type=port, default=8765)
-    p.add_argument("--token", default=None,
-                   help=f"the kill/add token (default: ${TOKEN_ENV}, which keeps it out of ps listings, else a fresh "
-                        "random one)")
-    p.add_argument("--foxglove", type=port, nargs="?", const=8766, default=None, metavar="PORT",
-                   help="also serve the run live to Foxglove (WebSocket, ROS 2 CDR) on HOST:PORT (default 8766)")
-    p.add_argument("--map", default=None, help="with --foxglove: the run's map, for its resolution and origin")
-
-
-def add_training_arguments(p: argparse.ArgumentParser) -> None:
-    """The environment options that a trainer and its arenas share (they must agree on them)."""
-    p.add_argument("--run", default="train", help="distributed: the run name (key prefix fleet/<run>/)")
-    p.add_argument("--map", nargs="+", action=Many, default=["generated"],
-                   help="map files or bundled names, a folder of .yaml maps, 'generated' (seeded 250x250 layouts) or "
-                        "'generated-varied' (the same seeds at their own sizes, 100-400 a side)")
-    p.add_argument("--generated", type=positive_int, default=20, help="how many generated maps 'generated' means")
-    p.add_argument("--robots", type=positive_int, default=2)
-    p.add_argument("--starts", type=parse_cell, nargs="+", action=Many, metavar="R,C",
-                   help="fixed start cells (default: random)")
-    p.add_argument("--seed", type=nonnegative_int, default=0)
-    p.add_argument("--obs", choices=OBS_KINDS, default="pooled",
-                   help="what an actor observes: 'pooled', the whole local map pooled plus the robot's location (the "
-                        "paper's), or 'egocentric', robot-centred crops at --obs-scales (the same meaning on any map)")
-    p.add_argument("--obs-size", type=positive_int, default=24,
-                   help="observation size: cells a side of the pooled map, or of each egocentric scale")
-    p.add_argument("--obs-scales", type=positive_int, nargs="+", action=Many, default=list(EGO_SCALES),
-                   metavar="S", help="egocentric: map cells a side per observation cell, one crop per scale")
-    p.add_argument("--max-steps", type=positive_int, default=100, help="decisions per episode before truncation")
-    p.add_argument("--max-moves", type=positive_int, default=10, help="cells moved per decision at most")
-    p.add_argument("--direction-weight", type=nonnegative_float, default=DIRECTION_WEIGHT,
-                   help="action -> frontier rule: path cost (cells) per radian between the action and a frontier's "
-                        "bearing (0: always the nearest frontier)")
-    p.add_argument("--info-weight", type=nonnegative_float, default=0.0,
-                   help="action -> frontier rule: path cost (cells) per unknown cell within the sensor range of a "
-                        "frontier (the cost-function baseline uses 0.02; 0: direction and path cost only)")
-    p.add_argument("--penalty", type=nonnegative_float, default=1.0,
-                   help="reward, Eq. (3): weight of the overlap penalty p (cells another robot had explored / d)")
-    p.add_argument("--start-jitter", type=nonnegative_int, default=0,
-                   help="with --starts: each training episode moves each start to a free cell this many cells close "
-                        "(a policy that does not depend on the exact start cells)")
-    p.add_argument("--noise-rate", type=nonnegative_float, default=NOISE_RATE,
-                   help="exploration noise: the action plus this times pi times a standard normal")
 
 
 def training_arguments(args: argparse.Namespace) -> list[str]:

@@ -21,121 +21,26 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import base64
 import os
 import secrets
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 from urllib.parse import quote
 
-import numpy as np
 from aiohttp import WSMsgType, web
 
-from agents.frontiers import detect_frontiers
 from fleet import messages as msg
-from fleet.options import TOKEN_ENV, option_words
+from fleet.feed import Feed
+from fleet.options import TOKEN_ENV, add_watch_arguments, option_words
 from fleet.transport import Node, make_config
 
 if TYPE_CHECKING:
     from fleet.live import FoxgloveLink
 
 PAGE = Path(__file__).with_name("dashboard.html")
-
-
-class Feed:
-    """What the dashboard knows of the fleet, built only from Zenoh messages."""
-
-    def __init__(self, node: Node, run: str) -> None:
-        self.node, self.run = node, run
-        self.map: np.ndarray | None = None
-        self.changed: list[np.ndarray] = []
-        self.poses: dict[int, tuple[int, int]] = {}
-        self.goals: dict[int, tuple[int, int] | None] = {}
-        self.new_trail: dict[int, list[tuple[int, int]]] = {}
-        self.alive: set[int] = set()
-        self.counts: dict[int, int] = {}
-        self.rates: dict[int, float] = {}
-        self.rate_t = time.monotonic()
-        self.status: msg.Status | None = None
-        self.events: list[dict] = []
-        self.frontiers: list[list[int]] = []
-        self.frontier_t = 0.0
-        self.rejected = 0
-        node.subscribe(msg.key(run, "robot", "*", "action"), "action")
-        node.subscribe(msg.key(run, "world", "status"), "status")
-        node.watch_liveliness(msg.key(run, "alive", "robot", "*"), "alive")
-
-    def fetch_map(self) -> bool:
-        raw = self.node.query(msg.key(self.run, "world", "map"), timeout=2.0)
-        if raw is None:
-            return False
-        snap = msg.decode(raw, msg.MapSnapshot)
-        self.map = np.frombuffer(snap.cells, dtype=np.uint8).reshape(snap.shape).copy()
-        return True
-
-    def poll(self) -> None:
-        """Apply everything that arrived."""
-        while (item := self.node.inbox.get(timeout=0)) is not None:
-            try:
-                if item.tag == "action":
-                    self._on_action(msg.decode(item.payload, msg.Action, n_cells=None if self.map is None
-                                               else self.map.size, shape=None if self.map is None else
-                                               self.map.shape))
-                elif item.tag == "status":
-                    self.status = msg.decode(item.payload, msg.Status)
-                elif item.tag == "alive":
-                    rid = msg.key_id(item.key, "alive/robot")
-                    (self.alive.add if item.alive else self.alive.discard)(rid)
-                    self.events.append({"t": round(time.monotonic(), 2), "robot": rid,
-                                        "event": "up" if item.alive else "gone"})
-            except (msg.MessageError, ValueError):
-                self.rejected += 1
-        now = time.monotonic()
-        if now - self.rate_t >= 1.0:
-            self.rates = {r: c / (now - self.rate_t) for r, c in self.counts.items()}
-            self.counts, self.rate_t = {}, now
-
-    def _on_action(self, a: msg.Action) -> None:
-        self.counts[a.robot] = self.counts.get(a.robot, 0) + 1
-        if a.move is not None:
-            self.poses[a.robot] = a.move
-            self.new_trail.setdefault(a.robot, []).append(a.move)
-        self.goals[a.robot] = a.goal
-        if self.map is not None and len(a.delta):
-            flat = self.map.reshape(-1)
-            fresh = a.delta.index[flat[a.delta.index] != a.delta.state]
-            flat[a.delta.index] = a.delta.state
-            self.changed.append(fresh)
-
-    def init_frame(self) -> dict:
-        h, w = self.map.shape
-        return {"type": "init", "run": self.run, "shape": [h, w], "map": base64.b64encode(self.map.tobytes()).decode()}
-
-    def update_frame(self) -> dict:
-        """What changed since the last update (the cells as flat indices and states)."""
-        cells = np.unique(np.concatenate(self.changed)) if self.changed else np.zeros(0, np.int64)
-        self.changed = []
-        now = time.monotonic()
-        if self.map is not None and now - self.frontier_t > 1.0:
-            fr = detect_frontiers(self.map)
-            self.frontiers = [[int(r), int(c), int(n)] for (r, c), n in zip(fr.representatives, fr.sizes, strict=True)]
-            self.frontier_t = now
-        trail, self.new_trail = self.new_trail, {}
-        st = self.status
-        return {"type": "update", "cells": cells.tolist(),
-                "states": self.map.reshape(-1)[cells].tolist() if self.map is not None else [],
-                "robots": [{"id": r, "pose": list(p), "goal": None if self.goals.get(r) is None else
-                            list(self.goals[r]), "alive": r in self.alive, "rate": round(self.rates.get(r, 0.0), 1),
-                            "trail": [list(c) for c in trail.get(r, [])]} for r, p in sorted(self.poses.items())],
-                "frontiers": self.frontiers,
-                "status": None if st is None else {"step": st.step, "coverage": st.coverage,
-                                                    "distance": st.distance, "elapsed_s": st.elapsed_s,
-                                                    "done": st.done, "reason": st.reason, "alive": st.alive},
-                "events": self.events[-20:]}
 
 
 class Dashboard:
@@ -226,8 +131,6 @@ class Dashboard:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from fleet.cli import add_watch_arguments
-
     p = argparse.ArgumentParser(prog="fleet watch", description="A live web dashboard of a running fleet.")
     add_watch_arguments(p)
     a = p.parse_args(argv)

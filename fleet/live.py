@@ -1,7 +1,7 @@
 """Live ROS 2 views of a running fleet: a Foxglove WebSocket server, and (experimental) rmw_zenoh topics.
 
 A :class:`Bridge` joins the fleet as one more Zenoh client, as the dashboard does (it reuses the dashboard's
-:class:`fleet.dashboard.Feed`: the world's map queryable, the robots' actions, the world's status, the robots'
+:class:`fleet.feed.Feed`: the world's map queryable, the robots' actions, the world's status, the robots'
 liveliness), and ten times a second turns what changed into ROS 2 messages with the bag's builders
 (:class:`fleet.rosbag.RosMessages`, Jazzy types, CDR): the same topics and bytes as ``fleet explore --rosbag``.
 ``/map`` goes out at most once a second (only when it changed), paths every two seconds, poses and ``/tf`` for
@@ -53,7 +53,7 @@ from typing import Any, Protocol
 import zenoh
 
 from fleet import messages as msg
-from fleet.dashboard import Feed
+from fleet.feed import Feed
 from fleet.rosbag import DT, RosMessages, typestore
 from fleet.transport import Node, make_config
 from world.maps import MapError

@@ -39,6 +39,7 @@ import numpy as np
 from agents.explore import default_max_steps
 from fleet import messages as msg
 from fleet import report
+from fleet.options import add_world_arguments
 from fleet.rosbag import open_map
 from fleet.transport import Item, Node, make_config
 from world.grid import Cell, is_valid_move
@@ -690,16 +691,25 @@ class WorldNode:
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    from fleet.cli import add_world_arguments
-
     p = argparse.ArgumentParser(prog="fleet-world", description="The world-simulator process of a fleet.")
     add_world_arguments(p)
     return p.parse_args(argv)
 
 
-def main(argv: list[str] | None = None) -> int:
-    from fleet.cli import world_settings
+def world_settings(args: argparse.Namespace) -> WorldSettings:
+    """The settings that :func:`fleet.options.add_world_arguments`' options give."""
+    msg_run = args.run
+    out = args.out or Path("runs") / f"{msg_run}"
+    return WorldSettings(run=msg_run, map=args.map, robots=args.robots, out=out, starts=args.starts, seed=args.seed,
+                         clock=args.clock, sensor_range=args.sensor_range, fusion_period=args.fusion_period,
+                         comm_range=args.comm_range, drop_rate=args.drop_rate,
+                         target_coverage=args.target_coverage, max_steps=args.max_steps, tick_s=args.tick,
+                         startup_timeout_s=args.startup_timeout, keep_largest=args.keep_largest,
+                         plot=not args.no_plot, policy=args.policy_name, state_every=args.state_every,
+                         state_interval_s=args.state_interval, resume=args.resume)
 
+
+def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     # Listening, the world is a peer that robots connect to directly (one hop per message).
     try:
