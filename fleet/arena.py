@@ -33,10 +33,11 @@ from agents.env import EnvConfig, ExplorationEnv
 from agents.observation import DIRECTION_WEIGHT, EGO_SCALES
 from fleet import messages as msg
 from fleet.launcher import python_module, reap
-from fleet.options import Many, nonnegative_int, option_words, positive_float
+from fleet.options import Many, add_training_arguments, nonnegative_int, option_words, positive_float
 from fleet.transport import Item, Node, free_port, make_config
 from world.grid import Cell
-from world.maps import MapError, check_starts, load_maps
+from world.maps import MapError, check_starts
+from world.splits import load_maps
 
 
 class ArenaStopped(Exception):
@@ -127,7 +128,7 @@ class Arena:
                 if item.alive:  # a (re)started trainer: what was sent while it was gone is lost, not owed
                     self.acked = self.seq - 1
             elif item.tag == "robot":
-                rid = int(item.key.rsplit("/", 1)[-1])
+                rid = msg.key_id(item.key, "alive/robot")
                 (self.robot_tokens.add if item.alive else self.robot_tokens.discard)(rid)
             elif item.tag == "ack":
                 acked = msg.decode(item.payload, msg.Ack).seqs.get(self.s.arena, -1)
@@ -141,7 +142,8 @@ class Arena:
                 if self.env.world is None:
                     raise msg.MessageError("plan before the first episode")
                 p = msg.decode(item.payload, msg.Plan, n_cells=self.env.world.truth.cells.size)
-                if str(p.robot) != item.key.split("/")[-2] or p.seq != self.decide_seq or p.episode != self.episode:
+                if (p.robot != msg.key_id(item.key, "robot/plan") or p.seq != self.decide_seq
+                        or p.episode != self.episode):
                     raise msg.MessageError("forged, stale or replayed plan")
                 self.plans[p.robot] = p
         except (msg.MessageError, ValueError):
@@ -270,8 +272,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def add_arena_arguments(p: argparse.ArgumentParser) -> None:
-    from fleet.cli import add_training_arguments
-
     add_training_arguments(p)
     p.add_argument("--arena", type=nonnegative_int, default=None, help="this arena's id (default: random)")
     p.add_argument("--connect", nargs="+", action=Many, required=True, help="the trainer's Zenoh endpoints")

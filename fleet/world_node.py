@@ -48,6 +48,7 @@ import numpy as np
 from agents.explore import default_max_steps
 from fleet import messages as msg
 from fleet import report
+from fleet.options import add_world_arguments
 from fleet.rosbag import BagError, WorldRecorder, next_bag, open_map
 from fleet.transport import Item, Node, make_config
 from world.grid import Cell, is_valid_move
@@ -235,8 +236,8 @@ class WorldNode:
 
     def _robot_of_key(self, key: str) -> int:
         try:
-            return int(key.split("/")[-2])
-        except (ValueError, IndexError):
+            return msg.key_id(key, "robot/hello", "robot/action")
+        except msg.MessageError:
             raise msg.MessageError("bad robot key") from None
 
     def _on_hello(self, hello: msg.Hello, key: str) -> None:
@@ -275,7 +276,10 @@ class WorldNode:
         self.actions[a.robot] = a
 
     def _on_liveliness(self, item: Item) -> None:
-        rid = int(item.key.split("/")[-1]) if item.key.split("/")[-1].isdigit() else -1
+        try:
+            rid = msg.key_id(item.key, "alive/robot")
+        except msg.MessageError:
+            rid = -1
         if item.alive:
             self.tokens.add(rid)
         else:
@@ -771,16 +775,27 @@ def check_bag_path(out: Path) -> None:
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    from fleet.cli import add_world_arguments
-
     p = argparse.ArgumentParser(prog="fleet-world", description="The world-simulator process of a fleet.")
     add_world_arguments(p)
     return p.parse_args(argv)
 
 
-def main(argv: list[str] | None = None) -> int:
-    from fleet.cli import world_settings
+def world_settings(args: argparse.Namespace) -> WorldSettings:
+    """The settings that :func:`fleet.options.add_world_arguments`' options give."""
+    msg_run = args.run
+    out = args.out or Path("runs") / f"{msg_run}"
+    return WorldSettings(run=msg_run, map=args.map, robots=args.robots, out=out, starts=args.starts, seed=args.seed,
+                         clock=args.clock, sensor_range=args.sensor_range, fusion_period=args.fusion_period,
+                         comm_range=args.comm_range, drop_rate=args.drop_rate,
+                         target_coverage=args.target_coverage, max_steps=args.max_steps, tick_s=args.tick,
+                         startup_timeout_s=args.startup_timeout, keep_largest=args.keep_largest,
+                         plot=not args.no_plot, policy=args.policy_name, state_every=args.state_every,
+                         state_interval_s=args.state_interval, resume=args.resume, rosbag=args.rosbag,
+                         rosbag_every=args.rosbag_every, rosbag_path_every=args.rosbag_path_every,
+                         rosbag_dt=args.rosbag_dt)
 
+
+def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     # Listening, the world is a peer that robots connect to directly (one hop per message).
     try:
