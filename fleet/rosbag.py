@@ -57,6 +57,8 @@ GRID = "nav_msgs/msg/OccupancyGrid"
 FRAME = "map"
 FREE_MAX = 19  # ROS cell values 0..19 are free (probability < map_server's free_thresh 0.196)
 OCCUPIED_MIN = 65  # 65..100 are occupied (>= occupied_thresh 0.65); -1 and 20..64 are unknown (state 2)
+FRONTIER_TOPIC = "/exploration/frontiers"
+FRONTIER_POINTS = 4000  # cells drawn per frontier message at most (a 1000 x 1000 map can have tens of thousands)
 PATHS_PER_RUN = 50  # export's default: about this many path messages per robot over a run
 
 
@@ -139,6 +141,27 @@ class RosMessages(abc.ABC):
                 position=t["geometry_msgs/msg/Point"](x=x0, y=y0, z=0.0), orientation=_quaternion(yaw)))
         self.emit(MAP_TOPIC, GRID, step, t[GRID](header=self._header(step), info=info, data=to_ros(cells)),
                     latched=True)
+        self.frontiers(step, cells)
+
+    def frontiers(self, step: int, cells: np.ndarray) -> None:
+        """``/exploration/frontiers``: the map's frontier clusters (``agents.frontiers``), one POINTS marker each
+        (at most :data:`FRONTIER_POINTS` cells in all, evenly thinned), after a DELETEALL of the previous ones."""
+        from agents.frontiers import detect_frontiers
+
+        t = self.ts.types
+        marker = t["visualization_msgs/msg/Marker"]
+        fr = detect_frontiers(cells)
+        keep = np.arange(len(fr.cells))[:: max(1, -(-len(fr.cells) // FRONTIER_POINTS))]
+        markers = [self._marker(step, "frontiers", 0, marker.DELETEALL, marker.POINTS, [], (0.0, 0.0, 0.0))]
+        w = self.shape[1]
+        for c in range(len(fr)):
+            mine = keep[fr.cluster[keep] == c]
+            points = [t["geometry_msgs/msg/Point"](x=x, y=y, z=0.0) for x, y in (
+                self.position((int(i // w), int(i % w))) for i in fr.cells[mine])]
+            markers.append(self._marker(step, "frontiers", c + 1, marker.ADD, marker.POINTS, points,
+                                        (1.0, 0.55, 0.0)))
+        self.emit(FRONTIER_TOPIC, "visualization_msgs/msg/MarkerArray", step,
+                  t["visualization_msgs/msg/MarkerArray"](markers=markers))
 
     def track(self, step: int, u: int, cell: Cell) -> tuple[Any, Any]:
         """Robot ``u`` is on ``cell`` at ``step``: its heading and path follow; (PoseStamped, its transform)."""
@@ -189,23 +212,31 @@ class RosMessages(abc.ABC):
         markers = []
         for u, goal in goals.items():
             x, y = self.position(goal) if goal is not None else (0.0, 0.0)
-            rgb = _colour(u)
-            markers.append(marker(
-                header=self._header(step), ns="goals", id=u, type=marker.SPHERE,
-                action=marker.ADD if goal is not None else marker.DELETE,
-                pose=t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
-                                                 orientation=_quaternion(0.0)),
-                scale=t["geometry_msgs/msg/Vector3"](x=5 * self.resolution, y=5 * self.resolution,
-                                                     z=5 * self.resolution),
-                color=t["std_msgs/msg/ColorRGBA"](r=rgb[0], g=rgb[1], b=rgb[2], a=0.9),
-                lifetime=t["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), frame_locked=False, points=[],
-                colors=[], texture_resource="", texture=t["sensor_msgs/msg/CompressedImage"](
-                    header=self._header(step), format="", data=np.zeros(0, np.uint8)),
-                uv_coordinates=[], text="", mesh_resource="",
-                mesh_file=t["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
-                mesh_use_embedded_materials=False))
+            m = self._marker(step, "goals", u, marker.ADD if goal is not None else marker.DELETE, marker.SPHERE, [],
+                             _colour(u), scale=5.0)
+            m.pose.position.x, m.pose.position.y = x, y
+            markers.append(m)
         self.emit("/exploration/goals", "visualization_msgs/msg/MarkerArray", step,
                     t["visualization_msgs/msg/MarkerArray"](markers=markers))
+
+    def _marker(self, step: int, ns: str, ident: int, action: int, kind: int, points: list,
+                rgb: tuple[float, float, float], scale: float = 1.0) -> Any:
+        """One visualization_msgs/Marker at the origin of ``map`` (``scale`` in cells)."""
+        t = self.ts.types
+        marker = t["visualization_msgs/msg/Marker"]
+        size = scale * self.resolution
+        return marker(
+            header=self._header(step), ns=ns, id=ident, type=kind, action=action,
+            pose=t["geometry_msgs/msg/Pose"](position=t["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+                                             orientation=_quaternion(0.0)),
+            scale=t["geometry_msgs/msg/Vector3"](x=size, y=size, z=size),
+            color=t["std_msgs/msg/ColorRGBA"](r=rgb[0], g=rgb[1], b=rgb[2], a=0.9),
+            lifetime=t["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), frame_locked=False, points=points,
+            colors=[], texture_resource="", texture=t["sensor_msgs/msg/CompressedImage"](
+                header=self._header(step), format="", data=np.zeros(0, np.uint8)),
+            uv_coordinates=[], text="", mesh_resource="",
+            mesh_file=t["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)),
+            mesh_use_embedded_materials=False)
 
 class RunBag(RosMessages):
     """A rosbag2 folder being written: one call per topic and step, in step order; ``close`` finishes it."""

@@ -8,6 +8,7 @@ import math
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -90,6 +91,17 @@ def test_export_reads_back_with_rosbags(run: dict[str, Path]) -> None:
     assert all((a <= b).all() for a, b in zip(known, known[1:], strict=False))  # the known map only grows
     assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in maps] == \
            [round(k * 0.1 * 1e9) for k in [*range(0, last, 10), last]]
+    fronts = [m for topic, _, _, m in msgs if topic == "/exploration/frontiers"]
+    assert len(fronts) == len(maps) and fronts[-1].markers[0].action == 3  # DELETEALL, then one per cluster
+    from agents.frontiers import detect_frontiers
+
+    clusters = detect_frontiers(fused)
+    drawn = fronts[-1].markers[1:]
+    assert len(drawn) == len(clusters) and all(m.ns == "frontiers" and m.type == 8 for m in drawn)  # POINTS
+    mask = clusters.mask
+    for m in drawn:
+        assert m.points and all(mask[cell_of(SimpleNamespace(position=q), fused.shape, 0.1, (-12.5, -12.5))]
+                                for q in m.points)
     rebuilt = rosbag.rebuild_maps(json.loads((run["out"] / "metrics.json").read_text()), trails)
     for k in range(steps):
         again = rebuilt(k)
