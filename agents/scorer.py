@@ -24,7 +24,6 @@ Only in-process training: no distributed arenas.
 
 from __future__ import annotations
 
-import inspect
 import json
 import math
 import time
@@ -100,21 +99,18 @@ def cost_function_prior(sensor_range: int = DEFAULT_RANGE, params: dict | None =
 
     Its cost ``d - w_info * I + w_prox * overlap``, divided by the sensor range R and negated, in the
     features' units: ``-cost/R + w_info * disk(R) / R * info - w_prox / R * overlap``. ``params``: its
-    weights (default: the tuned ones, ``agents/policies/tuned.json``, unless ``untuned``; else its
-    constructor's). Exact
-    when its radius ``r`` equals the robots' sensor range; otherwise the features use R, not r.
+    weights (default: the tuned ones, ``agents/policies/tuned.json``, adopted or not, unless ``untuned``;
+    else its constructor's). Exact when its radius ``r`` equals the robots' sensor range; otherwise the
+    features use R, not r.
     """
-    from agents.policies.cost_function import CostFunction
-    from agents.policies.tuned import tuned_params
+    from agents.policies import make_policy
 
-    sig = inspect.signature(CostFunction.__init__).parameters
-    p = {k: sig[k].default for k in ("w_info", "w_prox")} | ({} if untuned else tuned_params("cost_function"))
-    p |= params or {}
+    cf = make_policy("cost_function@untuned" if untuned else "cost_function@tuned", **(params or {}))
     r = float(sensor_range)
     w = np.zeros(N_FEATURES)
     w[FEATURES.index("cost")] = -1.0
-    w[FEATURES.index("info")] = p["w_info"] * disk_cells(sensor_range) / r
-    w[FEATURES.index("overlap")] = -p["w_prox"] / r
+    w[FEATURES.index("info")] = cf.w_info * disk_cells(sensor_range) / r
+    w[FEATURES.index("overlap")] = -cf.w_prox / r
     return w
 
 

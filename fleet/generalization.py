@@ -205,8 +205,10 @@ def random_scorer(like: NumpyScorer, seed: tuple[int, ...]) -> NumpyScorer:
     """A scorer of the same shapes and prior, every parameter drawn U(+-1/sqrt(fan_in)) as torch.nn.Linear."""
     rng = np.random.default_rng(list(seed))
     f, h = like.p["e1_w"].shape
-    params = {k: rng.uniform(-1 / math.sqrt(f if k.startswith("e1") else h), 1 / math.sqrt(
-        f if k.startswith("e1") else h), size=v.shape) for k, v in like.p.items()}
+    params = {}
+    for k, v in like.p.items():
+        bound = 1 / math.sqrt(f if k.startswith("e1") else h)
+        params[k] = rng.uniform(-bound, bound, size=v.shape)
     return NumpyScorer(params, dict(like.meta))
 
 

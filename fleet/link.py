@@ -34,6 +34,8 @@ import time
 from dataclasses import asdict, dataclass, field
 from decimal import Decimal
 
+from fleet.options import nonnegative_int
+
 MECHANISM = "userspace relay (fleet.link)"
 CHUNK = 64 * 1024
 QUEUE_BYTES = 4 * 1024 * 1024  # per direction: a TCP reader stops reading beyond it, a UDP queue drops
@@ -440,7 +442,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--listen", required=True, help="the endpoint the relay listens on, e.g. tcp/127.0.0.1:7448")
     p.add_argument("--to", required=True, help="the endpoint it forwards to, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--spec", default="delay 0ms", help=GRAMMAR)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--cut", action="store_true", help="SIGUSR1 closes connections instead of stalling them")
     args = p.parse_args(argv)
     try:

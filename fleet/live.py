@@ -54,6 +54,7 @@ import zenoh
 
 from fleet import messages as msg
 from fleet.feed import Feed
+from fleet.options import nonnegative_int, positive_float
 from fleet.rosbag import DT, RosMessages, typestore
 from fleet.transport import Node, make_config
 from world.maps import MapError
@@ -349,8 +350,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--host", default="127.0.0.1", help="the Foxglove server's address (loopback by default)")
     p.add_argument("--ros2", nargs="+", action=Many, default=[], metavar="ENDPOINT",
                    help="publish rmw_zenoh topics through this Zenoh router (rmw_zenohd), e.g. tcp/HOST:7447")
-    p.add_argument("--domain", type=int, default=0, help="the ROS domain id of the rmw_zenoh topics")
-    p.add_argument("--dt", type=float, default=DT, help="seconds per step (step k is stamped k * dt)")
+    p.add_argument("--domain", type=nonnegative_int, default=0, help="the ROS domain id of the rmw_zenoh topics")
+    p.add_argument("--dt", type=positive_float, default=DT, help="seconds per step (step k is stamped k * dt)")
     p.add_argument("--until-done", action="store_true", help="exit once the run has ended")
 
 

@@ -22,7 +22,7 @@ from fleet.report import ROBOT_COLOURS, read_trajectories
 from fleet.rosbag import open_map
 from world.grid import FREE, OCCUPIED, UNKNOWN
 from world.maps import MapError
-from world.sensor import DEFAULT_RANGE, Sensor
+from world.sensor import DEFAULT_RANGE, resense
 
 GREY = 158
 
@@ -48,9 +48,7 @@ def render(run_dir: Path, out: Path | None = None, *, frames: int = 200, fps: in
     """Write the replay GIF (default ``DIR/replay.gif``); at most ``frames`` frames, evenly spaced in steps."""
     metrics, trails = load_run(run_dir)
     truth = open_map(metrics["map"])
-    scanner = Sensor(int(metrics.get("sensor_range", DEFAULT_RANGE))).bind(truth.cells)
-    known = np.full(truth.shape, UNKNOWN, dtype=np.uint8)
-    flat_known = known.reshape(-1)
+    known_after = resense(truth.cells, trails, int(metrics.get("sensor_range", DEFAULT_RANGE)))
     explorable_mask = truth.explorable.reshape(-1)
     explorable = max(int(truth.n_explorable), 1)
     scale = max(1, width // truth.shape[1])
@@ -59,14 +57,11 @@ def render(run_dir: Path, out: Path | None = None, *, frames: int = 200, fps: in
     colours = [np.array(_rgb(ROBOT_COLOURS[u % len(ROBOT_COLOURS)]), np.uint8) for u in range(len(trails))]
     arrays = [np.asarray(t, dtype=np.int64) for t in trails]
     images: list[Image.Image] = []
-    step = 0
+    step = -1
     for i, k in enumerate(shown):
-        for s in range(step, k + 1):
-            for t in arrays:
-                if s < len(t):
-                    cells, states = scanner.scan((int(t[s, 0]), int(t[s, 1])))
-                    flat_known[cells] = states
-        step = k + 1
+        while step < k:
+            known, step = next(known_after), step + 1
+        flat_known = known.reshape(-1)
         img = np.full((*truth.shape, 3), GREY, dtype=np.uint8)
         img[known == FREE] = 255
         img[known == OCCUPIED] = 0

@@ -309,28 +309,19 @@ def run_origin(metrics: dict) -> tuple[float, float, float]:
         return 0.0, 0.0, 0.0
 
 
-def rebuild_maps(metrics: dict, trails: list[list[Cell]]) -> Callable[[int], np.ndarray] | None:
+def rebuild_maps(metrics: dict, trails: list[list[Cell]], steps: int | None = None
+                 ) -> Callable[[int], np.ndarray] | None:
     """A function that, called with steps 0, 1, 2, ... in order, returns the known map after that step, re-sensed
-    along the trajectories with the run's sensor on its map (as ``fleet replay`` does); ``None`` when the run's
-    map cannot be opened here."""
-    from world.sensor import DEFAULT_RANGE, Sensor
+    along the trajectories with the run's sensor on its map (:func:`world.sensor.resense`, as ``fleet replay``
+    does); ``None`` when the run's map cannot be opened here."""
+    from world.sensor import DEFAULT_RANGE, resense
 
     try:
         truth = open_map(metrics["map"])
     except (MapError, KeyError, OSError):
         return None
-    scanner = Sensor(int(metrics.get("sensor_range", DEFAULT_RANGE))).bind(truth.cells)
-    known = np.full(truth.shape, UNKNOWN, dtype=np.uint8)
-    flat = known.reshape(-1)
-
-    def after(step: int) -> np.ndarray:
-        for t in trails:
-            if step < len(t):
-                cells, states = scanner.scan((int(t[step][0]), int(t[step][1])))
-                flat[cells] = states
-        return known
-
-    return after
+    maps = resense(truth.cells, trails, int(metrics.get("sensor_range", DEFAULT_RANGE)), steps)
+    return lambda step: next(maps)
 
 
 def export_run(run_dir: Path, out: Path, *, dt: float = DT, every: int = 0, map_every: int = 0,
@@ -354,7 +345,7 @@ def export_run(run_dir: Path, out: Path, *, dt: float = DT, every: int = 0, map_
     last = max(max(len(t) for t in trails) - 1, max(curve, default=0))
     every = every or max(1, math.ceil(last / PATHS_PER_RUN))
     map_every = map_every or max(1, math.ceil(last / PATHS_PER_RUN))
-    rebuilt = rebuild_maps(metrics, trails) if rebuild else None
+    rebuilt = rebuild_maps(metrics, trails, last + 1) if rebuild else None
     first = rebuilt(0) if rebuilt is not None else None
     if first is not None and first.shape != fused.shape:
         rebuilt = None  # not the map this run explored

@@ -13,6 +13,7 @@ every cell of every ray however early it is blocked.
 from __future__ import annotations
 
 import functools
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -111,3 +112,19 @@ class Scanner:
         k = _lib.sc_gather(padded, base, pose[0] * self.shape[1] + pose[1], hit, n_cells,
                            cell_off_padded, cell_off, UNKNOWN, flat, states)
         return self._flat[:k].copy(), self._states[:k].copy()
+
+
+def resense(truth: np.ndarray, trails: list[list[Cell]], range_cells: int = DEFAULT_RANGE,
+            steps: int | None = None) -> Iterator[np.ndarray]:
+    """The known map after each step 0, 1, ... of ``trails`` (every robot scans its k-th cell at step k), fused
+    every step: a run's map rebuilt from its trajectories. One array, updated in place and yielded each step;
+    ``steps`` defaults to the longest trail's length (a trail shorter than that stops scanning)."""
+    scanner = Sensor(range_cells).bind(truth)
+    known = np.full(truth.shape, UNKNOWN, dtype=np.uint8)
+    flat = known.reshape(-1)
+    for k in range(max(map(len, trails), default=0) if steps is None else steps):
+        for t in trails:
+            if k < len(t):
+                cells, states = scanner.scan((int(t[k][0]), int(t[k][1])))
+                flat[cells] = states
+        yield known
