@@ -17,7 +17,16 @@
   action as above; all robots' critics in one module with a robot axis (:class:`agents.networks.Linears`).
 - **Stepping**: each robot's chosen candidate is its goal; the environment plans the optimal path
   there (:meth:`agents.env.ExplorationEnv.advance`). Teammates' poses are the true ones, their
-  claimed goals those they chose at the previous step (what a fleet shares).
+  claimed goals those they chose at the previous step (what a fleet shares). ``decide="step"``
+  re-decides every environment step (``max_moves`` cells); ``decide="goal"`` only when a robot has
+  reached its goal or its goal is no longer a frontier, as deployed robots do (:class:`agents.brain.Brain`);
+  then the actor learns only from the states where its robot decided.
+- **Rewards**: ``reward="gain"`` is the environment's per-robot reward (the paper's Eq. 3: cells
+  revealed per cell travelled, minus the overlap penalty). ``reward="team"`` is one reward for every
+  robot that values the distance to the target coverage, as D98 does: ``-sum_u d_u / (n max_moves)``
+  (the team's travel this step) plus the potential-based shaping ``k (gamma cov' - cov)`` on the
+  coverage (``k`` = ``progress_weight``); shaping of this form leaves the best policy unchanged (Ng,
+  Harada and Russell, ICML 1999) and gives the critic a signal at every step.
 
 Only in-process training: no distributed arenas.
 """
@@ -38,7 +47,7 @@ from torch import nn
 from agents.candidates import FEATURES, K_MAX, N_FEATURES, Candidates, observe
 from agents.env import ExplorationEnv
 from agents.explore import ExploreConfig, Explorer
-from agents.frontiers import disk_cells
+from agents.frontiers import disk_cells, is_frontier
 from agents.maddpg import (
     CheckpointError,
     Config,
@@ -80,8 +89,13 @@ class ScorerConfig(Config):
     k_max: int = K_MAX
     prior: str = "none"  # "cost_function": score = the (tuned) cost function's trade-off on the features + the
     # network's; "cost_function@untuned": its constructor's weights instead of agents/policies/tuned.json's
+    decide: str = "step"  # "step": re-decide every environment step; "goal": as deployed robots do
+    reward: str = "gain"  # "gain": the environment's per-robot reward; "team": travel + coverage shaping
+    progress_weight: float = 100.0  # reward="team": k of the coverage potential
 
     PRIORS = ("none", "cost_function", "cost_function@untuned")
+    DECIDE = ("step", "goal")
+    REWARDS = ("gain", "team")
 
     ALGOS = ("scorer",)
 
@@ -91,6 +105,11 @@ class ScorerConfig(Config):
             raise ValueError("temperature must be > 0, k_max and scorer_hidden >= 1")
         if self.prior not in self.PRIORS:
             raise ValueError(f"prior must be one of {', '.join(self.PRIORS)}, got {self.prior!r}")
+        if self.decide not in self.DECIDE or self.reward not in self.REWARDS:
+            raise ValueError(f"decide must be one of {', '.join(self.DECIDE)} and reward one of "
+                             f"{', '.join(self.REWARDS)}, got {self.decide!r}, {self.reward!r}")
+        if not self.progress_weight >= 0:
+            raise ValueError("progress_weight must be >= 0")
 
 
 def cost_function_prior(sensor_range: int = DEFAULT_RANGE, params: dict | None = None,
@@ -217,7 +236,8 @@ class ScorerTrainer:
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic)
         self.buffer = Buffer(cfg.buffer_size, {
             "state": (state_dim,), "feats": (n, k, f), "mask": (n, k), "action": (n, f), "rewards": (n,),
-            "next_state": (state_dim,), "next_feats": (n, k, f), "next_mask": (n, k), "done": ()}, self.device)
+            "next_state": (state_dim,), "next_feats": (n, k, f), "next_mask": (n, k), "done": (),
+            "decided": (n,)}, self.device)
         self._eye = torch.eye(n, device=self.device)
         self.episode = self.updates = self.env_steps = 0
         self.update_credit = 0.0
@@ -256,7 +276,8 @@ class ScorerTrainer:
         x = torch.cat([b["state"].unsqueeze(0).expand(self.n, *b["state"].shape), joint.flatten(2)], dim=-1)
         for p in self.critic.parameters():
             p.requires_grad_(False)
-        actor_loss = -self.critic.judge(x).mean(dim=1)
+        weight = b["decided"].T  # (n, B): robot u's actor learns where u chose (every state with decide="step")
+        actor_loss = -(self.critic.judge(x) * weight).sum(dim=1) / weight.sum(dim=1).clamp(min=1.0)
         self.actor_opt.zero_grad()
         actor_loss.sum().backward()
         self.actor_opt.step()
@@ -299,16 +320,24 @@ class ScorerTrainer:
 
 
 class Slot:
-    """One environment in training: its current candidate sets and the goals its robots claimed."""
+    """One environment in training: its current candidate sets, the goals its robots claimed and their paths.
 
-    def __init__(self, env: ExplorationEnv, k_max: int, seed: int | None = None) -> None:
+    ``cfg`` says when robots re-decide and which reward they learn from (:class:`ScorerConfig`'s
+    ``decide``, ``reward``; default: every step, the environment's reward).
+    """
+
+    def __init__(self, env: ExplorationEnv, k_max: int, seed: int | None = None,
+                 cfg: ScorerConfig | None = None) -> None:
         self.env, self.k_max = env, k_max
+        self.cfg = cfg or ScorerConfig(k_max=k_max)
         self.reset(seed)
 
     def reset(self, seed: int | None = None) -> None:
         self.env.reset(seed=seed)
-        self.claimed: list[tuple[int, int] | None] = [None] * self.env.config.n_robots
-        self.returns = np.zeros(self.env.config.n_robots)
+        n = self.env.config.n_robots
+        self.claimed: list[tuple[int, int] | None] = [None] * n
+        self.paths: list[np.ndarray | None] = [None] * n  # what is left of each robot's path, pose first
+        self.returns = np.zeros(n)
         self.cands = self.observe()
 
     def observe(self) -> list[Candidates]:
@@ -325,32 +354,65 @@ class Slot:
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         return np.stack([c.features for c in self.cands]), np.stack([c.mask for c in self.cands])
 
+    def deciding(self) -> np.ndarray:
+        """(n,) True for the robots that choose a goal this step (all of them with ``decide="step"``)."""
+        w = self.env.world
+        if self.cfg.decide == "step":
+            return np.ones(w.n, bool)
+        return np.array([p is None or len(p) < 2 or not is_frontier(w.local_map(u), self.claimed[u])
+                         for u, p in enumerate(self.paths)])
+
+    def kept_action(self, u: int) -> np.ndarray:
+        """A robot that keeps its goal: the features of the candidate whose goal is nearest to it."""
+        c = self.cands[u]
+        if not c.count:
+            return np.zeros(c.features.shape[-1], np.float32)
+        d = np.abs(c.goals[: c.count] - np.asarray(self.claimed[u])).sum(axis=1)
+        return c.features[int(np.argmin(d))]
+
     def step(self, choice: np.ndarray) -> tuple[dict, dict | None]:
-        """Every robot drives toward its chosen candidate; the transition's arrays and a summary if it ended."""
-        env, w = self.env, self.env.world
+        """Every robot drives toward its goal (chosen now if it decides); the transition's arrays and a
+        summary if the episode ended."""
+        env, w, cfg = self.env, self.env.world, self.cfg
         feats, mask = self.arrays()
         state = env.state()
-        paths, action = [], np.zeros((w.n, feats.shape[-1]), np.float32)
+        decided = self.deciding()
+        action = np.zeros((w.n, feats.shape[-1]), np.float32)
         for u, c in enumerate(self.cands):
-            if not c.mask[choice[u]]:
-                paths.append(None)
-                continue
-            paths.append(c.paths[choice[u]])
-            action[u] = c.features[choice[u]]
-            self.claimed[u] = (int(c.goals[choice[u], 0]), int(c.goals[choice[u], 1]))
-        _, rew, term, trunc, _ = env.advance(paths)
-        rewards = np.array([rew[a] for a in env.possible_agents], np.float32)
+            if not decided[u]:
+                action[u] = self.kept_action(u)
+            elif c.mask[choice[u]]:
+                self.paths[u] = c.paths[choice[u]]
+                action[u] = c.features[choice[u]]
+                self.claimed[u] = (int(c.goals[choice[u], 0]), int(c.goals[choice[u], 1]))
+            else:
+                self.paths[u] = None
+        cov0, dist0 = w.coverage, w.metrics.distance.copy()
+        _, rew, term, trunc, _ = env.advance(list(self.paths))
+        if cfg.reward == "team":
+            travel = float((w.metrics.distance - dist0).sum()) / (w.n * env.config.max_moves)
+            rewards = np.full(w.n, cfg.progress_weight * (cfg.gamma * w.coverage - cov0) - travel, np.float32)
+        else:
+            rewards = np.array([rew[a] for a in env.possible_agents], np.float32)
+        self.paths = [None if p is None else _rest(p, w.poses[u]) for u, p in enumerate(self.paths)]
         done, ended = any(term.values()), any(term.values()) or any(trunc.values())
         self.returns += rewards
         next_state = env.state()
         self.cands = self.observe()
         nf, nm = self.arrays()
         row = {"state": state, "feats": feats, "mask": mask, "action": action, "rewards": rewards,
-               "next_state": next_state, "next_feats": nf, "next_mask": nm, "done": np.float32(done)}
+               "next_state": next_state, "next_feats": nf, "next_mask": nm, "done": np.float32(done),
+               "decided": decided.astype(np.float32)}
         summary = episode_summary(env, self.returns) if ended else None
         if ended:
             self.reset()
         return row, summary
+
+
+def _rest(path: np.ndarray, pose: tuple[int, int]) -> np.ndarray | None:
+    """What is left of ``path`` from ``pose`` on (``None`` if the robot left it: a rejected move)."""
+    at = np.flatnonzero((path == np.asarray(pose)).all(axis=1))
+    return path[int(at[0]):] if at.size else None
 
 
 def step_slots(trainer: ScorerTrainer, slots: list[Slot], learn: bool) -> list[dict]:
@@ -419,7 +481,7 @@ def train(cfg: ScorerConfig, env: ExplorationEnv, eval_env: ExplorationEnv, out:
         trainer.restore(resume)
     log = TrainLog(out / "train.csv", TRAIN_FIELDS, append=resume is not None)
     envs = [env] + [ExplorationEnv(env.maps, env.config, seed=[cfg.seed, e]) for e in range(1, cfg.envs)]
-    slots = [Slot(e, cfg.k_max) for e in envs]
+    slots = [Slot(e, cfg.k_max, cfg=cfg) for e in envs]
     log_episodes(trainer, lambda: step_slots(trainer, slots, learn=True),
                  lambda: evaluate_and_save(trainer, eval_env, out), log, progress, time.perf_counter())
     return trainer

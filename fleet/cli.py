@@ -271,6 +271,14 @@ def add_learner_arguments(p: argparse.ArgumentParser) -> None:
                    help="scorer: a fixed linear score the network corrects; cost_function: the (tuned) cost "
                         "function's trade-off on the candidate features, @untuned: with its constructor's "
                         "weights (default none)")
+    p.add_argument("--decide", choices=["step", "goal"],
+                   help="scorer: re-decide every environment step, or only on reaching the goal or losing it as "
+                        "a frontier, as deployed robots do (default step)")
+    p.add_argument("--reward", choices=["gain", "team"],
+                   help="scorer: gain: the environment's per-robot reward (the paper's); team: the team's travel "
+                        "with coverage shaping, one reward for all robots (default gain)")
+    p.add_argument("--progress-weight", type=positive_float,
+                   help="scorer, --reward team: weight of the coverage potential (default 100)")
     p.add_argument("--episodes", type=positive_int, default=1000)
     p.add_argument("--eval-every", type=positive_int, default=10, help="episodes between evaluations and checkpoints")
     p.add_argument("--eval-episodes", type=positive_int, default=5,
@@ -474,10 +482,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         print("fleet train: error: --algo scorer trains in process only (no --distributed, no fleet trainer)",
               file=sys.stderr)
         return 2
-    if scorer and args.temperature is not None:
-        hyper["temperature"] = args.temperature
-    if scorer and args.prior is not None:
-        hyper["prior"] = args.prior
+    for k in ("temperature", "prior", "decide", "reward", "progress_weight"):
+        if scorer and getattr(args, k) is not None:
+            hyper[k] = getattr(args, k)
     kind = ScorerConfig if scorer else Config
     make = kind.paper if args.paper else kind
     try:

@@ -172,6 +172,67 @@ def test_checkpoint_round_trip(tmp_path: Path) -> None:
     assert b.rng.bit_generator.state == a.rng.bit_generator.state
 
 
+def test_decide_goal_keeps_each_goal_until_reached_as_deployed_robots_do() -> None:
+    from agents.env import parallel_env
+    from agents.frontiers import is_frontier
+
+    env = parallel_env(map="office", n_robots=2)  # goals beyond one step's 10 cells (not so in small_env)
+    slot = Slot(env, 12, seed=0, cfg=ScorerConfig(decide="goal"))
+    assert slot.deciding().all()  # no goal yet
+    slot.step(np.zeros(2, int))
+    goals, w = list(slot.claimed), env.world
+    kept = 0
+    for _ in range(30):
+        deciding = slot.deciding()
+        for u in range(2):  # a robot decides exactly when its goal is reached or no longer a frontier
+            assert deciding[u] == (slot.paths[u] is None or len(slot.paths[u]) < 2
+                                   or not is_frontier(w.local_map(u), slot.claimed[u]))
+        before = list(slot.claimed)
+        row, summary = slot.step(np.ones(2, int))  # a robot that keeps its goal ignores the choice
+        if summary is not None:
+            break
+        for u in range(2):
+            if not deciding[u]:
+                kept += 1
+                assert slot.claimed[u] == before[u] and row["decided"][u] == 0.0
+            if slot.paths[u] is not None:
+                assert tuple(slot.paths[u][0]) == tuple(w.poses[u]) and tuple(slot.paths[u][-1]) == slot.claimed[u]
+    assert kept > 0 and goals[0] is not None
+
+
+def test_team_reward_is_the_travel_plus_the_coverage_potential() -> None:
+    env = small_env()
+    cfg = ScorerConfig(reward="team", gamma=0.9, progress_weight=50.0)
+    slot = Slot(env, 12, seed=0, cfg=cfg)
+    w = env.world
+    for _ in range(5):
+        cov0, dist0 = w.coverage, w.metrics.distance.copy()
+        row, summary = slot.step(np.zeros(2, int))
+        if summary is not None:
+            break
+        travel = (w.metrics.distance - dist0).sum() / (2 * env.config.max_moves)
+        expected = 50.0 * (0.9 * w.coverage - cov0) - travel
+        np.testing.assert_allclose(row["rewards"], [expected, expected], rtol=1e-5)
+        assert travel > 0
+    with pytest.raises(ValueError, match="reward"):
+        ScorerConfig(reward="distance")
+
+
+def test_the_actor_learns_only_where_its_robot_decided() -> None:
+    env = small_env()
+    cfg = ScorerConfig(envs=1, batch_size=8, utd=0.0001, scorer_hidden=16, hidden=(32, 16), prior="cost_function")
+    t = ScorerTrainer(cfg, 2, env.state_dim)
+    slots = [Slot(env, cfg.k_max, seed=0, cfg=cfg)]
+    for _ in range(12):
+        step_slots(t, slots, learn=True)
+    t.buffer.data["decided"].zero_()  # as if no robot had chosen in any stored state
+    before = [p.detach().clone() for p in t.actor.parameters()]
+    critic = [p.detach().clone() for p in t.critic.parameters()]
+    t.update()
+    assert all(torch.equal(x, y) for x, y in zip(before, t.actor.parameters(), strict=True))
+    assert any(not torch.equal(x, y) for x, y in zip(critic, t.critic.parameters(), strict=True))
+
+
 @pytest.mark.slow
 def test_training_fits_the_critic_and_moves_the_actor() -> None:
     env = small_env()
