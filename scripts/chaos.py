@@ -14,7 +14,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from fleet.chaos import chaos, summary
+from fleet.testing.chaos import chaos, summary
 
 
 def main() -> int:

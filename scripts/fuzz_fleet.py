@@ -1,11 +1,11 @@
 """Fuzz running fleets with malformed traffic on every key, and check nothing changed.
 
 Runs the paper's setting once in process (the reference), then as lock-step fleets while a
-fuzzer publishes every kind of bad message of :mod:`fleet.fuzzing` on every key of the run
+fuzzer publishes every kind of bad message of :mod:`fleet.testing.fuzzing` on every key of the run
 (sniffing real actions to replay, reorder and forge them), run after run until ``--messages``
 have been sent. Each run's exploration result must be identical to the clean one and every
 process must exit 0. ``--training-messages`` then does the same to short distributed training
-runs (every training key, :func:`fleet.fuzzing.training_payloads`): every episode must be
+runs (every training key, :func:`fleet.testing.fuzzing.training_payloads`): every episode must be
 recorded, nothing bad may reach the replay buffer, and every process must exit 0. Prints the
 messages sent by kind, the rate, how many the processes rejected, and crashes (must be 0).
 
@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fleet import fuzzing
 from fleet import messages as m
+from fleet.testing import fuzzing
 from fleet.transport import Node, free_port, make_config
 
 ROOM = Path(__file__).resolve().parents[2] / "shared" / "maps" / "explore-bench" / "room.yaml"

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from fleet.chaos import chaos, summary
+from fleet.testing.chaos import chaos, summary
 
 
 @pytest.mark.slow

@@ -252,7 +252,7 @@ def test_trainer_and_arenas_in_two_namespaces(tmp_path: Path, room_yaml: Path) -
 
 @pytest.mark.slow
 def test_training_survives_malformed_traffic_on_every_key(tmp_path: Path, room_yaml: Path) -> None:
-    from fleet import fuzzing
+    from fleet.testing import fuzzing
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     out = tmp_path / "fuzz"

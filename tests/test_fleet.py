@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet import fuzzing
 from fleet import messages as m
+from fleet.testing import fuzzing
 from fleet.transport import Node, free_port, make_config
 
 from .conftest import PAPER_STARTS

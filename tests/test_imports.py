@@ -108,3 +108,11 @@ def test_no_import_cycles() -> None:
 def test_find_cycle_reports_one() -> None:
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b"}, "b": set()}) is None
+
+
+def test_runtime_does_not_import_the_test_tooling() -> None:
+    graph = import_graph()
+    assert {"fleet.testing.chaos", "fleet.testing.fuzzing"} <= set(graph)
+    bad = [f"{mod} imports {dep}" for mod, deps in graph.items() if not mod.startswith("fleet.testing")
+           for dep in sorted(deps) if dep.startswith("fleet.testing")]
+    assert not bad, "fleet.testing is test tooling, not a runtime dependency:\n" + "\n".join(bad)

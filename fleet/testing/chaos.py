@@ -28,8 +28,7 @@ from fleet.options import option_words
 from fleet.transport import Node, free_port, make_config
 from world.grid import UNKNOWN
 from world.maps import bundled_maps
-
-EXPLORE_BENCH = Path(__file__).resolve().parents[2] / "shared" / "maps" / "explore-bench"
+from world.splits import EXPLORE_BENCH_DIR as EXPLORE_BENCH
 
 
 def chaos_maps() -> list[str]:
