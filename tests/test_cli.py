@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,9 +15,7 @@ from fleet import report
 from fleet.cli import add_training_arguments, build_parser, training_arguments
 from fleet.options import option_words
 
-
-def run_fleet(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "fleet.cli", *args], capture_output=True, text=True, timeout=300)
+from .conftest import run_fleet
 
 
 def test_explore_paper_setting_writes_outputs(tmp_path: Path, room_yaml: Path) -> None:

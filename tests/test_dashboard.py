@@ -7,7 +7,6 @@ import json
 import os
 import socket
 import subprocess
-import sys
 import time
 import urllib.error
 import urllib.request
@@ -19,7 +18,7 @@ import pytest
 from fleet.options import TOKEN_ENV
 from fleet.transport import free_port
 
-FLEET = [sys.executable, "-m", "fleet.cli"]
+from .conftest import FLEET
 
 
 async def watch(port: int, token: str) -> dict:

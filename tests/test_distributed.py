@@ -21,15 +21,14 @@ from fleet import messages as m
 from fleet.transport import Node, free_port, make_config
 from world.grid import FREE, OCCUPIED, UNKNOWN
 
-from .conftest import PAPER_STARTS
+from .conftest import FLEET, STARTS, wait_until
 from .netns import netns_available, two_hosts
 
-FLEET = [sys.executable, "-m", "fleet.cli"]
 SHORT = ["--max-steps", "10"]
 
 
 def env_args(room_yaml: Path, run: str) -> list[str]:
-    return ["--map", str(room_yaml), "--starts", *(f"{r},{c}" for r, c in PAPER_STARTS), "--run", run, *SHORT]
+    return ["--map", str(room_yaml), "--starts", *STARTS, "--run", run, *SHORT]
 
 
 def rows(out: Path) -> list[dict]:
@@ -38,14 +37,6 @@ def rows(out: Path) -> list[dict]:
         return []
     with path.open() as f:
         return [r for r in csv.DictReader(f) if r.get("wall_s")]
-
-
-def wait_until(predicate, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.2)
 
 
 def robot_pids(log: Path) -> list[int]:

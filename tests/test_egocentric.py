@@ -21,7 +21,8 @@ from agents.policies import make_policy
 from agents.policies.base import Observation
 from fleet import messages as m
 from world.grid import UNKNOWN
-from world.maps import GroundTruth
+
+from .conftest import open_room
 
 
 def reference(known: np.ndarray, pose: tuple[int, int], size: int, scales: tuple[int, ...]) -> np.ndarray:
@@ -76,13 +77,6 @@ def test_outside_the_map_is_none_of_the_three_states() -> None:
     known = np.zeros((10, 10), np.uint8)
     v = egocentric_vector(known, (0, 0), 4, (4,)).reshape(3, 4, 4)
     assert v[0, 2:, 2:].min() == 1.0 and v[:, :2, :].sum() == 0.0 and v[:, :, :2].sum() == 0.0
-
-
-def open_room(h: int = 30, w: int = 40) -> GroundTruth:
-    cells = np.zeros((h, w), dtype=np.uint8)
-    cells[0, :] = cells[-1, :] = cells[:, 0] = cells[:, -1] = 1
-    cells[h // 2, 5: w - 5] = 1
-    return GroundTruth(cells, 0.1, "test_room")
 
 
 def ego_env(**kw) -> ExplorationEnv:

@@ -18,19 +18,8 @@ from fleet import messages as m
 from fleet.testing import fuzzing
 from fleet.transport import Node, free_port, make_config
 
-from .conftest import PAPER_STARTS
+from .conftest import COMPARED, FLEET, STARTS, last_json, run_fleet, trajectories
 from .netns import netns_available, two_hosts
-
-FLEET = [sys.executable, "-m", "fleet.cli"]
-STARTS = [f"{r},{c}" for r, c in PAPER_STARTS]
-
-
-def fleet(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
-    return subprocess.run([*FLEET, *args], capture_output=True, text=True, timeout=timeout)
-
-
-def last_json(p: subprocess.CompletedProcess) -> dict:
-    return json.loads(p.stdout.strip().splitlines()[-1])
 
 
 def assert_no_orphans(metrics: dict) -> None:
@@ -39,21 +28,13 @@ def assert_no_orphans(metrics: dict) -> None:
             os.kill(proc["pid"], 0)
 
 
-def trajectories(path: Path) -> list[tuple[str, ...]]:
-    with (path / "trajectories.csv").open() as f:
-        return [tuple(row) for row in csv.reader(f)]
-
-
-COMPARED = ("coverage", "d90", "d98", "overlap", "steps", "distance", "explore_bench_robot0_moves_98", "decisions")
-
-
 @pytest.mark.parametrize(("policy", "links"), [("greedy", []), ("cost_function", []),
                                                ("cost_function", ["--comm-range", "60", "--drop-rate", "0.2"])])
 @pytest.mark.slow
 def test_lockstep_equals_in_process(tmp_path: Path, room_yaml: Path, policy: str, links: list[str]) -> None:
     common = ["--map", str(room_yaml), "--starts", *STARTS, "--policy", policy, "--json", "--no-plot", *links]
-    ex = fleet("explore", *common, "--out", str(tmp_path / "explore"))
-    up = fleet("up", *common, "--out", str(tmp_path / "up"), "--quiet")
+    ex = run_fleet("explore", *common, "--out", str(tmp_path / "explore"))
+    up = run_fleet("up", *common, "--out", str(tmp_path / "up"), "--quiet")
     assert ex.returncode == 0, ex.stderr
     assert up.returncode == 0, up.stderr
     a, b = last_json(ex), last_json(up)
@@ -72,7 +53,7 @@ def test_lockstep_equals_in_process(tmp_path: Path, room_yaml: Path, policy: str
 
 @pytest.mark.slow
 def test_killed_robot_others_finish(tmp_path: Path, room_yaml: Path) -> None:
-    p = fleet("up", "--map", str(room_yaml), "--robots", "3", "--kill", "1@0.3", "--out", str(tmp_path / "k"),
+    p = run_fleet("up", "--map", str(room_yaml), "--robots", "3", "--kill", "1@0.3", "--out", str(tmp_path / "k"),
               "--json", "--no-plot", "--quiet")
     assert p.returncode == 0, p.stderr
     r = last_json(p)
@@ -90,7 +71,7 @@ def test_killed_robot_others_finish(tmp_path: Path, room_yaml: Path) -> None:
 
 @pytest.mark.slow
 def test_all_robots_killed(tmp_path: Path, room_yaml: Path) -> None:
-    p = fleet("up", "--map", str(room_yaml), "--robots", "2", "--kill", "0@0.2", "--kill", "1@0.2",
+    p = run_fleet("up", "--map", str(room_yaml), "--robots", "2", "--kill", "0@0.2", "--kill", "1@0.2",
               "--out", str(tmp_path / "all"), "--json", "--no-plot")
     assert p.returncode == 1
     assert "every robot died" in p.stderr
@@ -102,7 +83,7 @@ def test_all_robots_killed(tmp_path: Path, room_yaml: Path) -> None:
 
 @pytest.mark.slow
 def test_realtime_robots_at_different_speeds(tmp_path: Path, room_yaml: Path) -> None:
-    p = fleet("up", "--map", str(room_yaml), "--starts", *STARTS, "--clock", "realtime", "--speeds", "400", "150",
+    p = run_fleet("up", "--map", str(room_yaml), "--starts", *STARTS, "--clock", "realtime", "--speeds", "400", "150",
               "--out", str(tmp_path / "rt"), "--json", "--no-plot", "--quiet")
     assert p.returncode == 0, p.stderr
     r = last_json(p)
@@ -146,9 +127,9 @@ def test_join_and_kill_from_another_terminal(tmp_path: Path, room_yaml: Path) ->
         joiner = subprocess.Popen([*FLEET, "join", "--fleet", str(out), "--speed", "40"],
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         wait_for_status(out, lambda st: 2 in st.alive)
-        k = fleet("kill", "0", "--fleet", str(out), timeout=30)
+        k = run_fleet("kill", "0", "--fleet", str(out), timeout=30)
         assert k.returncode == 0, k.stderr
-        assert fleet("kill", "9", "--fleet", str(out), timeout=30).returncode == 1  # no such robot
+        assert run_fleet("kill", "9", "--fleet", str(out), timeout=30).returncode == 1  # no such robot
         stdout, stderr = proc.communicate(timeout=180)
         assert joiner.wait(timeout=30) == 0
     finally:
@@ -192,7 +173,7 @@ def test_ctrl_c_stops_the_fleet_and_writes_results(tmp_path: Path, room_yaml: Pa
 def test_malformed_traffic_on_every_key_is_dropped(tmp_path: Path, room_yaml: Path) -> None:
     run, port = "fuzzrun", free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    clean = fleet("explore", "--map", str(room_yaml), "--starts", *STARTS, "--json", "--no-plot",
+    clean = run_fleet("explore", "--map", str(room_yaml), "--starts", *STARTS, "--json", "--no-plot",
                   "--out", str(tmp_path / "clean"))
     proc = subprocess.Popen([*FLEET, "up", "--map", str(room_yaml), "--starts", *STARTS, "--run", run,
                              "--listen", ep, "--out", str(tmp_path / "fuzz"), "--json", "--no-plot", "--quiet"],
@@ -258,8 +239,8 @@ def test_robot_process_imports_no_torch() -> None:
 @pytest.mark.slow
 def test_world_killed_and_restarted_from_its_saved_state(tmp_path: Path, room_yaml: Path) -> None:
     out = tmp_path / "wr"
-    p = fleet("up", "--map", str(room_yaml), "--starts", *STARTS, "--kill", "world@0.5", "--out", str(out), "--json",
-              "--no-plot", "--quiet")
+    p = run_fleet("up", "--map", str(room_yaml), "--starts", *STARTS, "--kill", "world@0.5", "--out", str(out),
+                  "--json", "--no-plot", "--quiet")
     assert p.returncode == 0, p.stderr
     r = last_json(p)
     assert r["reason"] == "coverage" and r["coverage"] >= 0.98
@@ -279,7 +260,7 @@ def test_world_killed_and_restarted_from_its_saved_state(tmp_path: Path, room_ya
 def test_corrupt_world_state_is_a_clear_error(tmp_path: Path, room_yaml: Path) -> None:
     bad = tmp_path / "world_state.npz"
     bad.write_bytes(b"PK\x03\x04 truncated")
-    p = fleet("world", "--run", "ws", "--map", str(room_yaml), "--robots", "2", "--resume", str(bad),
+    p = run_fleet("world", "--run", "ws", "--map", str(room_yaml), "--robots", "2", "--resume", str(bad),
               "--listen", f"tcp/127.0.0.1:{free_port()}", "--out", str(tmp_path / "o"), timeout=60)
     assert p.returncode == 2 and "not a readable world state" in p.stderr and "Traceback" not in p.stderr
 
@@ -295,7 +276,7 @@ def pids_gone(out: Path) -> None:
 def test_a_robot_that_dies_at_start_up_stops_the_run(tmp_path: Path) -> None:
     """Without the check the world would wait --startup-timeout (120 s) for a robot that is gone."""
     out = tmp_path / "rd"
-    p = fleet("up", "--map", "office", "--policy", "learned", "--weights", str(tmp_path / "missing"),
+    p = run_fleet("up", "--map", "office", "--policy", "learned", "--weights", str(tmp_path / "missing"),
               "--out", str(out), "--quiet", timeout=120)
     assert p.returncode == 1
     assert "robot-" in p.stderr and "could not start" in p.stderr

@@ -9,7 +9,6 @@ import json
 import socket
 import struct
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -21,9 +20,9 @@ import websockets
 from fleet.live import FoxgloveLink, schema_text, serve
 from fleet.rosbag import from_ros, typestore
 from fleet.transport import free_port
+from tests.conftest import FLEET
 from tests.livefleet import RUN, FakeWorld, fake_map
 
-FLEET = [sys.executable, "-m", "fleet.cli"]
 # The protocol's names: foxglove-sdk 0.30's server speaks it as "foxglove.sdk.v1" and rejects a client offering only
 # the older "foxglove.websocket.v1" (the same ops and binary frames); Foxglove's app offers both.
 SUBPROTOCOLS = ["foxglove.websocket.v1", "foxglove.sdk.v1"]

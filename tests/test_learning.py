@@ -32,20 +32,10 @@ from agents.observation import angle_gap, bearing, select_frontier
 from agents.policies import make_policy
 from agents.policies.base import Observation
 from world.grid import FREE, OCCUPIED, UNKNOWN
-from world.maps import GroundTruth, load_map
+from world.maps import load_map
 from world.sim import World, WorldConfig
 
-
-def open_room(h: int = 30, w: int = 40) -> GroundTruth:
-    cells = np.zeros((h, w), dtype=np.uint8)
-    cells[0, :] = cells[-1, :] = cells[:, 0] = cells[:, -1] = OCCUPIED
-    cells[h // 2, 5: w - 5] = OCCUPIED  # a long wall in the middle
-    return GroundTruth(cells, 0.1, "test_room")
-
-
-def small_env(**kw) -> ExplorationEnv:
-    cfg = EnvConfig(**{"obs_size": 8, "sensor_range": 6, "max_steps": 30, "starts": ((3, 3), (26, 36)), **kw})
-    return ExplorationEnv([open_room()], cfg, seed=0)
+from .conftest import small_env
 
 
 def test_pettingzoo_parallel_api() -> None:

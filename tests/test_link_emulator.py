@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import json
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -14,10 +13,8 @@ import pytest
 from fleet.link import MECHANISM, LinkSpec, Partition, Relay
 from fleet.transport import free_port
 
-from .conftest import PAPER_STARTS
+from .conftest import FLEET, STARTS
 
-FLEET = [sys.executable, "-m", "fleet.cli"]
-STARTS = [f"{r},{c}" for r, c in PAPER_STARTS]
 COMPARED = ("coverage", "d90", "d98", "overlap", "steps", "distance", "explore_bench_robot0_moves_98", "decisions")
 
 

@@ -22,8 +22,9 @@ from world.maps import (
     save_map,
 )
 
-EXPLORE_BENCH = Path(__file__).resolve().parents[2] / "shared" / "maps" / "explore-bench"
-EXPLORE_BENCH_YAMLS = sorted(EXPLORE_BENCH.glob("*.yaml")) if EXPLORE_BENCH.is_dir() else []
+from .conftest import EXPLORE_BENCH, explore_bench_maps
+
+EXPLORE_BENCH_YAMLS = explore_bench_maps()
 needs_explore_bench = pytest.mark.skipif(
     not EXPLORE_BENCH_YAMLS, reason=f"Explore-Bench maps not found in {EXPLORE_BENCH} (shared/ folder absent)")
 

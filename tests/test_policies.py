@@ -14,8 +14,9 @@ from world.grid import FREE, OCCUPIED, UNKNOWN, Cell, is_valid_move, path_length
 from world.maps import load_map, random_starts
 from world.sim import World
 
-EXPLORE_BENCH = Path(__file__).resolve().parents[2] / "shared" / "maps" / "explore-bench"
-BENCH_MAPS = sorted(EXPLORE_BENCH.glob("*.yaml"))
+from .conftest import EXPLORE_BENCH, explore_bench_maps
+
+BENCH_MAPS = explore_bench_maps()
 
 LEFT_GOAL: Cell = (10, 10)
 RIGHT_GOAL: Cell = (10, 30)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import struct
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -16,6 +16,7 @@ import zenoh.ext as zext
 from fleet.live import ATTACHMENT_BYTES, Ros2Link, serve
 from fleet.rosbag import from_ros, typestore
 from fleet.transport import Node, free_port, make_config
+from tests.conftest import wait_until
 from tests.livefleet import RUN, FakeWorld, fake_map
 
 GRID = "nav_msgs/msg/OccupancyGrid"
@@ -25,14 +26,6 @@ POSE = "geometry_msgs/msg/PoseStamped"
 def data_key(topic: str, dds: str, msgtype: str) -> str:
     """The key rmw_zenoh's design gives a topic on domain 0, written out here independently of fleet.live."""
     return f"0/{topic}/{dds}/{typestore().hash_rihs01(msgtype)}"
-
-
-def wait_for(check: Callable[[], object], timeout: float = 20.0) -> None:
-    """Poll ``check`` until it is truthy."""
-    deadline = time.monotonic() + timeout
-    while not check():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.05)
 
 
 @pytest.fixture
@@ -66,7 +59,7 @@ def bridged() -> Iterator[tuple[Ros2Link, zenoh.Session, dict[str, list[zenoh.Sa
 
 def test_topics_arrive_with_rmw_zenoh_attachments(bridged: tuple) -> None:
     link, _, got = bridged
-    wait_for(lambda: got["map"] and len(got["pose"]) >= 3)
+    wait_until(lambda: got["map"] and len(got["pose"]) >= 3)
     ts = typestore()
     grid = ts.deserialize_cdr(got["map"][0].payload.to_bytes(), GRID)
     assert np.array_equal(from_ros(grid.data, grid.info.height, grid.info.width), fake_map())
@@ -87,7 +80,7 @@ def test_topics_arrive_with_rmw_zenoh_attachments(bridged: tuple) -> None:
 
 def test_liveliness_tokens_follow_rmw_zenoh(bridged: tuple) -> None:
     link, session, got = bridged
-    wait_for(lambda: got["map"] and got["pose"])
+    wait_until(lambda: got["map"] and got["pose"])
     zid = str(link.session.info.zid())
     keys = {str(r.ok.key_expr) for r in session.liveliness().get("@ros2_lv/0/**", timeout=2.0) if r.ok is not None}
     assert f"@ros2_lv/0/{zid}/0/0/NN/%/%/fleet_explore" in keys
@@ -106,7 +99,7 @@ def test_a_late_subscriber_still_gets_the_map(bridged: tuple) -> None:
     """/map is transient-local: an AdvancedSubscriber with history (what rmw_zenoh declares for such a
     subscription) that comes after the map was published gets it from the publisher's cache."""
     link, session, got = bridged
-    wait_for(lambda: got["map"])
+    wait_until(lambda: got["map"])
     time.sleep(1.5)  # the fake world's map never changes: no further /map message
     n = len(got["map"])
     late: list[zenoh.Sample] = []
@@ -114,7 +107,7 @@ def test_a_late_subscriber_still_gets_the_map(bridged: tuple) -> None:
                                            lambda s: late.append(s),
                                            history=zext.HistoryConfig(detect_late_publishers=True))
     try:
-        wait_for(lambda: late, timeout=10)
+        wait_until(lambda: late, timeout=10)
     finally:
         sub.undeclare()
     assert len(got["map"]) == n  # it came from the cache, not a new publication

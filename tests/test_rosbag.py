@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -24,17 +22,15 @@ from fleet.rosbag import FREE_MAX, OCCUPIED_MIN, open_map, to_ros
 from world.grid import FREE, OCCUPIED, UNKNOWN
 from world.maps import MapError, load_map
 
+from .conftest import EXPLORE_BENCH, run_fleet
+
 JAZZY = get_typestore(Stores.ROS2_JAZZY)
-
-
-def run_fleet(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "fleet.cli", *args], capture_output=True, text=True, timeout=300)
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory: pytest.TempPathFactory, request: pytest.FixtureRequest) -> dict[str, Path]:
     """A short room run (2 robots, the paper's starts, to 30%), recorded live, then exported by the CLI."""
-    room = Path(__file__).resolve().parents[2] / "shared" / "maps" / "explore-bench" / "room.yaml"
+    room = EXPLORE_BENCH / "room.yaml"
     if not room.exists():
         pytest.skip(f"Explore-Bench maps not found at {room.parent}")
     tmp = tmp_path_factory.mktemp("bag")

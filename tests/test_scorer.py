@@ -17,9 +17,7 @@ from agents.scorer import ScorerConfig, ScorerNet, ScorerTrainer, Slot, step_slo
 from agents.scorer_numpy import MASKED, NumpyScorer
 from world.grid import FREE, UNKNOWN
 
-from .conftest import PAPER_STARTS
-from .test_fleet import COMPARED, fleet, last_json, trajectories
-from .test_learning import small_env
+from .conftest import COMPARED, STARTS, last_json, run_fleet, small_env, trajectories
 
 
 def hand_map() -> np.ndarray:
@@ -208,11 +206,10 @@ def weights(tmp_path: Path) -> Path:
 
 @pytest.mark.slow
 def test_fleet_up_equals_fleet_explore(tmp_path: Path, room_yaml: Path, weights: Path) -> None:
-    starts = [f"{r},{c}" for r, c in PAPER_STARTS]
-    common = ["--map", str(room_yaml), "--starts", *starts, "--policy", "scorer", "--weights", str(weights),
+    common = ["--map", str(room_yaml), "--starts", *STARTS, "--policy", "scorer", "--weights", str(weights),
               "--json", "--no-plot"]
-    ex = fleet("explore", *common, "--out", str(tmp_path / "explore"))
-    up = fleet("up", *common, "--out", str(tmp_path / "up"), "--quiet")
+    ex = run_fleet("explore", *common, "--out", str(tmp_path / "explore"))
+    up = run_fleet("up", *common, "--out", str(tmp_path / "up"), "--quiet")
     assert ex.returncode == 0, ex.stderr
     assert up.returncode == 0, up.stderr
     a, b = last_json(ex), last_json(up)
@@ -226,13 +223,14 @@ def test_fleet_up_equals_fleet_explore(tmp_path: Path, room_yaml: Path, weights:
 @pytest.mark.slow
 def test_fleet_train_algo_scorer_then_explore(tmp_path: Path, room_yaml: Path) -> None:
     out = tmp_path / "train"
-    p = fleet("train", "--algo", "scorer", "--map", str(room_yaml), "--episodes", "2", "--envs", "2", "--eval-every",
-              "2", "--eval-episodes", "1", "--max-steps", "5", "--out", str(out), "--quiet", "--json")
+    p = run_fleet("train", "--algo", "scorer", "--map", str(room_yaml), "--episodes", "2", "--envs", "2",
+                  "--eval-every", "2", "--eval-episodes", "1", "--max-steps", "5", "--out", str(out), "--quiet",
+                  "--json")
     assert p.returncode == 0, p.stderr
     assert last_json(p)["episodes"] == 2 and (out / "scorer.npz").exists() and (out / "checkpoint.pt").exists()
-    ex = fleet("explore", "--map", str(room_yaml), "--policy", "scorer", "--weights", str(out), "--json", "--no-plot",
-               "--out", str(tmp_path / "explore"))
+    ex = run_fleet("explore", "--map", str(room_yaml), "--policy", "scorer", "--weights", str(out), "--json",
+                   "--no-plot", "--out", str(tmp_path / "explore"))
     assert ex.returncode == 0, ex.stderr
     assert last_json(ex)["coverage"] >= 0.98
-    bad = fleet("train", "--algo", "scorer", "--distributed", "--map", str(room_yaml), "--episodes", "1", "--quiet")
+    bad = run_fleet("train", "--algo", "scorer", "--distributed", "--map", str(room_yaml), "--episodes", "1", "--quiet")
     assert bad.returncode == 2 and "in process only" in bad.stderr

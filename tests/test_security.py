@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -14,7 +13,7 @@ from fleet import messages as m
 from fleet.security import Security, SecurityError, make_test_set
 from fleet.transport import Node, free_port, make_config
 
-FLEET = [sys.executable, "-m", "fleet.cli"]
+from .conftest import FLEET
 
 
 @pytest.fixture(scope="module")

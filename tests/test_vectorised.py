@@ -18,8 +18,9 @@ from agents.maddpg import Config, Trainer, train
 from agents.navigation import cell_of, path_to, survey
 from agents.observation import encode_map, select_frontier
 from agents.vector_env import VectorEnv
-from tests.test_learning import open_room, small_env
 from world.grid import FREE, OCCUPIED, UNKNOWN
+
+from .conftest import open_room, small_env
 
 
 def reference_encode_map(known: np.ndarray, positions: list, size: int) -> np.ndarray:
