@@ -75,3 +75,10 @@ def small_env(**kw) -> ExplorationEnv:
     """A two-robot training environment on :func:`open_room` with an 8x8 observation."""
     cfg = EnvConfig(**{"obs_size": 8, "sensor_range": 6, "max_steps": 30, "starts": ((3, 3), (26, 36)), **kw})
     return ExplorationEnv([open_room()], cfg, seed=0)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Every e2e test is slow too, so ``-m "not slow"`` never starts a fleet."""
+    bad = [i.nodeid for i in items if i.get_closest_marker("e2e") and not i.get_closest_marker("slow")]
+    if bad:
+        raise pytest.UsageError("e2e tests must be marked slow as well: " + ", ".join(bad))

@@ -10,6 +10,7 @@ from fleet.testing.chaos import chaos, summary
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_chaos_runs_complete_and_lose_no_cells(tmp_path: Path) -> None:
     reports = chaos(3, seed=1, out=tmp_path)
     s = summary(reports)

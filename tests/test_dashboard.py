@@ -54,6 +54,7 @@ async def watch(port: int, token: str) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_dashboard_shows_a_live_fleet_and_kills_a_robot(tmp_path: Path) -> None:
     ep, port, token = f"tcp/127.0.0.1:{free_port()}", free_port(), "t0ken"
     fleet = subprocess.Popen([*FLEET, "up", "--map", "office", "--clock", "realtime", "--speeds", "20", "--run",
@@ -94,6 +95,7 @@ def request(method: str, url: str, token: str = "") -> tuple[int, dict]:
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_token_and_run_name_that_start_with_a_dash_reach_the_dashboard_and_robots(tmp_path: Path) -> None:
     """Such values once read as missing option values; now the token travels in the environment (and stays
     out of the dashboard's command line) and the run name as --run=VALUE."""
@@ -165,6 +167,8 @@ def browser_missing() -> str:
 
 
 @pytest.mark.skipif(bool(browser_missing()), reason=browser_missing() or "ok")
+@pytest.mark.slow
+@pytest.mark.e2e
 def test_dashboard_in_a_headless_browser(tmp_path: Path) -> None:
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service

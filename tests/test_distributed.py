@@ -53,6 +53,7 @@ def dead(pid: int) -> bool:
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_distributed_training_end_to_end(tmp_path: Path, room_yaml: Path) -> None:
     out = tmp_path / "dist"
     p = subprocess.run([*FLEET, "train", "--distributed", "--arenas", "2", *env_args(room_yaml, "e2e"),
@@ -142,6 +143,7 @@ def test_weights_reach_a_robot_and_change_its_actions() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_arena_death_new_arena_and_trainer_restart(tmp_path: Path, room_yaml: Path) -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
     out = tmp_path / "faults"
@@ -201,6 +203,7 @@ def test_arena_death_new_arena_and_trainer_restart(tmp_path: Path, room_yaml: Pa
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_one_arena_learns_like_in_process_training(tmp_path: Path, room_yaml: Path) -> None:
     common = [*env_args(room_yaml, "cmp")[:-2], "--max-steps", "20", "--episodes", "8", "--eval-every", "8",
               "--quiet", "--seed", "3"]
@@ -221,6 +224,7 @@ def test_one_arena_learns_like_in_process_training(tmp_path: Path, room_yaml: Pa
 
 @pytest.mark.skipif(bool(netns_available()), reason=netns_available() or "ok")
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_trainer_and_arenas_in_two_namespaces(tmp_path: Path, room_yaml: Path) -> None:
     procs: list[subprocess.Popen] = []
     with two_hosts("train", "10.212.0", procs) as (a, b):
@@ -242,6 +246,7 @@ def test_trainer_and_arenas_in_two_namespaces(tmp_path: Path, room_yaml: Path) -
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_training_survives_malformed_traffic_on_every_key(tmp_path: Path, room_yaml: Path) -> None:
     from fleet.testing import fuzzing
 

@@ -31,6 +31,7 @@ def assert_no_orphans(metrics: dict) -> None:
 @pytest.mark.parametrize(("policy", "links"), [("greedy", []), ("cost_function", []),
                                                ("cost_function", ["--comm-range", "60", "--drop-rate", "0.2"])])
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_lockstep_equals_in_process(tmp_path: Path, room_yaml: Path, policy: str, links: list[str]) -> None:
     common = ["--map", str(room_yaml), "--starts", *STARTS, "--policy", policy, "--json", "--no-plot", *links]
     ex = run_fleet("explore", *common, "--out", str(tmp_path / "explore"))
@@ -52,9 +53,10 @@ def test_lockstep_equals_in_process(tmp_path: Path, room_yaml: Path, policy: str
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_killed_robot_others_finish(tmp_path: Path, room_yaml: Path) -> None:
     p = run_fleet("up", "--map", str(room_yaml), "--robots", "3", "--kill", "1@0.3", "--out", str(tmp_path / "k"),
-              "--json", "--no-plot", "--quiet")
+                  "--json", "--no-plot", "--quiet")
     assert p.returncode == 0, p.stderr
     r = last_json(p)
     assert r["reason"] == "coverage" and r["coverage"] >= 0.98
@@ -70,9 +72,10 @@ def test_killed_robot_others_finish(tmp_path: Path, room_yaml: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_all_robots_killed(tmp_path: Path, room_yaml: Path) -> None:
     p = run_fleet("up", "--map", str(room_yaml), "--robots", "2", "--kill", "0@0.2", "--kill", "1@0.2",
-              "--out", str(tmp_path / "all"), "--json", "--no-plot")
+                  "--out", str(tmp_path / "all"), "--json", "--no-plot")
     assert p.returncode == 1
     assert "every robot died" in p.stderr
     r = last_json(p)
@@ -82,9 +85,10 @@ def test_all_robots_killed(tmp_path: Path, room_yaml: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_realtime_robots_at_different_speeds(tmp_path: Path, room_yaml: Path) -> None:
     p = run_fleet("up", "--map", str(room_yaml), "--starts", *STARTS, "--clock", "realtime", "--speeds", "400", "150",
-              "--out", str(tmp_path / "rt"), "--json", "--no-plot", "--quiet")
+                  "--out", str(tmp_path / "rt"), "--json", "--no-plot", "--quiet")
     assert p.returncode == 0, p.stderr
     r = last_json(p)
     assert r["clock"] == "realtime" and r["coverage"] >= 0.98 and r["d98"] is not None
@@ -120,6 +124,7 @@ def wait_for_status(out: Path, predicate, timeout: float = 60) -> m.Status:
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_join_and_kill_from_another_terminal(tmp_path: Path, room_yaml: Path) -> None:
     proc, out = start_background_fleet(tmp_path, room_yaml)
     try:
@@ -147,6 +152,7 @@ def test_join_and_kill_from_another_terminal(tmp_path: Path, room_yaml: Path) ->
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_ctrl_c_stops_the_fleet_and_writes_results(tmp_path: Path, room_yaml: Path, sig: signal.Signals) -> None:
     # A shell starts background jobs with SIGINT ignored, and a child inherits that (Python then never raises
     # KeyboardInterrupt): give the fleet a default disposition, as a terminal would, however pytest was started.
@@ -170,11 +176,12 @@ def test_ctrl_c_stops_the_fleet_and_writes_results(tmp_path: Path, room_yaml: Pa
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_malformed_traffic_on_every_key_is_dropped(tmp_path: Path, room_yaml: Path) -> None:
     run, port = "fuzzrun", free_port()
     ep = f"tcp/127.0.0.1:{port}"
     clean = run_fleet("explore", "--map", str(room_yaml), "--starts", *STARTS, "--json", "--no-plot",
-                  "--out", str(tmp_path / "clean"))
+                      "--out", str(tmp_path / "clean"))
     proc = subprocess.Popen([*FLEET, "up", "--map", str(room_yaml), "--starts", *STARTS, "--run", run,
                              "--listen", ep, "--out", str(tmp_path / "fuzz"), "--json", "--no-plot", "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -208,6 +215,7 @@ def test_malformed_traffic_on_every_key_is_dropped(tmp_path: Path, room_yaml: Pa
 
 @pytest.mark.skipif(bool(netns_available()), reason=netns_available() or "ok")
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_multi_host_world_and_robots_in_two_namespaces(tmp_path: Path, room_yaml: Path) -> None:
     procs: list[subprocess.Popen] = []
     with two_hosts("fleet", "10.211.0", procs) as (a, b):
@@ -237,6 +245,7 @@ def test_robot_process_imports_no_torch() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_world_killed_and_restarted_from_its_saved_state(tmp_path: Path, room_yaml: Path) -> None:
     out = tmp_path / "wr"
     p = run_fleet("up", "--map", str(room_yaml), "--starts", *STARTS, "--kill", "world@0.5", "--out", str(out),
@@ -261,7 +270,7 @@ def test_corrupt_world_state_is_a_clear_error(tmp_path: Path, room_yaml: Path) -
     bad = tmp_path / "world_state.npz"
     bad.write_bytes(b"PK\x03\x04 truncated")
     p = run_fleet("world", "--run", "ws", "--map", str(room_yaml), "--robots", "2", "--resume", str(bad),
-              "--listen", f"tcp/127.0.0.1:{free_port()}", "--out", str(tmp_path / "o"), timeout=60)
+                  "--listen", f"tcp/127.0.0.1:{free_port()}", "--out", str(tmp_path / "o"), timeout=60)
     assert p.returncode == 2 and "not a readable world state" in p.stderr and "Traceback" not in p.stderr
 
 
@@ -277,7 +286,7 @@ def test_a_robot_that_dies_at_start_up_stops_the_run(tmp_path: Path) -> None:
     """Without the check the world would wait --startup-timeout (120 s) for a robot that is gone."""
     out = tmp_path / "rd"
     p = run_fleet("up", "--map", "office", "--policy", "learned", "--weights", str(tmp_path / "missing"),
-              "--out", str(out), "--quiet", timeout=120)
+                  "--out", str(out), "--quiet", timeout=120)
     assert p.returncode == 1
     assert "robot-" in p.stderr and "could not start" in p.stderr
     assert "missing: file not found" in p.stderr  # the end of the robot's own log says why

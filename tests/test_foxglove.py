@@ -109,6 +109,7 @@ def test_foxglove_serves_the_map_and_poses_of_a_run() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_fleet_up_with_foxglove(tmp_path: Path, room_yaml: Path) -> None:
     port = free_port()
     fleet = subprocess.Popen([*FLEET, "up", "--map", str(room_yaml), "--starts", "60,60", "150,150", "--clock",

@@ -201,6 +201,7 @@ def up(tmp: Path, room_yaml: Path, name: str, *args: str) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_lockstep_behind_a_slow_link_equals_the_clean_run(tmp_path: Path, room_yaml: Path) -> None:
     clean = up(tmp_path, room_yaml, "clean")
     slow = up(tmp_path, room_yaml, "slow", "--link", "delay 20ms jitter 5ms")
@@ -216,6 +217,7 @@ def test_lockstep_behind_a_slow_link_equals_the_clean_run(tmp_path: Path, room_y
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_lockstep_survives_a_partition_of_one_robot(tmp_path: Path, room_yaml: Path) -> None:
     clean = up(tmp_path, room_yaml, "clean")
     cut = up(tmp_path, room_yaml, "part", "--partition", "1@0.5:2")

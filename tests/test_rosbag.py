@@ -293,6 +293,7 @@ def test_yaw_of_the_origin_rotates_poses(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_fleet_up_records_a_lockstep_run(tmp_path: Path, room_yaml: Path) -> None:
     """``fleet up --rosbag``: the world process records every lock-step step; the bag ends as the run's files do."""
     out, bag = tmp_path / "up", tmp_path / "bag"

@@ -205,6 +205,7 @@ def weights(tmp_path: Path) -> Path:
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_fleet_up_equals_fleet_explore(tmp_path: Path, room_yaml: Path, weights: Path) -> None:
     common = ["--map", str(room_yaml), "--starts", *STARTS, "--policy", "scorer", "--weights", str(weights),
               "--json", "--no-plot"]

@@ -63,6 +63,7 @@ def test_only_credentialed_sessions_publish_and_read(security: Security, tmp_pat
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_secured_fleet_completes_and_keeps_outsiders_out(security: Security, tmp_path: Path) -> None:
     out = tmp_path / "secured"
     p = subprocess.Popen([*FLEET, "--security", str(security.source), "up", "--map", "office", "--clock", "realtime",

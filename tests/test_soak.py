@@ -12,6 +12,7 @@ SOAK = Path(__file__).resolve().parents[1] / "scripts" / "soak.py"
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_short_soak_holds_memory_and_drops_nothing() -> None:
     p = subprocess.run([sys.executable, str(SOAK), "--minutes", "0.7", "--robots", "4", "--map", "office",
                         "--kill-every", "12", "--speed", "4"], capture_output=True, text=True, timeout=300)
