@@ -13,7 +13,7 @@ from fleet import messages as m
 from fleet.security import Security, SecurityError, make_test_set
 from fleet.transport import Node, free_port, make_config
 
-from .conftest import FLEET
+from .conftest import FLEET, wait_until
 
 
 @pytest.fixture(scope="module")
@@ -41,6 +41,14 @@ def try_to_get_in(ep: str, sec: Security | None) -> bool:
     return True
 
 
+def delivered(sender: Node, receiver: Node, key: str, payload: bytes) -> bool:
+    """Put ``payload`` once; whether it reached ``receiver`` (a new subscription takes a moment to propagate)."""
+    sender.put_raw(key, payload)
+    item = receiver.inbox.get(timeout=0.1)
+    assert item is None or item.payload == payload
+    return item is not None
+
+
 def _none() -> Security:
     return Security(Path("none"))  # no TLS, no auth: a plain session even where FLEET_SECURITY is set
 
@@ -52,11 +60,10 @@ def test_only_credentialed_sessions_publish_and_read(security: Security, tmp_pat
         router.subscribe("fleet/s/in", "in")
         with Node(make_config("client", connect=[ep], security=security)) as member:
             member.subscribe("fleet/s/out", "out")
-            time.sleep(0.3)
-            member.put_raw("fleet/s/in", b"hello")
-            router.put_raw("fleet/s/out", b"welcome")
-            assert router.inbox.get(timeout=3).payload == b"hello"
-            assert member.inbox.get(timeout=3).payload == b"welcome"
+            wait_until(lambda: delivered(member, router, "fleet/s/in", b"hello"), 10, "hello at the router")
+            wait_until(lambda: delivered(router, member, "fleet/s/out", b"welcome"), 10, "welcome at the member")
+        while (item := router.inbox.get(timeout=0.5)) is not None:  # the repeats put before the first arrived
+            assert item.payload == b"hello"
         for name, sec in outsiders(security, tmp_path).items():
             assert not try_to_get_in(ep, sec), name
         assert router.inbox.get(timeout=0.5) is None  # nothing got in
@@ -75,15 +82,21 @@ def test_secured_fleet_completes_and_keeps_outsiders_out(security: Security, tmp
             assert time.monotonic() < deadline and p.poll() is None, "the secured fleet did not start"
             time.sleep(0.1)
         info = json.loads((out / "fleet.json").read_text())
-        time.sleep(1.0)
+
+        def member_sees_the_fleet() -> bool:
+            try:
+                with Node(make_config("client", connect=info["connect"], security=security)) as member:
+                    return bool(member.alive_tokens(m.key(info["run"], "alive", "robot", "*")))
+            except ConnectionError:  # the fleet's endpoints are not listening yet
+                return False
+
+        wait_until(member_sees_the_fleet, 60, "a credentialed member to see the fleet's robots")
         shut_out = outsiders(security, tmp_path)
         for name in ("plain tcp", "certificate of another CA"):  # every kind is tried in the test above
             sec = shut_out[name]
             for ep in info["connect"]:
                 assert not try_to_get_in(ep, sec), name
         assert p.poll() is None  # the fleet was running all along: the outsiders were refused, not late
-        with Node(make_config("client", connect=info["connect"], security=security)) as member:
-            assert member.alive_tokens(m.key(info["run"], "alive", "robot", "*"))  # a member does see the fleet
         stdout, stderr = p.communicate(timeout=240)
     finally:
         if p.poll() is None:

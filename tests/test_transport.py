@@ -14,6 +14,8 @@ import pytest
 
 from fleet.transport import Inbox, Item
 
+from .conftest import wait_until
+
 
 def test_inbox_keeps_order_and_counts_what_overflows() -> None:
     inbox = Inbox(capacity=3)
@@ -44,8 +46,9 @@ def test_bench_transport_measures_real_round_trips() -> None:
     line = p.stdout.strip().splitlines()[-1]
     n = int(line.split(": ")[1].split(" round trips")[0])
     assert 40 <= n <= 2 * 20 * 2  # 2 clients x 20 Hz x 2 s, less the first 10 of each
-    p50 = float(line.split("p50 ")[1].split(" ms")[0])
-    assert 0 < p50 < 1000
+    p50, p99 = (float(line.split(f"{q} ")[1].split(" ms")[0]) for q in ("p50", "p99"))
+    assert 0 < p50 <= p99
+    assert p50 < 50  # inside the 50 ms send period: most replies are back before the next ping
 
 
 def test_a_direct_handler_takes_samples_on_zenohs_thread_and_its_failures_reach_the_inbox() -> None:
@@ -54,8 +57,12 @@ def test_a_direct_handler_takes_samples_on_zenohs_thread_and_its_failures_reach_
     from fleet.transport import Node, free_port, make_config
 
     taken: list[bytes] = []
+    ready: list[bytes] = []
 
     def direct(item: Item) -> bool:
+        if item.payload == b"ready":  # the probes that find the subscription in place
+            ready.append(item.payload)
+            return True
         if item.payload == b"boom":
             raise RuntimeError("handler bug")
         if item.payload == b"queue me":
@@ -66,18 +73,11 @@ def test_a_direct_handler_takes_samples_on_zenohs_thread_and_its_failures_reach_
     ep = f"tcp/127.0.0.1:{free_port()}"
     with Node(make_config("peer", listen=[ep])) as rx, Node(make_config("client", connect=[ep])) as tx:
         rx.subscribe("t/direct", "d", direct)
-        deadline = time.monotonic() + 10
-        while not taken and time.monotonic() < deadline:  # until the subscription has reached the client
-            tx.put_raw("t/direct", b"ready")
-            time.sleep(0.05)
-        time.sleep(0.2)  # the last probes in flight
-        taken.clear()
+        wait_until(lambda: tx.put_raw("t/direct", b"ready") or ready, 10, "the subscription to reach the client")
         for payload in (b"one", b"boom", b"queue me", b"two"):
             tx.put_raw("t/direct", payload)
         queued = [rx.inbox.get(timeout=5), rx.inbox.get(timeout=5)]
-        deadline = time.monotonic() + 5
-        while len(taken) < 2 and time.monotonic() < deadline:
-            time.sleep(0.01)
+        wait_until(lambda: len(taken) >= 2, 5, "both handled samples")
     assert taken == [b"one", b"two"]
     assert queued[0].tag == "error" and b"RuntimeError: handler bug" in queued[0].payload
     assert (queued[1].tag, queued[1].payload) == ("d", b"queue me")
@@ -93,6 +93,7 @@ def test_must_arrive_puts_survive_a_flood_forwarded_by_the_same_peer() -> None:
 
     router_ep, peer_ep = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
     got: list[int] = []
+    floods: list[int] = []  # messages the flooder has put
     with (Node(make_config("router", listen=[router_ep])),
           Node(make_config("peer", listen=[peer_ep], connect=[router_ep])) as world,
           Node(make_config("client", connect=[peer_ep])) as robot,
@@ -109,15 +110,16 @@ def test_must_arrive_puts_survive_a_flood_forwarded_by_the_same_peer() -> None:
         def flood() -> None:
             while not stop.is_set():
                 flooder.put_raw("t/robot/flood", big)
-                time.sleep(0.01)
+                floods.append(1)
+                time.sleep(0.01)  # as fast as a flooder can: the pause only lets other threads run
 
         flooding = threading.Thread(target=flood)
         flooding.start()
         try:
-            time.sleep(0.2)
+            wait_until(lambda: len(floods) >= 2, 10, "the flood to be under way")  # the ticks go out during it
             for i in range(1000):
                 world.put_raw("t/robot/tick", str(i).encode(), must_arrive=True)
-                time.sleep(0.001)
+                time.sleep(0.001)  # a tick rate, spreading the ticks over the flood
         finally:
             stop.set()
             flooding.join()
