@@ -115,8 +115,11 @@ def test_train_writes_log_curve_actors_and_resumes(tmp_path: Path) -> None:
     rows = (out / "train.csv").read_text().strip().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["1", "2", "3"]
     p = run_fleet("explore", "--map", "office", "--policy", "learned", "--weights", str(out), "--max-steps", "50",
-                  "--no-plot", "--out", str(tmp_path / "ex"))
-    assert p.returncode in (0, 1), p.stderr  # a barely trained actor may not finish in 50 steps
+                  "--no-plot", "--json", "--out", str(tmp_path / "ex"))
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    assert r["policy"] == "learned" and 0 < r["steps"] <= 50 and r["coverage"] > 0, p.stderr
+    # A barely trained actor may not finish in 50 steps: exit 1 then, and only then.
+    assert (p.returncode, r["reason"]) in ((0, "coverage"), (0, "no_reachable_frontier"), (1, "step_limit")), p.stderr
     (tmp_path / "bad.pt").write_bytes(b"garbage")
     p = run_fleet(*common, "--resume", str(tmp_path / "bad.pt"))
     assert p.returncode == 2 and "bad.pt" in p.stderr and "Traceback" not in p.stderr

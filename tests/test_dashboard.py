@@ -65,6 +65,7 @@ def test_dashboard_shows_a_live_fleet_and_kills_a_robot(tmp_path: Path) -> None:
     try:
         seen = asyncio.run(asyncio.wait_for(watch(port, token), timeout=120))
         out, err = fleet.communicate(timeout=120)
+        assert dash.poll() is None  # still serving after the run ended
     finally:
         for p in (fleet, dash):
             if p.poll() is None:
@@ -80,7 +81,7 @@ def test_dashboard_shows_a_live_fleet_and_kills_a_robot(tmp_path: Path) -> None:
     robot1 = next(p for p in r["processes"] if p["name"] == "robot-1")
     assert robot1["signal"] == "SIGKILL"  # the dashboard's kill reached the robot process
     assert any(e["event"] == "died" and e["robot"] == 1 for e in r["events"])
-    assert dash.returncode is not None
+    assert dash.returncode == 0  # the dashboard outlives the run and stops cleanly on SIGTERM
 
 
 def request(method: str, url: str, token: str = "") -> tuple[int, dict]:

@@ -111,7 +111,7 @@ def test_weights_reach_a_robot_and_change_its_actions() -> None:
             def ask(seq: int, w: m.Weights, cells: m.Cells) -> m.Plan:
                 for _ in range(50):
                     node.put(m.key("wt", "train", "weights", 0), w)
-                    time.sleep(0.1)
+                    time.sleep(0.1)  # the weights first: a tampered set has no version to poll for
                     node.put(m.key("wt-a0", "robot", 0, "decide"),
                              m.Decide(0, seq, seq, 0, grid.shape, pose, cells, 4, 1, 10, 0.0))
                     item = node.inbox.get(timeout=2.0)
@@ -180,9 +180,11 @@ def test_arena_death_new_arena_and_trainer_restart(tmp_path: Path, room_yaml: Pa
         os.kill(procs["trainer"].pid, signal.SIGKILL)
         procs["trainer"].wait()
         before = len(rows(out))
-        time.sleep(2.0)
-        assert procs["arena1"].poll() is None and procs["arena2"].poll() is None  # paused, not gone
-        assert len(rows(out)) == before
+        # No event marks "paused": the arenas are watched for 2 s of the outage and must stay up throughout.
+        gap_end = time.monotonic() + 2.0
+        while time.monotonic() < gap_end:
+            assert procs["arena1"].poll() is None and procs["arena2"].poll() is None  # paused, not gone
+            time.sleep(0.1)
         procs["trainer"] = subprocess.Popen([*trainer_cmd, "--resume", str(out / "checkpoint.pt")],
                                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         _, err = procs["trainer"].communicate(timeout=240)
@@ -267,7 +269,7 @@ def test_training_survives_malformed_traffic_on_every_key(tmp_path: Path, room_y
                 for kind, key, payload in fuzzing.training_payloads("fz", [0], 2, rng, sniffed):
                     node.put_raw(key, payload)
                     kinds.add(kind)
-                time.sleep(0.02)
+                time.sleep(0.02)  # a round of bad messages every 20 ms while training runs
         _, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:

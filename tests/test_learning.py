@@ -86,7 +86,7 @@ def test_reward_matches_eq3_on_a_hand_checked_step() -> None:
     expected = gains / d - 2.0 * overlaps / d
     assert rew["robot_0"] == pytest.approx(expected[0]) and rew["robot_1"] == pytest.approx(expected[1])
     assert gains.sum() == w.metrics.known - known0 > 0
-    assert (w.metrics.cells_observed - own0 >= 0).all()
+    assert (w.metrics.cells_observed - own0 == gains + overlaps).all()  # the hook saw every observation
 
 
 def test_angle_rule_picks_the_cluster_in_that_direction() -> None:

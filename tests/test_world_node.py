@@ -98,7 +98,7 @@ def test_a_lockstep_step_times_out_on_a_silent_robot(world: WorldNode) -> None:
     a = m.Action(world.members[0].seq, 0, legal_step(world, 0), None, m.Cells.empty(), 0)
     world._action_direct(Item("action", m.key(RUN, "robot", 0, "action"), m.encode(a)))
     assert world.world.steps == 0  # robot 1 has not acted yet
-    time.sleep(0.1)
+    time.sleep(0.1)  # past the 0.05 s limit: the time running out is what is tested
     world._advance()
     assert world.world.steps == 1 and world.rejected["timeout: no action within the limit"] == 1
 
