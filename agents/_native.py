@@ -1,9 +1,9 @@
 """ctypes bindings of the C kernels in ``agents/_gridc.c`` (built by ``pip install``).
 
 Compiled C rather than a JIT: a robot process then needs neither numba nor LLVM,
-which keeps it small (a JIT runtime alone took about 150 MB resident per process)
-and quick to start. Arguments are raw buffer addresses of C-contiguous numpy
-arrays, checked by the Python wrappers in ``agents.gridsearch`` and friends.
+which keeps it small (no JIT runtime resident in every process) and quick to
+start. Arguments are raw buffer addresses of C-contiguous numpy arrays, checked
+by the Python wrappers in ``agents.gridsearch`` and friends.
 """
 
 from __future__ import annotations

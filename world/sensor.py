@@ -5,9 +5,9 @@ half-width ``range``; each ray walks its cells in order and stops at, and reveal
 the first occupied cell. Cells farther than ``range`` (Euclidean, centre to centre)
 are never seen; the outside of the building blocks rays and is never revealed.
 The rays are precomputed once; a scan walks them and gathers the visible cells
-in a small C kernel (``world/_scanc.c``, built by ``pip install``): 18 us per
-scan at range 35, against 80 us for a vectorized numpy walk, which pays for
-every cell of every ray however early it is blocked.
+in a small C kernel (``world/_scanc.c``, built by ``pip install``) that stops each
+ray at its first occupied cell, where a vectorized numpy walk would pay for every
+cell of every ray however early it is blocked.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ class Sensor:
     @staticmethod
     @functools.lru_cache(maxsize=8)
     def shared(range_cells: int = DEFAULT_RANGE) -> Sensor:
-        """One sensor per range for the whole process (its rays never change; building them takes ~25 ms)."""
+        """One sensor per range for the whole process (its rays never change, and building them is the costly part)."""
         return Sensor(range_cells)
 
     def bind(self, truth: np.ndarray) -> Scanner:

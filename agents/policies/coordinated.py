@@ -123,7 +123,7 @@ class CoordinatedAssignment(Policy):
             path = s.cluster_cost if v == obs.robot else cluster_costs(s, obs.teammates[v])
             others = [g for u, g in obs.claimed.items() if u != v]
             cost[i] = path + self.w_claim * visibility_loss(targets, others, self.sensor_range)
-        # Imported here: scipy.optimize adds ~50 MB to every robot process that never assigns.
+        # Imported here: scipy.optimize is a large import, which robot processes that never assign skip.
         from scipy.optimize import linear_sum_assignment
 
         rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, UNREACHABLE_COST))

@@ -35,7 +35,7 @@ def chaos_maps() -> list[str]:
     """The bundled maps below 1000x1000 plus the Explore-Bench maps where they are.
 
     ``office_cluttered`` is left out: the insides of its clutter blocks count as
-    explorable but no sensor ever sees them, so it tops out at 97.7% coverage.
+    explorable but no sensor ever sees them, so it tops out below the 98% checked here.
     """
     maps = [n for n in bundled_maps() if n not in ("campus", "office_cluttered")]
     return maps + [str(p) for p in sorted(EXPLORE_BENCH.glob("*.yaml"))]
