@@ -111,7 +111,7 @@ def test_weights_reach_a_robot_and_change_its_actions() -> None:
             def ask(seq: int, w: m.Weights, cells: m.Cells) -> m.Plan:
                 for _ in range(50):
                     node.put(m.key("wt", "train", "weights", 0), w)
-                    time.sleep(0.1)  # the weights first: a tampered set has no version to poll for
+                    time.sleep(0.1)  # the weights land before the decide (a tampered set gives no version to poll)
                     node.put(m.key("wt-a0", "robot", 0, "decide"),
                              m.Decide(0, seq, seq, 0, grid.shape, pose, cells, 4, 1, 10, 0.0))
                     item = node.inbox.get(timeout=2.0)
