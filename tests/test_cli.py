@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,9 +15,7 @@ from fleet import report
 from fleet.cli import add_training_arguments, build_parser, training_arguments
 from fleet.options import option_words
 
-
-def run_fleet(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "fleet.cli", *args], capture_output=True, text=True, timeout=300)
+from .conftest import run_fleet
 
 
 def test_explore_paper_setting_writes_outputs(tmp_path: Path, room_yaml: Path) -> None:
@@ -119,8 +115,11 @@ def test_train_writes_log_curve_actors_and_resumes(tmp_path: Path) -> None:
     rows = (out / "train.csv").read_text().strip().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["1", "2", "3"]
     p = run_fleet("explore", "--map", "office", "--policy", "learned", "--weights", str(out), "--max-steps", "50",
-                  "--no-plot", "--out", str(tmp_path / "ex"))
-    assert p.returncode in (0, 1), p.stderr  # a barely trained actor may not finish in 50 steps
+                  "--no-plot", "--json", "--out", str(tmp_path / "ex"))
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    assert r["policy"] == "learned" and 0 < r["steps"] <= 50 and r["coverage"] > 0, p.stderr
+    # A barely trained actor may not finish in 50 steps: exit 1 then, and only then.
+    assert (p.returncode, r["reason"]) in ((0, "coverage"), (0, "no_reachable_frontier"), (1, "step_limit")), p.stderr
     (tmp_path / "bad.pt").write_bytes(b"garbage")
     p = run_fleet(*common, "--resume", str(tmp_path / "bad.pt"))
     assert p.returncode == 2 and "bad.pt" in p.stderr and "Traceback" not in p.stderr

@@ -7,7 +7,6 @@ import json
 import os
 import socket
 import subprocess
-import sys
 import time
 import urllib.error
 import urllib.request
@@ -19,7 +18,7 @@ import pytest
 from fleet.options import TOKEN_ENV
 from fleet.transport import free_port
 
-FLEET = [sys.executable, "-m", "fleet.cli"]
+from .conftest import FLEET
 
 
 async def watch(port: int, token: str) -> dict:
@@ -55,6 +54,7 @@ async def watch(port: int, token: str) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_dashboard_shows_a_live_fleet_and_kills_a_robot(tmp_path: Path) -> None:
     ep, port, token = f"tcp/127.0.0.1:{free_port()}", free_port(), "t0ken"
     fleet = subprocess.Popen([*FLEET, "up", "--map", "office", "--clock", "realtime", "--speeds", "20", "--run",
@@ -65,6 +65,7 @@ def test_dashboard_shows_a_live_fleet_and_kills_a_robot(tmp_path: Path) -> None:
     try:
         seen = asyncio.run(asyncio.wait_for(watch(port, token), timeout=120))
         out, err = fleet.communicate(timeout=120)
+        assert dash.poll() is None  # still serving after the run ended
     finally:
         for p in (fleet, dash):
             if p.poll() is None:
@@ -80,7 +81,7 @@ def test_dashboard_shows_a_live_fleet_and_kills_a_robot(tmp_path: Path) -> None:
     robot1 = next(p for p in r["processes"] if p["name"] == "robot-1")
     assert robot1["signal"] == "SIGKILL"  # the dashboard's kill reached the robot process
     assert any(e["event"] == "died" and e["robot"] == 1 for e in r["events"])
-    assert dash.returncode is not None
+    assert dash.returncode == 0  # the dashboard outlives the run and stops cleanly on SIGTERM
 
 
 def request(method: str, url: str, token: str = "") -> tuple[int, dict]:
@@ -95,6 +96,7 @@ def request(method: str, url: str, token: str = "") -> tuple[int, dict]:
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_token_and_run_name_that_start_with_a_dash_reach_the_dashboard_and_robots(tmp_path: Path) -> None:
     """Such values once read as missing option values; now the token travels in the environment (and stays
     out of the dashboard's command line) and the run name as --run=VALUE."""
@@ -166,6 +168,8 @@ def browser_missing() -> str:
 
 
 @pytest.mark.skipif(bool(browser_missing()), reason=browser_missing() or "ok")
+@pytest.mark.slow
+@pytest.mark.e2e
 def test_dashboard_in_a_headless_browser(tmp_path: Path) -> None:
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service

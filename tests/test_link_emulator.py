@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import json
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -14,10 +13,8 @@ import pytest
 from fleet.link import MECHANISM, LinkSpec, Partition, Relay
 from fleet.transport import free_port
 
-from .conftest import PAPER_STARTS
+from .conftest import FLEET, STARTS
 
-FLEET = [sys.executable, "-m", "fleet.cli"]
-STARTS = [f"{r},{c}" for r, c in PAPER_STARTS]
 COMPARED = ("coverage", "d90", "d98", "overlap", "steps", "distance", "explore_bench_robot0_moves_98", "decisions")
 
 
@@ -204,6 +201,7 @@ def up(tmp: Path, room_yaml: Path, name: str, *args: str) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_lockstep_behind_a_slow_link_equals_the_clean_run(tmp_path: Path, room_yaml: Path) -> None:
     clean = up(tmp_path, room_yaml, "clean")
     slow = up(tmp_path, room_yaml, "slow", "--link", "delay 20ms jitter 5ms")
@@ -219,6 +217,7 @@ def test_lockstep_behind_a_slow_link_equals_the_clean_run(tmp_path: Path, room_y
 
 
 @pytest.mark.slow
+@pytest.mark.e2e
 def test_lockstep_survives_a_partition_of_one_robot(tmp_path: Path, room_yaml: Path) -> None:
     clean = up(tmp_path, room_yaml, "clean")
     cut = up(tmp_path, room_yaml, "part", "--partition", "1@0.5:2")

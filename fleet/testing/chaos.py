@@ -28,15 +28,14 @@ from fleet.options import option_words
 from fleet.transport import Node, free_port, make_config
 from world.grid import UNKNOWN
 from world.maps import bundled_maps
-
-EXPLORE_BENCH = Path(__file__).resolve().parents[2] / "shared" / "maps" / "explore-bench"
+from world.splits import EXPLORE_BENCH_DIR as EXPLORE_BENCH
 
 
 def chaos_maps() -> list[str]:
     """The bundled maps below 1000x1000 plus the Explore-Bench maps where they are.
 
     ``office_cluttered`` is left out: the insides of its clutter blocks count as
-    explorable but no sensor ever sees them, so it tops out at 97.7% coverage.
+    explorable but no sensor ever sees them, so it tops out below the 98% checked here.
     """
     maps = [n for n in bundled_maps() if n not in ("campus", "office_cluttered")]
     return maps + [str(p) for p in sorted(EXPLORE_BENCH.glob("*.yaml"))]
