@@ -133,18 +133,18 @@ class Arena:
             elif item.tag == "ack":
                 acked = msg.decode(item.payload, msg.Ack).seqs.get(self.s.arena, -1)
                 if acked >= self.seq:
-                    raise msg.MessageError("ack of a transition not sent yet")
+                    raise msg.MessageError("ack of a transition not sent yet", msg.ErrorCode.OUT_OF_ORDER)
                 self.acked = max(self.acked, acked)
             elif item.tag == "control":
                 if msg.decode(item.payload, msg.Control).command == "stop":
                     self.stop = True
             elif item.tag == "plan":
                 if self.env.world is None:
-                    raise msg.MessageError("plan before the first episode")
+                    raise msg.MessageError("plan before the first episode", msg.ErrorCode.OUT_OF_ORDER)
                 p = msg.decode(item.payload, msg.Plan, n_cells=self.env.world.truth.cells.size)
                 if (p.robot != msg.key_id(item.key, "robot/plan") or p.seq != self.decide_seq
                         or p.episode != self.episode):
-                    raise msg.MessageError("forged, stale or replayed plan")
+                    raise msg.MessageError("forged, stale or replayed plan", msg.ErrorCode.STALE)
                 self.plans[p.robot] = p
         except (msg.MessageError, ValueError):
             self.rejected += 1

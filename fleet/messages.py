@@ -4,8 +4,15 @@ Messages are msgpack maps ``{"v": SCHEMA_VERSION, "t": type, ...}``. Cell change
 travel compactly as two byte strings: little-endian uint32 flat indices and uint8
 states (never whole maps, except the fused-map snapshot a joining robot fetches).
 :func:`decode` enforces size limits and validates every field, raising
-:class:`MessageError` on anything malformed, so a receiver can count and drop it;
-nothing is ever unpickled.
+:class:`MessageError` (with an :class:`ErrorCode`) on anything malformed, so a receiver
+can count and drop it; nothing is ever unpickled.
+
+Each message is defined once, as a :mod:`msgspec` ``Struct``: its fields, their types
+and bounds (``Annotated[int, Meta(ge=0)]``: an int, never a bool), and its tag ``t``.
+msgspec encodes it and decodes and validates it in C; what a type cannot say (cells
+inside the receiver's map, array lengths that follow other fields, a checksum) is the
+message's own ``_check``, and a message's arrays travel as little-endian bytes (its
+``__post_init__`` gives them their dtype and shape).
 
 Key expressions, all under ``fleet/<run>/``:
 
@@ -38,26 +45,51 @@ and each arena's own world and robots talk under ``fleet/<run>-a<arena>/``:
 
 from __future__ import annotations
 
+import enum
 import math
-from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Annotated, Any, NamedTuple
 
-import msgpack
+import msgspec
 import numpy as np
+from msgspec import Meta, field
 
 from agents.actor_numpy import weights_digest
 from agents.observation import DIRECTION_WEIGHT, ObsSpec
-from world.grid import Cell
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: teammates, claims and acks are msgpack maps (1: lists of [id, ...] pairs)
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024
 MAX_CELLS = 16_000_000  # 4000 x 4000
 MAX_ROBOTS = 1024
 MAX_SIDE = 4000
 
 
+class ErrorCode(enum.Enum):
+    """Why a message was refused: what receivers count (the value is a short label for their counters)."""
+
+    TOO_LARGE = "too large"  # over MAX_MESSAGE_BYTES, before any parsing
+    NOT_MSGPACK = "not msgpack"  # malformed, truncated or too deeply nested
+    NOT_A_MAP = "not a map"
+    BAD_VERSION = "bad schema version"  # missing, not an int, or not SCHEMA_VERSION
+    UNKNOWN_TYPE = "unknown type"  # ``t`` missing, not a string, or no fleet message
+    WRONG_TYPE = "wrong type"  # a fleet message, not one this receiver expects here
+    BAD_FIELD = "bad field"  # missing, mistyped, out of its range, or inconsistent with other fields
+    OUT_OF_BOUNDS = "out of bounds"  # cells or poses outside the receiver's map, or a map of another shape
+    BAD_CHECKSUM = "bad checksum"  # weights that do not match their SHA-256
+    BAD_KEY = "bad key"  # a key expression that is not the fleet's
+    FORGED = "forged robot id"  # well formed, but its id is not the one of the key it came on
+    STALE = "stale or replayed"  # an old, repeated or reordered message
+    OUT_OF_ORDER = "out of order"  # ahead of what the receiver has seen
+    NOT_IN_RUN = "not in the run"  # from a robot the receiver does not count as a member
+    ILLEGAL_MOVE = "illegal move"  # a move or start cell the world does not allow
+    REFUSED = "refused"  # any other refusal by a receiver
+
+
 class MessageError(ValueError):
-    """A message that cannot be accepted; the text says why."""
+    """A message that cannot be accepted: :attr:`code` says why, for counting; the text says it for people."""
+
+    def __init__(self, message: str, code: ErrorCode = ErrorCode.REFUSED) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 # ----------------------------------------------------------------------------- keys
@@ -114,26 +146,26 @@ def parse_key(text: str) -> ParsedKey:
     """
     parts = text.split("/")
     if len(parts) < 3 or parts[0] != "fleet":
-        raise MessageError(f"not a fleet key: {text!r}")
+        raise MessageError(f"not a fleet key: {text!r}", ErrorCode.BAD_KEY)
     try:
         run = check_run_name(parts[1])
     except ValueError as exc:
-        raise MessageError(f"bad run name in a key: {text!r} ({exc})") from None
+        raise MessageError(f"bad run name in a key: {text!r} ({exc})", ErrorCode.BAD_KEY) from None
     rest = parts[2:]
     for template in KEY_TEMPLATES:
         if len(template) == len(rest) and all(t in (ID, r) for t, r in zip(template, rest, strict=True)):
             ids = [r for t, r in zip(template, rest, strict=True) if t == ID]
             if not all(_canonical_id(v) for v in ids):
-                raise MessageError(f"bad id in a key (not a non-negative integer): {text!r}")
+                raise MessageError(f"bad id in a key (not a non-negative integer): {text!r}", ErrorCode.BAD_KEY)
             return ParsedKey(run, _kind(template), int(ids[0]) if ids else None)
-    raise MessageError(f"not a fleet key: {text!r}")
+    raise MessageError(f"not a fleet key: {text!r}", ErrorCode.BAD_KEY)
 
 
 def key_id(text: str, *kinds: str) -> int:
     """The id of a key of one of ``kinds`` (e.g. ``alive/robot``); :class:`MessageError` for any other key."""
     parsed = parse_key(text)
     if parsed.kind not in kinds or parsed.id is None:
-        raise MessageError(f"not a key of {' or '.join(kinds)}: {text!r}")
+        raise MessageError(f"not a key of {' or '.join(kinds)}: {text!r}", ErrorCode.BAD_KEY)
     return parsed.id
 
 
@@ -142,14 +174,104 @@ def _canonical_id(text: str) -> bool:
     return text.isascii() and text.isdigit() and (text == "0" or text[0] != "0")
 
 
+# ----------------------------------------------------------------------------- field types
+
+MAX_OBS_DIM = 1 << 20
+MAX_LAYERS = 16
+MAX_ITEMS = MAX_ROBOTS * 4  # items of a free-form list (result metrics), and acks (one per arena)
+MAX_PATH = 1 << 20
+_MAX_FLOAT = 1.7976931348623157e308  # ge/le bounds refuse NaN and infinities too
+
+Count = Annotated[int, Meta(ge=0, le=2**62)]  # steps, sequence numbers, episodes: an int, never a bool
+RobotId = Annotated[int, Meta(ge=0, le=MAX_ROBOTS - 1)]
+ArenaId = Annotated[int, Meta(ge=0, le=2**31)]
+Seq = Annotated[int, Meta(ge=-1)]  # an acked sequence number or an arena, or a weight version (-1: none yet)
+Finite = Annotated[float, Meta(ge=-_MAX_FLOAT, le=_MAX_FLOAT)]  # a float or an int, never NaN or infinite
+NonNegative = Annotated[float, Meta(ge=0.0, le=_MAX_FLOAT)]
+Fraction = Annotated[float, Meta(ge=0.0, le=1.0)]
+Weight = Annotated[float, Meta(ge=0.0, le=1e6)]
+Name = Annotated[str, Meta(max_length=64)]
+Side = Annotated[int, Meta(ge=1, le=MAX_SIDE)]
+Shape = tuple[Side, Side]  # (rows, cols)
+Coord = Annotated[int, Meta(ge=0, le=MAX_SIDE - 1)]
+GridCell = tuple[Coord, Coord]  # (row, col); inside the receiver's map or the message's shape (``_check``)
+ObsSize = Annotated[int, Meta(ge=1, le=1024)]
+Dim = Annotated[int, Meta(ge=1, le=MAX_OBS_DIM)]
+Scales = Annotated[tuple[int, ...], Meta(max_length=16)]  # checked with the kind and size by ObsSpec
+Bound = Annotated[int, Meta(ge=1, le=1 << 20)]
+
+
+def _set(msg: msgspec.Struct, name: str, value: object) -> None:
+    msgspec.structs.force_setattr(msg, name, value)
+
+
+class _Received(np.ndarray):
+    """An array field's bytes just off the wire (uint8): the message's ``__post_init__`` gives them dtype and shape.
+
+    Only :func:`_dec_hook` makes one and every ``__post_init__`` replaces it, so none outlives decoding.
+    """
+
+
+def _floats(a: object, shape: tuple[int, ...], name: str) -> np.ndarray:
+    """A float32 array of ``shape``: received bytes checked (the length, every value finite), or a sender's values."""
+    if type(a) is not _Received:
+        return np.asarray(a, np.float32)
+    want = math.prod(shape) * 4
+    if a.size != want:
+        raise MessageError(f"{name} must be {want} bytes of float32 for shape {list(shape)}", ErrorCode.BAD_FIELD)
+    out = a.view(np.ndarray).view("<f4").reshape(shape).astype(np.float32)
+    if not np.isfinite(out).all():
+        raise MessageError(f"{name} holds a NaN or infinite value", ErrorCode.BAD_FIELD)
+    return out
+
+
+def _within(index: np.ndarray, n_cells: int | None, name: str) -> None:
+    if n_cells is not None and index.size and index.max() >= n_cells:
+        raise MessageError(f"{name}: index {int(index.max())} outside a map of {n_cells} cells",
+                           ErrorCode.OUT_OF_BOUNDS)
+
+
+def _inside(cell: tuple[int, int] | None, shape: tuple[int, int] | None, name: str) -> None:
+    if cell is not None and shape is not None and not (cell[0] < shape[0] and cell[1] < shape[1]):
+        raise MessageError(f"{name} {list(cell)} lies outside the map", ErrorCode.OUT_OF_BOUNDS)
+
+
+def _same_shape(got: tuple[int, int], expected: tuple[int, int] | None) -> None:
+    if expected is not None and tuple(got) != tuple(expected):
+        raise MessageError(f"map shape {list(got)} differs from the expected {list(expected)}", ErrorCode.OUT_OF_BOUNDS)
+
+
+def _obs(kind: str, size: int, scales: tuple[int, ...]) -> None:
+    try:
+        ObsSpec(kind, size, scales)
+    except ValueError as exc:
+        raise MessageError(str(exc), ErrorCode.BAD_FIELD) from None
+
+
 # ----------------------------------------------------------------------------- cells
 
-@dataclass(frozen=True)
 class Cells:
-    """Cell changes: flat indices (uint32) and their states (uint8)."""
+    """Cell changes: flat indices and their states (uint8); on the wire ``[uint32 index bytes, state bytes]``."""
 
+    __slots__ = ("index", "state")
     index: np.ndarray
     state: np.ndarray
+
+    def __init__(self, index: np.ndarray, state: np.ndarray) -> None:
+        object.__setattr__(self, "index", index)
+        object.__setattr__(self, "state", state)
+
+    def __setattr__(self, name: str, value: object) -> None:
+        raise AttributeError(f"Cells are immutable: cannot set {name!r}")
+
+    def __repr__(self) -> str:
+        return f"Cells(index={self.index!r}, state={self.state!r})"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Cells) and np.array_equal(self.index, other.index) and np.array_equal(
+            self.state, other.state)
+
+    __hash__ = None  # type: ignore[assignment]
 
     @staticmethod
     def empty() -> Cells:
@@ -159,23 +281,23 @@ class Cells:
         return int(self.index.size)
 
     def pack(self) -> list:
-        return [self.index.astype("<u4").tobytes(), self.state.astype(np.uint8).tobytes()]
+        return [np.ascontiguousarray(self.index, "<u4").tobytes(), np.ascontiguousarray(self.state, np.uint8).tobytes()]
 
     @staticmethod
-    def unpack(obj: object, n_cells: int | None) -> Cells:
+    def unpack(obj: object, n_cells: int | None = None) -> Cells:
         """Cells from ``[index bytes, state bytes]``; ``state`` is a read-only view of the message."""
-        if not (isinstance(obj, list) and len(obj) == 2 and type(obj[0]) is bytes and type(obj[1]) is bytes):
-            raise MessageError("cells must be [index bytes, state bytes]")
+        if not (type(obj) is list and len(obj) == 2 and type(obj[0]) is bytes and type(obj[1]) is bytes):
+            raise MessageError("cells must be [index bytes, state bytes]", ErrorCode.BAD_FIELD)
         raw_i, raw_s = obj
         if len(raw_i) != 4 * len(raw_s):
-            raise MessageError(f"cells: {len(raw_i)} index bytes do not match {len(raw_s)} state bytes")
+            raise MessageError(f"cells: {len(raw_i)} index bytes do not match {len(raw_s)} state bytes",
+                               ErrorCode.BAD_FIELD)
         if len(raw_s) > MAX_CELLS:
-            raise MessageError(f"cells: {len(raw_s)} cells exceed the limit of {MAX_CELLS}")
+            raise MessageError(f"cells: {len(raw_s)} cells exceed the limit of {MAX_CELLS}", ErrorCode.BAD_FIELD)
         if raw_s.translate(None, _STATES):  # what is left once 0, 1 and 2 are deleted
-            raise MessageError("cells: a state is not 0, 1 or 2")
+            raise MessageError("cells: a state is not 0, 1 or 2", ErrorCode.BAD_FIELD)
         index = np.frombuffer(raw_i, dtype="<u4")
-        if n_cells is not None and index.size and index.max() >= n_cells:
-            raise MessageError(f"cells: index {int(index.max())} outside a map of {n_cells} cells")
+        _within(index, n_cells, "cells")
         return Cells(index.astype(np.int64), np.frombuffer(raw_s, dtype=np.uint8))
 
 
@@ -184,8 +306,20 @@ _STATES = bytes([0, 1, 2])
 
 # ----------------------------------------------------------------------------- messages
 
-@dataclass(frozen=True)
-class Tick:
+class Message(msgspec.Struct, frozen=True, kw_only=True, tag_field="t"):
+    """A fleet message: a msgpack map of its fields, its tag ``t`` and the schema version ``v``.
+
+    :func:`decode` has msgspec check every field's type and range, then calls :meth:`_check`
+    for what the types cannot say (bounds against the receiver's map, consistency, checksums).
+    """
+
+    v: int = SCHEMA_VERSION  # decode checks it is present and SCHEMA_VERSION before the fields
+
+    def _check(self, n_cells: int | None, shape: tuple[int, int] | None) -> None:
+        """Raise :class:`MessageError` unless the decoded message fits the receiver (``n_cells``, ``shape``)."""
+
+
+class Tick(Message, tag="tick"):
     """World -> robot: what the robot learned since its last action, and its teammates.
 
     ``sensed`` is what its sensor saw at its new pose, ``fused`` the cells others
@@ -193,20 +327,28 @@ class Tick:
     teammates' poses and goals (sent only to policies that use them).
     """
 
-    step: int
-    seq: int
-    robot: int
-    shape: tuple[int, int]
-    pose: Cell
+    step: Count
+    seq: Count
+    robot: RobotId
+    shape: Shape
+    pose: GridCell
     sensed: Cells
     fused: Cells
-    mates: dict[int, Cell] = field(default_factory=dict)
-    claimed: dict[int, Cell] = field(default_factory=dict)
+    mates: Annotated[dict[RobotId, GridCell], Meta(max_length=MAX_ROBOTS)] = field(default_factory=dict)
+    claimed: Annotated[dict[RobotId, GridCell], Meta(max_length=MAX_ROBOTS)] = field(default_factory=dict)
     done: bool = False
 
+    def _check(self, n_cells, shape) -> None:
+        _same_shape(self.shape, shape)
+        n = self.shape[0] * self.shape[1]
+        _within(self.sensed.index, n, "sensed")
+        _within(self.fused.index, n, "fused")
+        for name, cells in (("pose", [self.pose]), ("mates", self.mates.values()), ("claimed", self.claimed.values())):
+            for c in cells:
+                _inside(c, self.shape, name)
 
-@dataclass(frozen=True)
-class Action:
+
+class Action(Message, tag="action"):
     """Robot -> world: the cell the robot moves to (``None``: it stays) and its goal.
 
     ``seq`` repeats the sequence number of the tick it answers (one action per tick).
@@ -214,108 +356,171 @@ class Action:
     the world checks them against what it served and counts any mismatch as rejected.
     """
 
-    seq: int
-    robot: int
-    move: Cell | None
-    goal: Cell | None
+    seq: Count
+    robot: RobotId
+    move: GridCell | None
+    goal: GridCell | None
     delta: Cells
-    decisions: int = 0
+    decisions: Count = 0
+
+    def _check(self, n_cells, shape) -> None:
+        _inside(self.move, shape, "move")
+        _inside(self.goal, shape, "goal")
+        _within(self.delta.index, n_cells, "delta")
 
 
-@dataclass(frozen=True)
-class Hello:
+class Hello(Message, tag="hello"):
     """Robot -> world, once: a robot process is up and wants a place in the run."""
 
-    robot: int
-    policy: str
+    robot: RobotId
+    policy: Name
     uses_shared: bool
-    start: Cell | None
-    pid: int
+    start: GridCell | None
+    pid: Annotated[int, Meta(ge=0, le=2**31)]
+
+    def _check(self, n_cells, shape) -> None:
+        _inside(self.start, shape, "start")
 
 
-@dataclass(frozen=True)
-class Status:
+class Status(Message, tag="status"):
     """World -> anyone: progress of the run."""
 
-    step: int
-    coverage: float
-    distance: float
-    alive: list[int]
-    elapsed_s: float
+    step: Count
+    coverage: Fraction
+    distance: NonNegative
+    alive: Annotated[list[RobotId], Meta(max_length=MAX_ROBOTS)]
+    elapsed_s: NonNegative
     done: bool = False
-    reason: str = ""
+    reason: Name = ""
 
 
-@dataclass(frozen=True)
-class Control:
+COMMANDS = ("stop", "kill")
+
+
+class Control(Message, tag="control"):
     """Anyone -> world and robots: ``stop`` the run, or ``kill`` one robot."""
 
-    command: str
-    robot: int = -1
+    command: Name
+    robot: Annotated[int, Meta(ge=-1, le=MAX_ROBOTS - 1)] = -1
+
+    def _check(self, n_cells, shape) -> None:
+        if self.command not in COMMANDS:
+            raise MessageError(f"unknown command {self.command!r}", ErrorCode.BAD_FIELD)
 
 
-@dataclass(frozen=True)
-class MapSnapshot:
+class MapSnapshot(Message, tag="map"):
     """World -> joining robot: the whole fused map (states as uint8 bytes)."""
 
-    shape: tuple[int, int]
-    cells: bytes
-    step: int
+    shape: Shape
+    cells: Annotated[bytes, Meta(max_length=MAX_CELLS)]
+    step: Count
+
+    def _check(self, n_cells, shape) -> None:
+        _same_shape(self.shape, shape)
+        if len(self.cells) != self.shape[0] * self.shape[1]:
+            raise MessageError("map cells must be rows*cols bytes", ErrorCode.BAD_FIELD)
+        if self.cells.translate(None, _STATES):
+            raise MessageError("map: a state is not 0, 1 or 2", ErrorCode.BAD_FIELD)
 
 
-@dataclass(frozen=True)
-class Result:
+class Result(Message, tag="result"):
     """World -> launcher: the final metrics (a JSON-like dict)."""
 
     metrics: dict
 
+    def _check(self, n_cells, shape) -> None:
+        _json_like(self.metrics, "metrics")
 
-@dataclass(frozen=True)
-class Decide:
+
+def _json_like(obj: object, name: str) -> None:
+    """Free-form content within the old limits: string keys, at most 256 keys a map and MAX_ITEMS items a list."""
+    if type(obj) is dict:
+        if len(obj) > 256 or not all(type(k) in (str, bytes) for k in obj):
+            raise MessageError(f"{name}: a map must have at most 256 string keys", ErrorCode.BAD_FIELD)
+        for v in obj.values():
+            _json_like(v, name)
+    elif type(obj) is list:
+        if len(obj) > MAX_ITEMS:
+            raise MessageError(f"{name}: a list of more than {MAX_ITEMS} items", ErrorCode.BAD_FIELD)
+        for v in obj:
+            _json_like(v, name)
+    elif type(obj) is str and len(obj) > 1 << 20:
+        raise MessageError(f"{name}: a string longer than 2^20 characters", ErrorCode.BAD_FIELD)
+    elif type(obj) not in (str, bytes, int, float, bool, type(None)):
+        raise MessageError(f"{name}: a {type(obj).__name__} is not JSON-like", ErrorCode.BAD_FIELD)
+
+
+class Decide(Message, tag="decide"):
     """Arena world -> robot, training mode: what the robot's map gained; choose a direction now.
 
     A new ``episode`` number means a fresh episode: the robot starts an empty local map.
     ``done`` ends the robot's training work.
     """
 
-    episode: int
-    step: int
-    seq: int
-    robot: int
-    shape: tuple[int, int]
-    pose: Cell
+    episode: Count
+    step: Count
+    seq: Count
+    robot: RobotId
+    shape: Shape
+    pose: GridCell
     cells: Cells
-    obs_size: int
-    min_frontier: int
-    max_moves: int
-    noise: float
+    obs_size: ObsSize
+    min_frontier: Bound
+    max_moves: Bound
+    noise: Annotated[float, Meta(ge=0.0, le=100.0)]
     done: bool = False
-    direction_weight: float = DIRECTION_WEIGHT  # the action -> frontier rule's weights (agents.observation)
-    info_weight: float = 0.0
-    obs: str = "pooled"  # the observation kind, size and scales to encode with (agents.observation.ObsSpec)
-    obs_scales: tuple[int, ...] = ()
+    direction_weight: Weight = DIRECTION_WEIGHT  # the action -> frontier rule's weights (agents.observation)
+    info_weight: Weight = 0.0
+    obs: Name = "pooled"  # the observation kind, size and scales to encode with (agents.observation.ObsSpec)
+    obs_scales: Scales = ()
+
+    def _check(self, n_cells, shape) -> None:
+        _same_shape(self.shape, shape)
+        _inside(self.pose, self.shape, "pose")
+        _within(self.cells.index, self.shape[0] * self.shape[1], "cells")
+        _obs(self.obs, self.obs_size, self.obs_scales)
 
 
-@dataclass(frozen=True)
-class Plan:
-    """Robot -> arena world: the direction it chose and the path (flat cell indices) it selected."""
+class Plan(Message, tag="plan"):
+    """Robot -> arena world: the direction it chose and the path (flat cell indices) it selected.
 
-    seq: int
-    robot: int
-    episode: int
-    action: float
+    ``path`` is int64; it travels as little-endian uint32 bytes.
+    """
+
+    seq: Count
+    robot: RobotId
+    episode: Count
+    action: Annotated[float, Meta(ge=-math.pi - 1e-6, le=math.pi + 1e-6)]
     path: np.ndarray
-    weights_version: int
+    weights_version: Seq
+
+    def __post_init__(self) -> None:
+        path = self.path
+        if type(path) is _Received:
+            if path.size % 4 or path.size // 4 > MAX_PATH:
+                raise MessageError("path must be uint32 flat indices (at most 2^20)", ErrorCode.BAD_FIELD)
+            _set(self, "path", path.view(np.ndarray).view("<u4").astype(np.int64))
+        else:
+            _set(self, "path", np.asarray(path, np.int64))
+
+    def _check(self, n_cells, shape) -> None:
+        _within(self.path, n_cells, "path")
 
 
-@dataclass(frozen=True)
-class Transition:
-    """Arena world -> trainer: one joint step (o, s, a, r, o', s', done) of ``n`` robots, float32 arrays."""
+_TRANSITION_ARRAYS = ("obs", "state", "actions", "rewards", "next_obs", "next_state")
 
-    arena: int
-    seq: int
-    episode: int
-    step: int
+
+class Transition(Message, tag="transition"):
+    """Arena world -> trainer: one joint step (o, s, a, r, o', s', done) of ``n`` robots, float32 arrays.
+
+    The arrays travel as little-endian float32 bytes, with ``n``, ``obs_dim`` and ``state_dim``
+    (set from the arrays when a sender builds one) giving their shapes.
+    """
+
+    arena: ArenaId
+    seq: Count
+    episode: Count
+    step: Count
     obs: np.ndarray  # (n, obs_dim)
     state: np.ndarray  # (state_dim,)
     actions: np.ndarray  # (n,)
@@ -323,125 +528,160 @@ class Transition:
     next_obs: np.ndarray
     next_state: np.ndarray
     done: bool
-    versions: list[int]  # the weight version each robot acted with
+    versions: Annotated[list[Seq], Meta(max_length=MAX_ROBOTS)]  # the weight version each robot acted with
+    n: Annotated[int, Meta(ge=1, le=MAX_ROBOTS)] = 0
+    obs_dim: Dim = 0
+    state_dim: Dim = 0
+
+    def __post_init__(self) -> None:
+        if type(self.obs) is _Received:
+            if not (self.n and self.obs_dim and self.state_dim):
+                raise MessageError("n, obs_dim and state_dim are required", ErrorCode.BAD_FIELD)
+        else:
+            obs, state = np.asarray(self.obs), np.asarray(self.state)
+            _set(self, "n", int(obs.shape[0]))
+            _set(self, "obs_dim", int(obs.shape[1]))
+            _set(self, "state_dim", int(state.size))
+        n, d, sd = self.n, self.obs_dim, self.state_dim
+        shapes = {"obs": (n, d), "next_obs": (n, d), "state": (sd,), "next_state": (sd,), "actions": (n,),
+                  "rewards": (n,)}
+        for name in _TRANSITION_ARRAYS:
+            _set(self, name, _floats(getattr(self, name), shapes[name], name))
+
+    def _check(self, n_cells, shape) -> None:
+        if len(self.versions) != self.n:
+            raise MessageError("versions must be one weight version (>= -1) per robot", ErrorCode.BAD_FIELD)
 
 
-@dataclass(frozen=True)
-class EpisodeEnd:
+class EpisodeEnd(Message, tag="episode"):
     """Arena world -> trainer: the summary of one finished training episode."""
 
-    arena: int
-    episode: int
-    reward: float
-    coverage: float
-    d98: float | None
-    overlap: float
-    steps: int
-    wall_s: float
+    arena: ArenaId
+    episode: Count
+    reward: Finite
+    coverage: Fraction
+    d98: NonNegative | None
+    overlap: NonNegative
+    steps: Count
+    wall_s: NonNegative
 
 
-@dataclass(frozen=True)
-class Weights:
-    """Trainer -> robot: one robot's actor, layer by layer (float32), with a version and a SHA-256."""
+class Layer(msgspec.Struct, frozen=True, array_like=True):
+    """One actor layer, on the wire ``[[rows, cols], weight bytes, bias bytes]`` (little-endian float32)."""
 
-    version: int
-    robot: int
-    algo: str
-    obs_size: int
-    weights: list[np.ndarray]
-    biases: list[np.ndarray]
-    sha256: str
-    obs: str = "pooled"  # the observation the actor takes, with obs_size (agents.observation.ObsSpec)
-    obs_scales: tuple[int, ...] = ()
+    shape: tuple[Dim, Dim]
+    weight: np.ndarray  # (rows, cols) float32
+    bias: np.ndarray  # (rows,) float32
+
+    def __post_init__(self) -> None:
+        if type(self.weight) is not _Received:
+            _set(self, "shape", tuple(int(s) for s in np.shape(self.weight)))
+        _set(self, "weight", _floats(self.weight, self.shape, "weight"))
+        _set(self, "bias", _floats(self.bias, self.shape[:1], "bias"))
 
 
-@dataclass(frozen=True)
-class Ack:
+class Weights(Message, tag="weights"):
+    """Trainer -> robot: one robot's actor, layer by layer (float32), with a version and a SHA-256.
+
+    Build one with :func:`weights_message` (it computes the SHA-256 that :func:`decode` checks).
+    """
+
+    version: Count
+    robot: RobotId
+    algo: Name
+    obs_size: ObsSize
+    layers: Annotated[list[Layer], Meta(min_length=1, max_length=MAX_LAYERS)]
+    sha256: Name
+    obs: Name = "pooled"  # the observation the actor takes, with obs_size (agents.observation.ObsSpec)
+    obs_scales: Scales = ()
+
+    @property
+    def weights(self) -> list[np.ndarray]:
+        return [layer.weight for layer in self.layers]
+
+    @property
+    def biases(self) -> list[np.ndarray]:
+        return [layer.bias for layer in self.layers]
+
+    def _check(self, n_cells, shape) -> None:
+        if weights_digest([a for layer in self.layers for a in (layer.bias, layer.weight)]) != self.sha256:
+            raise MessageError("weights do not match their sha256 (corrupt or tampered)", ErrorCode.BAD_CHECKSUM)
+        _obs(self.obs, self.obs_size, self.obs_scales)
+
+
+def weights_message(version: int, robot: int, algo: str, obs_size: int, weights: list[np.ndarray],
+                    biases: list[np.ndarray], obs: str = "pooled", obs_scales: tuple[int, ...] = ()) -> Weights:
+    """A :class:`Weights` message with its SHA-256 computed (the order :func:`decode` checks)."""
+    layers = [Layer((0, 0), np.asarray(w, np.float32), np.asarray(b, np.float32))
+              for w, b in zip(weights, biases, strict=True)]
+    digest = weights_digest([a for layer in layers for a in (layer.bias, layer.weight)])
+    return Weights(version, robot, algo, obs_size, layers, digest, obs, tuple(obs_scales))
+
+
+class Ack(Message, tag="ack"):
     """Trainer -> arenas: updates so far and, per arena, the last transition ``seq`` learned from.
 
     An arena keeps at most a few transitions ahead of its ack (flow control: the
     trainer's queue and the policy lag stay bounded).
     """
 
-    updates: int
-    seqs: dict[int, int]
+    updates: Count
+    seqs: Annotated[dict[Seq, Seq], Meta(max_length=MAX_ITEMS)]
 
 
-COMMANDS = ("stop", "kill")
-
-# ----------------------------------------------------------------------------- encode
-
-def _cell(c: Cell | None) -> list | None:
-    return None if c is None else [int(c[0]), int(c[1])]
-
-
-def _cells_dict(d: dict[int, Cell]) -> list:
-    return [[int(k), int(v[0]), int(v[1])] for k, v in sorted(d.items())]
+MESSAGE_TYPES: tuple[type[Message], ...] = (Tick, Action, Hello, Status, Control, MapSnapshot, Result, Decide, Plan,
+                                            Transition, EpisodeEnd, Weights, Ack)
+"""Every message the fleet exchanges."""
+TAGS: dict[type[Message], str] = {t: t.__struct_config__.tag for t in MESSAGE_TYPES}
+"""Each message type's ``t`` on the wire."""
+_BY_TAG = {tag: t for t, tag in TAGS.items()}
 
 
-def encode(msg: object) -> bytes:
+# ----------------------------------------------------------------------------- encode and decode
+
+def _enc_hook(obj: object) -> object:
+    """What msgspec cannot encode itself: cells, arrays as little-endian bytes, numpy scalars."""
+    if type(obj) is Cells:
+        return obj.pack()
+    if isinstance(obj, np.ndarray):  # a message's __post_init__ left its arrays float32 or int64 (cell indices)
+        if obj.dtype == np.float32:
+            return np.ascontiguousarray(obj, "<f4").tobytes()
+        if obj.dtype == np.int64:
+            return np.ascontiguousarray(obj, "<u4").tobytes()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"a message cannot hold a {type(obj).__name__}")
+
+
+def _dec_hook(kind: type, obj: object) -> object:
+    """The types msgspec does not know: cells, and arrays (their bytes, typed by the message's ``__post_init__``)."""
+    if kind is Cells:
+        return Cells.unpack(obj)
+    if kind is np.ndarray:
+        if type(obj) is not bytes:
+            raise MessageError("an array must be bytes", ErrorCode.BAD_FIELD)
+        return np.frombuffer(obj, np.uint8).view(_Received)
+    raise TypeError(f"no decoder for {kind!r}")
+
+
+class _Envelope(msgspec.Struct):
+    v: Any = None
+    t: Any = None
+
+
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
+_ENVELOPE = msgspec.msgpack.Decoder(_Envelope)
+_DECODERS: dict[type[Message], msgspec.msgpack.Decoder] = {
+    t: msgspec.msgpack.Decoder(t, dec_hook=_dec_hook) for t in MESSAGE_TYPES}
+_DECODE_ERRORS = (msgspec.MsgspecError, RecursionError, ValueError, TypeError, KeyError, IndexError, OverflowError)
+
+
+def encode(msg: Message) -> bytes:
     """A message as msgpack bytes."""
-    base = {"v": SCHEMA_VERSION}
-    if isinstance(msg, Tick):
-        body = {"t": "tick", "step": msg.step, "seq": msg.seq, "robot": msg.robot, "shape": list(msg.shape),
-                "pose": _cell(msg.pose),
-                "sensed": msg.sensed.pack(), "fused": msg.fused.pack(), "mates": _cells_dict(msg.mates),
-                "claimed": _cells_dict(msg.claimed), "done": msg.done}
-    elif isinstance(msg, Action):
-        body = {"t": "action", "seq": msg.seq, "robot": msg.robot, "move": _cell(msg.move),
-                "goal": _cell(msg.goal), "delta": msg.delta.pack(), "decisions": msg.decisions}
-    elif isinstance(msg, Hello):
-        body = {"t": "hello", "robot": msg.robot, "policy": msg.policy, "uses_shared": msg.uses_shared,
-                "start": _cell(msg.start), "pid": msg.pid}
-    elif isinstance(msg, Status):
-        body = {"t": "status", "step": msg.step, "coverage": msg.coverage, "distance": msg.distance,
-                "alive": list(msg.alive), "elapsed_s": msg.elapsed_s, "done": msg.done, "reason": msg.reason}
-    elif isinstance(msg, Control):
-        body = {"t": "control", "command": msg.command, "robot": msg.robot}
-    elif isinstance(msg, MapSnapshot):
-        body = {"t": "map", "shape": list(msg.shape), "cells": msg.cells, "step": msg.step}
-    elif isinstance(msg, Result):
-        body = {"t": "result", "metrics": msg.metrics}
-    elif isinstance(msg, Decide):
-        body = {"t": "decide", "episode": msg.episode, "step": msg.step, "seq": msg.seq, "robot": msg.robot,
-                "shape": list(msg.shape), "pose": _cell(msg.pose), "cells": msg.cells.pack(),
-                "obs_size": msg.obs_size, "min_frontier": msg.min_frontier, "max_moves": msg.max_moves,
-                "noise": msg.noise, "done": msg.done, "direction_weight": msg.direction_weight,
-                "info_weight": msg.info_weight, "obs": msg.obs, "obs_scales": [int(s) for s in msg.obs_scales]}
-    elif isinstance(msg, Plan):
-        body = {"t": "plan", "seq": msg.seq, "robot": msg.robot, "episode": msg.episode, "action": msg.action,
-                "path": np.asarray(msg.path, "<u4").tobytes(), "weights_version": msg.weights_version}
-    elif isinstance(msg, Transition):
-        body = {"t": "transition", "arena": msg.arena, "seq": msg.seq, "episode": msg.episode, "step": msg.step,
-                "n": int(msg.obs.shape[0]), "obs_dim": int(msg.obs.shape[1]), "state_dim": int(msg.state.size),
-                **{k: _f32(getattr(msg, k)) for k in _TRANSITION_ARRAYS},
-                "done": msg.done, "versions": [int(v) for v in msg.versions]}
-    elif isinstance(msg, EpisodeEnd):
-        body = {"t": "episode", "arena": msg.arena, "episode": msg.episode, "reward": msg.reward,
-                "coverage": msg.coverage, "d98": msg.d98, "overlap": msg.overlap, "steps": msg.steps,
-                "wall_s": msg.wall_s}
-    elif isinstance(msg, Ack):
-        body = {"t": "ack", "updates": msg.updates, "seqs": [[int(k), int(v)] for k, v in sorted(msg.seqs.items())]}
-    elif isinstance(msg, Weights):
-        body = {"t": "weights", "version": msg.version, "robot": msg.robot, "algo": msg.algo,
-                "obs_size": msg.obs_size, "obs": msg.obs, "obs_scales": [int(s) for s in msg.obs_scales],
-                "sha256": msg.sha256,
-                "layers": [[list(w.shape), _f32(w), _f32(b)] for w, b in zip(msg.weights, msg.biases, strict=True)]}
-    else:
+    if not isinstance(msg, Message):
         raise TypeError(f"not a fleet message: {type(msg).__name__}")
-    return msgpack.packb(base | body, use_bin_type=True)
+    return _ENCODER.encode(msg)
 
-
-_TRANSITION_ARRAYS = ("obs", "state", "actions", "rewards", "next_obs", "next_state")
-MAX_OBS_DIM = 1 << 20
-MAX_LAYERS = 16
-
-
-def _f32(a: np.ndarray) -> bytes:
-    return np.ascontiguousarray(a, dtype="<f4").tobytes()
-
-
-# ----------------------------------------------------------------------------- decode
 
 def decode(raw: bytes | bytearray | memoryview, expected: type | tuple[type, ...], *, n_cells: int | None = None,
            shape: tuple[int, int] | None = None):
@@ -450,264 +690,33 @@ def decode(raw: bytes | bytearray | memoryview, expected: type | tuple[type, ...
     ``n_cells`` bounds cell indices; ``shape`` bounds poses. Both come from the
     receiver's own map, never from the message.
     """
-    raw = bytes(raw)
+    if type(raw) is not bytes:
+        raw = bytes(raw)
     if len(raw) > MAX_MESSAGE_BYTES:
-        raise MessageError(f"message of {len(raw)} bytes exceeds {MAX_MESSAGE_BYTES}")
+        raise MessageError(f"message of {len(raw)} bytes exceeds {MAX_MESSAGE_BYTES}", ErrorCode.TOO_LARGE)
     try:
-        obj = msgpack.unpackb(raw, raw=False, strict_map_key=True, max_bin_len=MAX_MESSAGE_BYTES,
-                              max_str_len=1 << 20, max_array_len=MAX_ROBOTS * 4, max_map_len=256,
-                              max_ext_len=0)
-    except Exception as exc:  # msgpack raises several unrelated types on garbage
-        raise MessageError(f"not valid msgpack: {type(exc).__name__}: {exc}") from None
-    if not isinstance(obj, dict):
-        raise MessageError("a message must be a msgpack map")
-    if type(obj.get("v")) is not int or obj["v"] != SCHEMA_VERSION:  # not True, not 1.0
-        raise MessageError(f"schema version {obj.get('v')!r}, expected {SCHEMA_VERSION}")
-    t = obj.get("t")
-    if not isinstance(t, str):  # a list or map here is unhashable: checked before the lookup below
-        raise MessageError(f"message type must be a string, got {t!r}")
-    wanted = {_TYPES[e]: e for e in (expected if isinstance(expected, tuple) else (expected,))}
-    if t not in wanted:
-        raise MessageError(f"message type {t!r}, expected {' or '.join(map(repr, wanted))}")
+        env = _ENVELOPE.decode(raw)  # skims the map for v and t
+    except msgspec.ValidationError:
+        raise MessageError("a message must be a msgpack map", ErrorCode.NOT_A_MAP) from None
+    except (msgspec.DecodeError, RecursionError) as exc:
+        raise MessageError(f"not valid msgpack: {exc}", ErrorCode.NOT_MSGPACK) from None
+    if type(env.v) is not int or env.v != SCHEMA_VERSION:  # not True, not 1.0
+        raise MessageError(f"schema version {env.v!r}, expected {SCHEMA_VERSION}", ErrorCode.BAD_VERSION)
+    t = env.t
+    kind = _BY_TAG.get(t) if type(t) is str else None
+    if kind is not expected and not (type(expected) is tuple and kind in expected):
+        wanted = " or ".join(repr(TAGS[e]) for e in (expected if type(expected) is tuple else (expected,)))
+        raise MessageError(f"message type {t!r}, expected {wanted}",
+                           ErrorCode.WRONG_TYPE if kind else ErrorCode.UNKNOWN_TYPE)
     try:
-        return _DECODERS[wanted[t]](_Fields(obj), n_cells, shape)
-    except (KeyError, TypeError) as exc:
-        raise MessageError(f"{t}: bad or missing field ({exc})") from None
-
-
-class _Fields:
-    """Typed access to a decoded map; every getter raises MessageError on a bad value."""
-
-    def __init__(self, obj: dict) -> None:
-        self.obj = obj
-
-    def int(self, name: str, lo: int = 0, hi: int = 2**62) -> int:
-        v = self.obj[name]
-        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-            raise MessageError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
-        return v
-
-    def float(self, name: str, lo: float = -math.inf, hi: float = math.inf) -> float:
-        v = self.obj[name]
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or not lo <= v <= hi:
-            raise MessageError(f"{name} must be a finite number in [{lo}, {hi}], got {v!r}")
-        return float(v)
-
-    def bool(self, name: str) -> bool:
-        v = self.obj[name]
-        if not isinstance(v, bool):
-            raise MessageError(f"{name} must be a boolean, got {v!r}")
-        return v
-
-    def floats(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
-        """A float32 array of ``shape`` sent as little-endian bytes; every value finite."""
-        v = self.obj[name]
-        want = int(np.prod(shape)) * 4
-        if not isinstance(v, bytes) or len(v) != want:
-            raise MessageError(f"{name} must be {want} bytes of float32 for shape {list(shape)}")
-        a = np.frombuffer(v, dtype="<f4").reshape(shape).astype(np.float32)
-        if not np.isfinite(a).all():
-            raise MessageError(f"{name} holds a NaN or infinite value")
-        return a
-
-    def optional_float(self, name: str, lo: float = -math.inf, hi: float = math.inf) -> float | None:
-        return None if self.obj[name] is None else self.float(name, lo, hi)
-
-    def str(self, name: str, max_len: int = 64) -> str:
-        v = self.obj[name]
-        if not isinstance(v, str) or len(v) > max_len:
-            raise MessageError(f"{name} must be a string of at most {max_len} characters")
-        return v
-
-    def cell(self, name: str, shape: tuple[int, int] | None, optional: bool = False) -> Cell | None:
-        return _as_cell(self.obj[name], name, shape, optional)
-
-    def cell_map(self, name: str, shape: tuple[int, int] | None) -> dict[int, Cell]:
-        v = self.obj[name]
-        if not isinstance(v, list) or len(v) > MAX_ROBOTS:
-            raise MessageError(f"{name} must be a list of [id, row, col]")
-        out: dict[int, Cell] = {}
-        for item in v:
-            if not (isinstance(item, list) and len(item) == 3):
-                raise MessageError(f"{name} must be a list of [id, row, col]")
-            rid = item[0]
-            if isinstance(rid, bool) or not isinstance(rid, int) or not 0 <= rid < MAX_ROBOTS:
-                raise MessageError(f"{name}: bad robot id {rid!r}")
-            out[rid] = _as_cell(item[1:], name, shape, False)
-        return out
-
-
-def _is_int(v: object) -> bool:
-    """An integer and not a bool (msgpack's true is Python's True, an int)."""
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _as_cell(v: object, name: str, shape: tuple[int, int] | None, optional: bool) -> Cell | None:
-    if v is None and optional:
-        return None
-    if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in v)):
-        raise MessageError(f"{name} must be [row, col] integers, got {v!r}")
-    r, c = v
-    hi = shape or (MAX_SIDE, MAX_SIDE)
-    if not (0 <= r < hi[0] and 0 <= c < hi[1]):
-        raise MessageError(f"{name} {v} lies outside the map")
-    return r, c
-
-
-def _shape(f: _Fields, expected: tuple[int, int] | None) -> tuple[int, int]:
-    s = f.obj["shape"]
-    if not (isinstance(s, list) and len(s) == 2 and all(_is_int(x) and 1 <= x <= MAX_SIDE for x in s)):
-        raise MessageError(f"shape must be [rows, cols] within {MAX_SIDE}, got {s!r}")
-    if expected is not None and tuple(s) != tuple(expected):
-        raise MessageError(f"map shape {s} differs from the expected {list(expected)}")
-    return s[0], s[1]
-
-
-def _tick(f: _Fields, n_cells, shape) -> Tick:
-    shape = _shape(f, shape)
-    n_cells = shape[0] * shape[1]
-    return Tick(f.int("step"), f.int("seq"), f.int("robot", 0, MAX_ROBOTS - 1), shape, f.cell("pose", shape),
-                Cells.unpack(f.obj["sensed"], n_cells), Cells.unpack(f.obj["fused"], n_cells),
-                f.cell_map("mates", shape), f.cell_map("claimed", shape), f.bool("done"))
-
-
-def _action(f: _Fields, n_cells, shape) -> Action:
-    return Action(f.int("seq"), f.int("robot", 0, MAX_ROBOTS - 1), f.cell("move", shape, True),
-                  f.cell("goal", shape, True), Cells.unpack(f.obj["delta"], n_cells), f.int("decisions"))
-
-
-def _hello(f: _Fields, n_cells, shape) -> Hello:
-    return Hello(f.int("robot", 0, MAX_ROBOTS - 1), f.str("policy"), f.bool("uses_shared"),
-                 f.cell("start", shape, True), f.int("pid", 0, 2**31))
-
-
-def _status(f: _Fields, n_cells, shape) -> Status:
-    alive = f.obj["alive"]
-    if not (isinstance(alive, list) and len(alive) <= MAX_ROBOTS
-            and all(_is_int(a) and 0 <= a < MAX_ROBOTS for a in alive)):
-        raise MessageError(f"alive must be a list of robot ids in [0, {MAX_ROBOTS})")
-    return Status(f.int("step"), f.float("coverage", 0.0, 1.0), f.float("distance", 0.0), alive,
-                  f.float("elapsed_s", 0.0), f.bool("done"), f.str("reason"))
-
-
-def _control(f: _Fields, n_cells, shape) -> Control:
-    command = f.str("command")
-    if command not in COMMANDS:
-        raise MessageError(f"unknown command {command!r}")
-    return Control(command, f.int("robot", -1, MAX_ROBOTS - 1))
-
-
-def _map(f: _Fields, n_cells, shape) -> MapSnapshot:
-    s = _shape(f, shape)
-    cells = f.obj["cells"]
-    if not isinstance(cells, bytes) or len(cells) != s[0] * s[1]:
-        raise MessageError("map cells must be rows*cols bytes")
-    if cells and max(cells) > 2:
-        raise MessageError("map: a state is not 0, 1 or 2")
-    return MapSnapshot(s, cells, f.int("step"))
-
-
-def _result(f: _Fields, n_cells, shape) -> Result:
-    m = f.obj["metrics"]
-    if not isinstance(m, dict):
-        raise MessageError("metrics must be a map")
-    return Result(m)
-
-
-def _obs(f: _Fields) -> dict:
-    """The ``obs`` and ``obs_scales`` fields, checked with ``obs_size``; absent (an older sender) means pooled."""
-    kind, scales = f.obj.get("obs", "pooled"), f.obj.get("obs_scales", [])
-    if not (isinstance(scales, list) and all(isinstance(v, int) and not isinstance(v, bool) for v in scales)):
-        raise MessageError(f"obs_scales must be a list of integers, got {scales!r}")
-    try:
-        ObsSpec(kind, f.int("obs_size", 1, 1024), tuple(scales))
-    except ValueError as exc:
-        raise MessageError(str(exc)) from None
-    return {"obs": kind, "obs_scales": tuple(scales)}
-
-
-def _decide(f: _Fields, n_cells, shape) -> Decide:
-    shape = _shape(f, shape)
-    return Decide(f.int("episode"), f.int("step"), f.int("seq"), f.int("robot", 0, MAX_ROBOTS - 1), shape,
-                  f.cell("pose", shape), Cells.unpack(f.obj["cells"], shape[0] * shape[1]),
-                  f.int("obs_size", 1, 1024), f.int("min_frontier", 1, 1 << 20), f.int("max_moves", 1, 1 << 20),
-                  f.float("noise", 0.0, 100.0), f.bool("done"), f.float("direction_weight", 0.0, 1e6),
-                  f.float("info_weight", 0.0, 1e6), **_obs(f))
-
-
-def _plan(f: _Fields, n_cells, shape) -> Plan:
-    raw = f.obj["path"]
-    if not isinstance(raw, bytes) or len(raw) % 4 or len(raw) // 4 > 1 << 20:
-        raise MessageError("path must be uint32 flat indices (at most 2^20)")
-    path = np.frombuffer(raw, dtype="<u4").astype(np.int64)
-    if n_cells is not None and path.size and path.max() >= n_cells:
-        raise MessageError(f"path: index {int(path.max())} outside a map of {n_cells} cells")
-    return Plan(f.int("seq"), f.int("robot", 0, MAX_ROBOTS - 1), f.int("episode"),
-                f.float("action", -math.pi - 1e-6, math.pi + 1e-6), path, f.int("weights_version", -1))
-
-
-def _transition(f: _Fields, n_cells, shape) -> Transition:
-    n, obs_dim, state_dim = f.int("n", 1, MAX_ROBOTS), f.int("obs_dim", 1, MAX_OBS_DIM), f.int("state_dim", 1,
-                                                                                               MAX_OBS_DIM)
-    shapes = {"obs": (n, obs_dim), "next_obs": (n, obs_dim), "state": (state_dim,), "next_state": (state_dim,),
-              "actions": (n,), "rewards": (n,)}
-    arrays = {k: f.floats(k, shapes[k]) for k in _TRANSITION_ARRAYS}
-    versions = f.obj["versions"]
-    if not (isinstance(versions, list) and len(versions) == n
-            and all(isinstance(v, int) and not isinstance(v, bool) and v >= -1 for v in versions)):
-        raise MessageError("versions must be one weight version (>= -1) per robot")
-    return Transition(f.int("arena", 0, 2**31), f.int("seq"), f.int("episode"), f.int("step"), arrays["obs"],
-                      arrays["state"], arrays["actions"], arrays["rewards"], arrays["next_obs"],
-                      arrays["next_state"], f.bool("done"), versions)
-
-
-def _episode(f: _Fields, n_cells, shape) -> EpisodeEnd:
-    return EpisodeEnd(f.int("arena", 0, 2**31), f.int("episode"), f.float("reward"), f.float("coverage", 0.0, 1.0),
-                      f.optional_float("d98", 0.0), f.float("overlap", 0.0), f.int("steps"), f.float("wall_s", 0.0))
-
-
-def _weights(f: _Fields, n_cells, shape) -> Weights:
-    layers = f.obj["layers"]
-    if not (isinstance(layers, list) and 1 <= len(layers) <= MAX_LAYERS):
-        raise MessageError(f"layers must be a list of 1 to {MAX_LAYERS} [shape, weight, bias]")
-    weights, biases = [], []
-    for i, layer in enumerate(layers):
-        if not (isinstance(layer, list) and len(layer) == 3 and isinstance(layer[0], list) and len(layer[0]) == 2):
-            raise MessageError(f"layer {i} must be [[rows, cols], weight bytes, bias bytes]")
-        rows, cols = layer[0]
-        if not all(isinstance(x, int) and not isinstance(x, bool) and 1 <= x <= MAX_OBS_DIM for x in (rows, cols)):
-            raise MessageError(f"layer {i}: bad shape {layer[0]!r}")
-        lf = _Fields({"w": layer[1], "b": layer[2]})
-        weights.append(lf.floats("w", (rows, cols)))
-        biases.append(lf.floats("b", (rows,)))
-    digest = f.str("sha256")
-    arrays = [a for i in range(len(weights)) for a in (biases[i], weights[i])]
-    if weights_digest(arrays) != digest:
-        raise MessageError("weights do not match their sha256 (corrupt or tampered)")
-    return Weights(f.int("version"), f.int("robot", 0, MAX_ROBOTS - 1), f.str("algo"), f.int("obs_size", 1, 1024),
-                   weights, biases, digest, **_obs(f))
-
-
-def _ack(f: _Fields, n_cells, shape) -> Ack:
-    seqs = f.obj["seqs"]
-    if not (isinstance(seqs, list) and all(isinstance(x, list) and len(x) == 2 and all(
-            isinstance(v, int) and not isinstance(v, bool) and v >= -1 for v in x) for x in seqs)):
-        raise MessageError("seqs must be a list of [arena, seq]")
-    return Ack(f.int("updates"), {a: s for a, s in seqs})
-
-
-def weights_message(version: int, robot: int, algo: str, obs_size: int, weights: list[np.ndarray],
-                    biases: list[np.ndarray], obs: str = "pooled", obs_scales: tuple[int, ...] = ()) -> Weights:
-    """A :class:`Weights` message with its SHA-256 computed (the order :func:`decode` checks)."""
-    weights = [np.asarray(w, np.float32) for w in weights]
-    biases = [np.asarray(b, np.float32) for b in biases]
-    arrays = [a for i in range(len(weights)) for a in (biases[i], weights[i])]
-    return Weights(version, robot, algo, obs_size, weights, biases, weights_digest(arrays), obs, tuple(obs_scales))
-
-
-_TYPES = {Tick: "tick", Action: "action", Hello: "hello", Status: "status", Control: "control",
-          MapSnapshot: "map", Result: "result", Decide: "decide", Plan: "plan", Transition: "transition",
-          EpisodeEnd: "episode", Weights: "weights", Ack: "ack"}
-_DECODERS = {Tick: _tick, Action: _action, Hello: _hello, Status: _status, Control: _control, MapSnapshot: _map,
-             Result: _result, Decide: _decide, Plan: _plan, Transition: _transition, EpisodeEnd: _episode,
-             Weights: _weights, Ack: _ack}
+        msg = _DECODERS[kind].decode(raw)
+        msg._check(n_cells, shape)
+    except MessageError as exc:
+        raise MessageError(f"{t}: {exc}", exc.code) from None
+    except msgspec.ValidationError as exc:  # a field's type or range; or __post_init__'s MessageError, its cause
+        cause = exc.__cause__
+        raise MessageError(f"{t}: {exc}", cause.code if isinstance(cause, MessageError) else ErrorCode.BAD_FIELD) \
+            from None
+    except _DECODE_ERRORS as exc:
+        raise MessageError(f"{t}: {type(exc).__name__}: {exc}", ErrorCode.BAD_FIELD) from None
+    return msg

@@ -126,7 +126,7 @@ class RobotNode:
             self.sent_at = None
         t = msg.decode(item.payload, msg.Tick, shape=None if self.local is None else self.local.shape)
         if t.robot != self.robot:
-            raise msg.MessageError("tick for another robot")
+            raise msg.MessageError("tick for another robot", msg.ErrorCode.FORGED)
         self.got_tick = True
         return t
 

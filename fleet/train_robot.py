@@ -110,14 +110,14 @@ class TrainingRobot:
                 elif item.tag == "weights":
                     w = msg.decode(item.payload, msg.Weights)
                     if w.robot != self.robot:
-                        raise msg.MessageError("weights for another robot")
+                        raise msg.MessageError("weights for another robot", msg.ErrorCode.FORGED)
                     weights_obs(w).check(NumpyActor(w.weights, w.biases).obs_dim, "weights")  # layers must fit
                     if self.next_weights is None or w.version > self.next_weights.version:
                         self.next_weights = w
                 elif item.tag == "decide":
                     d = msg.decode(item.payload, msg.Decide)
                     if d.robot != self.robot:
-                        raise msg.MessageError("decide for another robot")
+                        raise msg.MessageError("decide for another robot", msg.ErrorCode.FORGED)
                     if d.done:
                         return 0
                     self.pending = d

@@ -127,21 +127,22 @@ class TrainerNode:
 
     def _arena_of(self, aid: int, key: str) -> ArenaStats:
         if msg.key_id(key, "train/transition") != aid:
-            raise msg.MessageError("arena id does not match its key")
+            raise msg.MessageError("arena id does not match its key", msg.ErrorCode.FORGED)
         return self.arenas.setdefault(aid, ArenaStats())
 
     def _on_transition(self, t: msg.Transition, key: str) -> None:
         tr = self.trainer
         if t.obs.shape != (self.n, tr.obs_dim) or t.state.shape != (tr.state_dim,):
-            raise msg.MessageError(f"transition of shape {t.obs.shape}/{t.state.shape} does not fit this trainer")
+            raise msg.MessageError(f"transition of shape {t.obs.shape}/{t.state.shape} does not fit this trainer",
+                                   msg.ErrorCode.OUT_OF_BOUNDS)
         st = self._arena_of(t.arena, key)
         if st.transitions == 0:
             st.next_seq = t.seq  # an arena met mid-run (this trainer restarted, or it joined): count from here
         if t.seq < st.next_seq:
             st.out_of_order += 1
-            raise msg.MessageError("replayed or reordered transition")
+            raise msg.MessageError("replayed or reordered transition", msg.ErrorCode.STALE)
         if t.seq > st.next_seq + MAX_GAP:  # an arena never skips that many: a forged sequence number
-            raise msg.MessageError("transition sequence number jumps ahead")
+            raise msg.MessageError("transition sequence number jumps ahead", msg.ErrorCode.OUT_OF_ORDER)
         st.missing += t.seq - st.next_seq
         st.next_seq = t.seq + 1
         st.transitions += 1
@@ -172,7 +173,8 @@ class TrainerNode:
             return  # done: a summary handled in the same block as the last one is not an episode more
         st = self._arena_of(e.arena, key)
         if e.episode != st.episode or e.episode <= st.summarized:
-            raise msg.MessageError("summary of an episode whose steps did not arrive, or a replayed one")
+            raise msg.MessageError("summary of an episode whose steps did not arrive, or a replayed one",
+                                   msg.ErrorCode.STALE)
         st.summarized = e.episode
         st.episodes += 1
         tr = self.trainer

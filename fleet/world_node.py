@@ -232,17 +232,17 @@ class WorldNode:
                 if c.command == "stop":
                     self.stop_reason = "stopped"
         except msg.MessageError as exc:
-            self.rejected[f"{item.tag}: {str(exc).split(':')[0]}"] += 1
+            self.rejected[f"{item.tag}: {exc.code.value}"] += 1  # by code: a bounded set of counters
 
     def _robot_of_key(self, key: str) -> int:
         try:
             return msg.key_id(key, "robot/hello", "robot/action")
         except msg.MessageError:
-            raise msg.MessageError("bad robot key") from None
+            raise msg.MessageError("bad robot key", msg.ErrorCode.BAD_KEY) from None
 
     def _on_hello(self, hello: msg.Hello, key: str) -> None:
         if hello.robot != self._robot_of_key(key):
-            raise msg.MessageError("forged robot id")
+            raise msg.MessageError("forged robot id", msg.ErrorCode.FORGED)
         if hello.robot in self.members or any(h.robot == hello.robot for h in self.pending_joins):
             return  # robots repeat their hello until the first tick
         if hello.robot not in self.tokens:
@@ -252,23 +252,23 @@ class WorldNode:
             self.early_hellos += 1
             return
         if hello.start is not None and self.truth.cells[hello.start] != 0:
-            raise msg.MessageError("hello with a start cell that is not free")
+            raise msg.MessageError("hello with a start cell that is not free", msg.ErrorCode.ILLEGAL_MOVE)
         self.pending_joins.append(hello)
 
     def _on_action(self, item: Item) -> None:
         a = msg.decode(item.payload, msg.Action, n_cells=self.n_cells, shape=self.truth.shape)
         if a.robot != self._robot_of_key(item.key):
-            raise msg.MessageError("forged robot id")
+            raise msg.MessageError("forged robot id", msg.ErrorCode.FORGED)
         m = self.members.get(a.robot)
         if m is None or self.world is None or not self.world.alive[m.index]:
-            raise msg.MessageError("action from a robot that is not in the run")
+            raise msg.MessageError("action from a robot that is not in the run", msg.ErrorCode.NOT_IN_RUN)
         if a.seq != m.seq or m.acted:
-            raise msg.MessageError("stale or replayed action")
+            raise msg.MessageError("stale or replayed action", msg.ErrorCode.STALE)
         # An illegal move is dropped without using up the tick: robots plan on cells they know
         # are free, so it is forged (e.g. a sniffed action with its move changed, which may
         # arrive before the robot's own), and the robot's real answer must still be accepted.
         if a.move is not None and not is_valid_move(self.truth.free, self.world.poses[m.index], a.move):
-            raise msg.MessageError("illegal move: not one step to a free cell")
+            raise msg.MessageError("illegal move: not one step to a free cell", msg.ErrorCode.ILLEGAL_MOVE)
         m.acted = True
         if not _within(a.delta.index, m.served):
             self.rejected["action: delta holds cells the world never served"] += 1
@@ -521,7 +521,7 @@ class WorldNode:
             self.world.move(m.index, move)
             return True
         except InvalidMove:
-            self.rejected["action: illegal move"] += 1
+            self.rejected[f"action: {msg.ErrorCode.ILLEGAL_MOVE.value}"] += 1
             return False
 
     def status(self, force: bool = False, done: bool = False, reason: str = "") -> None:

@@ -6,6 +6,7 @@ import contextlib
 import math
 
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import given
@@ -47,12 +48,12 @@ TRAINING_KINDS = (m.Decide, m.Plan, m.Transition, m.EpisodeEnd, m.Weights, m.Ack
 def same(a, b) -> bool:
     if isinstance(a, np.ndarray):
         return np.array_equal(a, b)
-    if isinstance(a, list) and a and isinstance(a[0], np.ndarray):
-        return len(a) == len(b) and all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, list) and a and isinstance(a[0], np.ndarray | msgspec.Struct):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b, strict=True))
     if isinstance(a, m.Cells):
         return np.array_equal(a.index, b.index) and np.array_equal(a.state, b.state)
-    if hasattr(a, "__dataclass_fields__"):
-        return all(same(getattr(a, f), getattr(b, f)) for f in a.__dataclass_fields__)
+    if isinstance(a, msgspec.Struct):
+        return all(same(getattr(a, f), getattr(b, f)) for f in a.__struct_fields__)
     return a == b
 
 
@@ -262,3 +263,37 @@ def test_parse_key_accepts_only_what_key_writes(text: str) -> None:
     except m.MessageError:
         return
     assert parsed.key() == text
+
+
+def test_rejections_carry_a_code() -> None:
+    """Receivers count rejections by :class:`ErrorCode` (a bounded set), not by their English text."""
+    e = m.ErrorCode
+    cases = {
+        b"\x00" * (m.MAX_MESSAGE_BYTES + 1): e.TOO_LARGE,
+        b"\xc1": e.NOT_MSGPACK,
+        b"\xdf\xff\xff\xff\xff": e.NOT_MSGPACK,  # a map header claiming four billion entries, cut short
+        packed([1, 2]): e.NOT_A_MAP,
+        packed(good_action(v=99)): e.BAD_VERSION,
+        packed({k: v for k, v in good_action().items() if k != "v"}): e.BAD_VERSION,
+        packed(good_action(t="nonsense")): e.UNKNOWN_TYPE,
+        packed(good_action(t=["action"])): e.UNKNOWN_TYPE,
+        packed(good_action(t="tick")): e.WRONG_TYPE,
+        packed(good_action(seq=True)): e.BAD_FIELD,
+        packed({k: v for k, v in good_action().items() if k != "move"}): e.BAD_FIELD,
+        packed(good_action(delta=[np.array([3], "<u4").tobytes(), b"\x07"])): e.BAD_FIELD,
+        packed(good_action(move=[20, 0])): e.OUT_OF_BOUNDS,
+        packed(good_action(delta=[np.array([N], "<u4").tobytes(), b"\x00"])): e.OUT_OF_BOUNDS,
+    }
+    for raw, code in cases.items():
+        with pytest.raises(m.MessageError) as info:
+            m.decode(raw, m.Action, n_cells=N, shape=SHAPE)
+        assert info.value.code is code, (raw[:40], info.value)
+    obj = msgpack.unpackb(m.encode(actor_weights(0)))
+    obj["layers"][0][1] = bytes(len(obj["layers"][0][1]))
+    with pytest.raises(m.MessageError) as info:
+        m.decode(msgpack.packb(obj), m.Weights)
+    assert info.value.code is e.BAD_CHECKSUM
+    with pytest.raises(m.MessageError) as info:
+        m.parse_key("fleet/r/robot/07/action")
+    assert info.value.code is e.BAD_KEY
+    assert m.MessageError("a receiver's own refusal").code is e.REFUSED

@@ -16,6 +16,7 @@ import typing
 from types import NoneType, UnionType
 
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -25,7 +26,7 @@ from fleet import messages as m
 
 QUICK = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 LONG = settings(max_examples=10_000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-TYPES = tuple(m._TYPES)  # every message the fleet exchanges
+TYPES = m.MESSAGE_TYPES  # every message the fleet exchanges
 HINTS = {t: typing.get_type_hints(t, vars(m)) for t in TYPES}
 
 
@@ -42,6 +43,9 @@ def well_typed(value: object, hint: object) -> bool:
         return type(value) is hint
     if hint is np.ndarray:
         return isinstance(value, np.ndarray)
+    if isinstance(hint, type) and issubclass(hint, msgspec.Struct):  # a part of a message (a weights layer)
+        return type(value) is hint and all(well_typed(getattr(value, f), h)
+                                           for f, h in typing.get_type_hints(hint, vars(m)).items())
     if hint is m.Cells:
         return (isinstance(value, m.Cells) and value.index.ndim == 1 and value.index.shape == value.state.shape
                 and value.index.dtype.kind in "iu" and value.state.dtype == np.uint8 and bool((value.state <= 2).all()))
@@ -228,8 +232,8 @@ def same(a: object, b: object) -> bool:
         return isinstance(b, np.ndarray) and a.shape == b.shape and np.array_equal(a, b)
     if isinstance(a, m.Cells):
         return same(a.index, b.index) and same(a.state, b.state)
-    if hasattr(a, "__dataclass_fields__"):
-        return type(a) is type(b) and all(same(getattr(a, f), getattr(b, f)) for f in a.__dataclass_fields__)
+    if isinstance(a, msgspec.Struct):
+        return type(a) is type(b) and all(same(getattr(a, f), getattr(b, f)) for f in a.__struct_fields__)
     if isinstance(a, list | tuple):
         return type(a) is type(b) and len(a) == len(b) and all(map(same, a, b))
     if isinstance(a, dict):
@@ -238,7 +242,7 @@ def same(a: object, b: object) -> bool:
 
 
 def test_every_message_type_has_a_strategy() -> None:
-    assert set(MESSAGES) == set(TYPES) == set(m._DECODERS)
+    assert set(MESSAGES) == set(TYPES) == set(m.TAGS)
 
 
 # ----------------------------------------------------------------------------- round trips
@@ -313,7 +317,7 @@ HOSTILE = st.one_of(
 def mutate(obj: object, data: st.DataObject, depth: int = 0) -> object:
     """``obj`` (a decoded msgpack value) with one value somewhere inside replaced, dropped or added to."""
     if isinstance(obj, dict) and obj and depth < 4:
-        k = data.draw(st.sampled_from(sorted(obj)))
+        k = data.draw(st.sampled_from(sorted(obj, key=repr)))  # keys may mix ints and strings
         op = data.draw(st.sampled_from(["replace", "replace", "recurse", "recurse", "drop", "add"]))
         out = dict(obj)
         if op == "replace":
@@ -338,7 +342,7 @@ def mutate(obj: object, data: st.DataObject, depth: int = 0) -> object:
 
 def hostile_fields(msg: object, data: st.DataObject) -> None:
     """Mutate ``msg``'s msgpack map a few times; decode is well typed, idempotent, or raises MessageError."""
-    obj = msgpack.unpackb(m.encode(msg), raw=False)
+    obj = msgpack.unpackb(m.encode(msg), raw=False, strict_map_key=False)  # teammates and acks have int keys
     for _ in range(data.draw(st.integers(1, 3))):
         obj = mutate(obj, data)
     raw = msgpack.packb(obj, use_bin_type=True)
@@ -355,16 +359,17 @@ def test_hostile_fields_decode_well_typed_or_raise_message_error(msg, data) -> N
     hostile_fields(msg, data)
 
 
+V = m.SCHEMA_VERSION
 KNOWN_BAD = [
     ({"v": True, "t": "control", "command": "stop", "robot": -1}, m.Control),
-    ({"v": 1.0, "t": "control", "command": "stop", "robot": -1}, m.Control),
-    ({"v": 1, "t": "map", "shape": [True, True], "cells": b"\x00", "step": 0}, m.MapSnapshot),
-    ({"v": 1, "t": "status", "step": 1, "coverage": 0.5, "distance": 1.0, "alive": [True], "elapsed_s": 1.0,
+    ({"v": float(V), "t": "control", "command": "stop", "robot": -1}, m.Control),
+    ({"v": V, "t": "map", "shape": [True, True], "cells": b"\x00", "step": 0}, m.MapSnapshot),
+    ({"v": V, "t": "status", "step": 1, "coverage": 0.5, "distance": 1.0, "alive": [True], "elapsed_s": 1.0,
       "done": False, "reason": ""}, m.Status),
-    ({"v": 1, "t": "status", "step": 1, "coverage": 0.5, "distance": 1.0, "alive": [-5, 2**62], "elapsed_s": 1.0,
+    ({"v": V, "t": "status", "step": 1, "coverage": 0.5, "distance": 1.0, "alive": [-5, 2**62], "elapsed_s": 1.0,
       "done": False, "reason": ""}, m.Status),
-    ({"v": 1, "t": ["tick"]}, m.Tick),
-    ({"v": 1, "t": {"a": 1}}, m.Tick),
+    ({"v": V, "t": ["tick"]}, m.Tick),
+    ({"v": V, "t": {"a": 1}}, m.Tick),
 ]
 
 
@@ -385,7 +390,7 @@ def test_cut_short_containers_are_refused(kind: type, n: int, header: int) -> No
     """Array, map and bin headers claiming more items than the message holds, inside a valid envelope."""
     size = HEADERS[header]
     body = bytes([header | min(n, 15)]) if size == 0 else bytes([header]) + n.to_bytes(size, "big")
-    raw = msgpack.packb({"v": 1, "t": m._TYPES[kind]}, use_bin_type=True)
+    raw = msgpack.packb({"v": m.SCHEMA_VERSION, "t": m.TAGS[kind]}, use_bin_type=True)
     raw = bytes([raw[0] + 1]) + raw[1:] + msgpack.packb("shape") + body  # one more key, its value cut short
     decodes_or_rejects(raw, kind)
 
@@ -393,7 +398,7 @@ def test_cut_short_containers_are_refused(kind: type, n: int, header: int) -> No
 @pytest.mark.parametrize("depth", [10, 1000, 100_000])
 def test_deep_nesting_is_refused(depth: int) -> None:
     """Arrays nested ``depth`` deep as a field (msgpack's own stack limit, not Python recursion)."""
-    raw = msgpack.packb({"v": 1, "t": "result"}, use_bin_type=True)
+    raw = msgpack.packb({"v": m.SCHEMA_VERSION, "t": "result"}, use_bin_type=True)
     raw = bytes([raw[0] + 1]) + raw[1:] + msgpack.packb("metrics") + b"\x91" * depth + b"\x01"
     assert decodes_or_rejects(raw, m.Result) is None
 

@@ -52,7 +52,7 @@ def test_an_illegal_move_does_not_use_up_the_tick(world: WorldNode) -> None:
     act(world, 0, step)  # the robot's real answer is still taken
     assert world.actions[0].move == step
     act(world, 0, step)  # and only once
-    assert world.rejected["action: stale or replayed action"] == 1
+    assert world.rejected["action: stale or replayed"] == 1
 
 
 def test_actions_with_a_wrong_sequence_or_forged_id_are_dropped(world: WorldNode) -> None:
@@ -60,7 +60,7 @@ def test_actions_with_a_wrong_sequence_or_forged_id_are_dropped(world: WorldNode
     a = m.Action(world.members[0].seq, 0, legal_step(world, 0), None, m.Cells.empty(), 0)
     world._handle(Item("action", m.key(RUN, "robot", 1, "action"), m.encode(a)))
     assert world.actions == {}
-    assert world.rejected["action: stale or replayed action"] == 1 and world.rejected["action: forged robot id"] == 1
+    assert world.rejected["action: stale or replayed"] == 1 and world.rejected["action: forged robot id"] == 1
 
 
 def test_realtime_answers_each_action_at_once(world: WorldNode) -> None:
