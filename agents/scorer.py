@@ -92,9 +92,15 @@ class ScorerConfig(Config):
     decide: str = "step"  # "step": re-decide every environment step; "goal": as deployed robots do
     reward: str = "gain"  # "gain": the environment's per-robot reward; "team": travel + coverage shaping
     progress_weight: float = 100.0  # reward="team": k of the coverage potential
+    teacher: str = "critic"  # "critic": CTDE critics (this module); "rollout": agents.scorer_rollout
+    rollout_candidates: int = 3  # teacher="rollout": the prior's best candidates rolled out per label
+    label_prob: float = 0.01  # teacher="rollout": chance that a decision is labelled
+    rollout_tau: float = 25.0  # teacher="rollout": cells of team distance per unit of the target's logits
+    rollout_steps: int = 20  # teacher="rollout": minibatch steps after each run
 
     PRIORS = ("none", "cost_function", "cost_function@untuned")
     DECIDE = ("step", "goal")
+    TEACHERS = ("critic", "rollout")
     REWARDS = ("gain", "team")
 
     ALGOS = ("scorer",)
@@ -110,6 +116,11 @@ class ScorerConfig(Config):
                              f"{', '.join(self.REWARDS)}, got {self.decide!r}, {self.reward!r}")
         if not self.progress_weight >= 0:
             raise ValueError("progress_weight must be >= 0")
+        if self.teacher not in self.TEACHERS:
+            raise ValueError(f"teacher must be one of {', '.join(self.TEACHERS)}, got {self.teacher!r}")
+        if self.rollout_candidates < 2 or not 0 < self.label_prob <= 1 or not self.rollout_tau > 0 \
+                or self.rollout_steps < 1:
+            raise ValueError("rollout_candidates >= 2, 0 < label_prob <= 1, rollout_tau > 0, rollout_steps >= 1")
 
 
 def cost_function_prior(sensor_range: int = DEFAULT_RANGE, params: dict | None = None,

@@ -279,6 +279,19 @@ def add_learner_arguments(p: argparse.ArgumentParser) -> None:
                         "with coverage shaping, one reward for all robots (default gain)")
     p.add_argument("--progress-weight", type=positive_float,
                    help="scorer, --reward team: weight of the coverage potential (default 100)")
+    p.add_argument("--teacher", choices=["critic", "rollout"],
+                   help="scorer: critic: CTDE critics on the step reward; rollout: each labelled decision's "
+                        "best candidates rolled out to the target coverage with the prior (agents/scorer_rollout.py; "
+                        "default critic)")
+    p.add_argument("--rollout-candidates", type=positive_int,
+                   help="scorer, --teacher rollout: the prior's best candidates rolled out per label (default 3)")
+    p.add_argument("--label-prob", type=probability,
+                   help="scorer, --teacher rollout: chance that a decision is labelled (default 0.01)")
+    p.add_argument("--rollout-tau", type=positive_float,
+                   help="scorer, --teacher rollout: cells of team distance per unit of the target's logits "
+                        "(default 25)")
+    p.add_argument("--rollout-steps", type=positive_int,
+                   help="scorer, --teacher rollout: minibatch steps after each run (default 20)")
     p.add_argument("--episodes", type=positive_int, default=1000)
     p.add_argument("--eval-every", type=positive_int, default=10, help="episodes between evaluations and checkpoints")
     p.add_argument("--eval-episodes", type=positive_int, default=5,
@@ -456,6 +469,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from agents.maddpg import CheckpointError, Config, resolve_device, train
     from agents.scorer import ScorerConfig
     from agents.scorer import train as train_scorer
+    from agents.scorer_rollout import train as train_rollout
     from agents.scorer_numpy import NumpyScorer
 
     try:
@@ -482,7 +496,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         print("fleet train: error: --algo scorer trains in process only (no --distributed, no fleet trainer)",
               file=sys.stderr)
         return 2
-    for k in ("temperature", "prior", "decide", "reward", "progress_weight"):
+    for k in ("temperature", "prior", "decide", "reward", "progress_weight", "teacher", "rollout_candidates",
+              "label_prob", "rollout_tau", "rollout_steps"):
         if scorer and getattr(args, k) is not None:
             hyper[k] = getattr(args, k)
     kind = ScorerConfig if scorer else Config
@@ -509,7 +524,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     def progress(episode: int, row: dict) -> None:
         if bar is not None:
             bar.n = episode
-            post = f"reward {row['reward']:.0f} cov {row['coverage']:.0%}"
+            post = (f"reward {row['reward']:.0f}" if "reward" in row else f"labels {row['labels']}") + \
+                f" cov {row['coverage']:.0%}"
             if row.get("eval_reward") is not None:
                 post += f" eval {row['eval_reward']:.0f}"
             bar.set_postfix_str(post, refresh=False)
@@ -534,8 +550,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                     f"{summary['updates']} updates ({summary['updates_per_s']:.1f}/s)")
         else:
             env = ExplorationEnv(maps, env_cfg, seed=args.seed)
-            trainer = (train_scorer if scorer else train)(cfg, env, eval_env, out, resume=args.resume,
-                                                          progress=progress)
+            trainer = (train if not scorer else train_rollout if cfg.teacher == "rollout" else train_scorer)(
+                cfg, env, eval_env, out, resume=args.resume, progress=progress)
             episodes, transitions, updates = trainer.episode, trainer.env_steps, trainer.updates
             done = f"{transitions} transitions, {updates} updates"
     except CheckpointError as exc:
@@ -549,7 +565,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     finally:
         if bar is not None:
             bar.close()
-    report.plot_training(out / "train.csv", out / "reward_curve.png", f"{args.algo.upper()}, {len(maps)} map(s)")
+    curve = {"column": "d98", "label": "D98 of each taught run"} if scorer and cfg.teacher == "rollout" else {}
+    report.plot_training(out / "train.csv", out / "reward_curve.png", f"{args.algo.upper()}, {len(maps)} map(s)",
+                         **curve)
     print(f"trained {episodes} episodes{'; ' + done if done else ''}; actors, checkpoint, train.csv and "
           f"reward_curve.png in {out}/")
     best = out / "best" / ("scorer.npz" if scorer else "actor_0.npz")

@@ -120,16 +120,18 @@ def plot_curves(path: Path, curves: dict[str, list[tuple[int, float, float]]], t
     return path
 
 
-def plot_training(csv_path: Path, path: Path, title: str = "") -> Path:
-    """The reward curve (like the paper's Fig. 5): episode rewards, their running mean, evaluations."""
+def plot_training(csv_path: Path, path: Path, title: str = "", column: str = "reward",
+                  label: str = "episode reward (mean over robots)") -> Path:
+    """The reward curve (like the paper's Fig. 5): episode rewards (or another ``column`` of train.csv),
+    their running mean, evaluations; episodes without a value (an empty cell) are left out."""
     plt = _pyplot()
 
     with csv_path.open() as f:
-        rows = list(csv.DictReader(f))
+        rows = [r for r in csv.DictReader(f) if r.get(column)]
     ep = np.array([int(r["episode"]) for r in rows])
-    rew = np.array([float(r["reward"]) for r in rows])
+    rew = np.array([float(r[column]) for r in rows])
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
-    ax.plot(ep, rew, color="0.75", lw=0.8, label="episode reward (mean over robots)")
+    ax.plot(ep, rew, color="0.75", lw=0.8, label=label)
     k = max(1, len(rew) // 50)
     if len(rew) >= k:
         run = np.convolve(rew, np.ones(k) / k, mode="valid")
@@ -143,7 +145,7 @@ def plot_training(csv_path: Path, path: Path, title: str = "") -> Path:
         e = np.array(ev)
         ax.errorbar(e[:, 0], e[:, 1], yerr=e[:, 2], fmt="o", ms=2.5, color=colour(1), lw=0.8, label="evaluation")
     ax.set_xlabel("episode")
-    ax.set_ylabel("reward")
+    ax.set_ylabel(column)
     ax.grid(alpha=0.3)
     if title:
         ax.set_title(title, fontsize=9)

@@ -280,3 +280,22 @@ def test_a_pose_outside_the_map_is_an_error() -> None:
     for pose in [(-1, 0), (0, 10), (10, 3)]:
         with pytest.raises(ValueError, match="outside the map"):
             scanner.scan(pose)
+
+
+def test_a_deep_copied_world_senses_on_its_own() -> None:
+    import copy
+
+    from world.maps import GroundTruth
+    from world.sim import World
+
+    cells = np.zeros((40, 40), np.uint8)
+    cells[0, :] = cells[-1, :] = cells[:, 0] = cells[:, -1] = 1
+    world = World(GroundTruth(cells, 0.1, "box"), [(5, 5)])
+    twin = copy.deepcopy(world)
+    twin.move(0, (6, 6))
+    twin.end_step()
+    assert twin.poses[0] == (6, 6) and world.poses[0] == (5, 5)
+    fresh = World(GroundTruth(cells, 0.1, "box"), [(5, 5)])
+    fresh.move(0, (6, 6))
+    fresh.end_step()
+    assert np.array_equal(twin.local, fresh.local) and twin.metrics.known == fresh.metrics.known

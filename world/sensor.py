@@ -98,6 +98,11 @@ class Scanner:
         self._states = np.empty(len(self._cell_off), dtype=np.uint8)
         self._scratch = (self._hit.ctypes.data, self._flat.ctypes.data, self._states.ctypes.data)
 
+    def __deepcopy__(self, memo: dict) -> Scanner:
+        """A copied world shares its scanner: the kernels hold raw pointers to this one's arrays, so copies of
+        them would be read while the originals are written; the scanner itself never changes."""
+        return self
+
     def scan(self, pose: Cell) -> tuple[np.ndarray, np.ndarray]:
         """Visible cells from ``pose``: flat indices into the map and their true states."""
         r = self.sensor.range
