@@ -469,8 +469,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from agents.maddpg import CheckpointError, Config, resolve_device, train
     from agents.scorer import ScorerConfig
     from agents.scorer import train as train_scorer
-    from agents.scorer_rollout import train as train_rollout
     from agents.scorer_numpy import NumpyScorer
+    from agents.scorer_rollout import train as train_rollout
 
     try:
         ObsSpec.of(args.obs, args.obs_size, args.obs_scales)
