@@ -7,7 +7,8 @@ simulation (every robot's map, pose and plan: a centralised view, training only)
 every robot follow the prior from then on until the run reaches the target coverage, and count the
 team's distance (Bertsekas' rollout algorithm; choosing the cheapest rollout is never worse than the
 prior itself). The actor learns to rank the candidates as their rollouts did (cross-entropy against
-``softmax(-(cost - least) / rollout_tau)``), so a robot still decides alone from its own features.
+``softmax(-(cost - least) / rollout_tau)`` on the rolled-out ones, nothing on the others), so a robot
+still decides alone from its own features.
 
 Decisions are labelled on the actor's own runs (DAgger: the states it will meet), each with chance
 ``label_prob``; the actor is the same :class:`~agents.scorer.ScorerNet` with the same prior, so its
@@ -106,16 +107,20 @@ class Labeller:
         return w.metrics.summary()
 
 
-def ranking_loss(scores: torch.Tensor, top: torch.Tensor, costs: torch.Tensor, valid: torch.Tensor,
-                 temperature: float, tau: float) -> torch.Tensor:
-    """Cross-entropy of softmax(scores / T) over the rolled-out candidates against softmax(-(cost - least) / tau).
+def ranking_loss(scores: torch.Tensor, mask: torch.Tensor, top: torch.Tensor, costs: torch.Tensor,
+                 valid: torch.Tensor, temperature: float, tau: float) -> torch.Tensor:
+    """Cross-entropy of softmax(scores / T) over all of a decision's candidates against a target that puts
+    softmax(-(cost - least) / tau) on the rolled-out ones and nothing on the rest (the prior ranked those
+    lower, and the robot picks among all of them: left out of the loss, their scores would drift).
 
-    ``scores`` (B, K), ``top`` (B, C) candidate indices, ``costs`` (B, C), ``valid`` (B, C) for real entries.
+    ``scores`` and ``mask`` (B, K), ``top`` (B, C) candidate indices, ``costs`` (B, C), ``valid`` (B, C) for
+    real entries.
     """
-    s = torch.gather(scores, 1, top).masked_fill(~valid, MASKED) / temperature
     least = costs.masked_fill(~valid, float("inf")).min(dim=1, keepdim=True).values
-    target = torch.softmax((-(costs - least) / tau).masked_fill(~valid, MASKED), dim=1)
-    return -(target * torch.log_softmax(s, dim=1)).sum(dim=1).mean()
+    weight = torch.softmax((-(costs - least) / tau).masked_fill(~valid, MASKED), dim=1) * valid
+    target = torch.zeros_like(scores).scatter_add(1, top, weight)
+    logp = torch.log_softmax(scores.masked_fill(~mask, MASKED) / temperature, dim=1)
+    return -(target * logp.masked_fill(~mask, 0.0)).sum(dim=1).mean()
 
 
 def fit(trainer: ScorerTrainer, rows: list, steps: int, rng: np.random.Generator) -> float:
@@ -135,8 +140,8 @@ def fit(trainer: ScorerTrainer, rows: list, steps: int, rng: np.random.Generator
     loss = float("nan")
     for _ in range(steps):
         idx = torch.as_tensor(rng.integers(0, n, size=min(cfg.batch_size, n)), device=dev)
-        out = ranking_loss(trainer.actor(feats[idx], mask[idx]), top_t[idx], costs_t[idx], valid_t[idx],
-                           cfg.temperature, cfg.rollout_tau)
+        out = ranking_loss(trainer.actor(feats[idx], mask[idx]), mask[idx], top_t[idx], costs_t[idx],
+                           valid_t[idx], cfg.temperature, cfg.rollout_tau)
         trainer.actor_opt.zero_grad()
         out.backward()
         trainer.actor_opt.step()

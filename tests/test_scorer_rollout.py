@@ -45,17 +45,19 @@ def test_the_rollout_of_the_priors_own_choice_is_the_run_itself() -> None:
 
 
 def test_the_ranking_loss_pulls_the_cheapest_rollout_up() -> None:
-    scores = torch.zeros(1, 4, requires_grad=True)
+    scores = torch.zeros(1, 5, requires_grad=True)
+    mask = torch.tensor([[True, True, True, True, False]])  # candidate 4 is padding
     top = torch.tensor([[2, 0, 3]])
-    costs = torch.tensor([[500.0, 400.0, 600.0]])
+    costs = torch.tensor([[410.0, 400.0, 600.0]])
     valid = torch.tensor([[True, True, False]])  # the third rollout is padding
-    loss = ranking_loss(scores, top, costs, valid, temperature=1.0, tau=25.0)
+    loss = ranking_loss(scores, mask, top, costs, valid, temperature=1.0, tau=25.0)
     loss.backward()
     g = scores.grad[0]
-    assert g[0] < 0 < g[2] and g[1] == 0 and g[3] == 0  # candidate 0 (400 cells) up, 2 (500) down, others untouched
+    assert g[0] < g[2] < 0  # both rolled out: pulled up, the cheaper (400 cells) more
+    assert g[1] > 0 and g[3] > 0 and g[4] == 0  # never rolled out: pushed down; padding untouched
     far = torch.tensor([[1000.0, 400.0, 600.0]])  # so much dearer that the target is all on candidate 0
-    assert float(ranking_loss(torch.tensor([[20.0, 0, 0, 0]]), top, far, valid, 1.0, 25.0)) < 1e-6
-    assert float(ranking_loss(torch.tensor([[0.0, 0, 20.0, 0]]), top, far, valid, 1.0, 25.0)) > 19.0
+    assert float(ranking_loss(torch.tensor([[30.0, 0, 0, 0, 0]]), mask, top, far, valid, 1.0, 25.0)) < 1e-6
+    assert float(ranking_loss(torch.tensor([[0.0, 0, 30.0, 0, 0]]), mask, top, far, valid, 1.0, 25.0)) > 29.0
 
 
 def test_a_short_rollout_training_moves_the_actor_and_exports_a_policy(tmp_path: Path) -> None:
