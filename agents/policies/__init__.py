@@ -31,9 +31,9 @@ POLICIES: dict[str, type[Policy]] = {
 CLASSICAL = ("greedy", "cost_function", "coordinated", "coordinated_assignment", "mmpf")
 #: Policies that run a trained actor (shipped in ``agents/trained/`` or given with ``weights``).
 LEARNED = ("maddpg", "ddpg", "learned", "scorer")
-#: What ``fleet up`` and ``fleet explore`` run unless told otherwise: the winner of the generalization
-#: protocol (``fleet eval --generalization``; README "Learning that transfers").
-DEFAULT_POLICY = "cost_function"
+#: What ``fleet up`` and ``fleet explore`` run unless told otherwise: the method with the least D98 on the
+#: validation maps of the generalization protocol (README, "The generalization protocol").
+DEFAULT_POLICY = "scorer"
 
 
 def make_policy(name: str, untuned: bool = False, **kwargs) -> Policy:
