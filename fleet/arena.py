@@ -32,8 +32,8 @@ import numpy as np
 from agents.env import EnvConfig, ExplorationEnv
 from agents.observation import DIRECTION_WEIGHT, EGO_SCALES
 from fleet import messages as msg
-from fleet.launcher import python_module, reap
 from fleet.options import Many, add_training_arguments, nonnegative_int, option_words, positive_float
+from fleet.spawn import python_module, reap, spawn
 from fleet.transport import Item, Node, free_port, make_config
 from world.grid import Cell
 from world.maps import MapError, check_starts
@@ -296,11 +296,10 @@ def run_arena(s: ArenaSettings, connect: list[str], logs: Path | None) -> int:
         if logs is not None:
             logs.mkdir(parents=True, exist_ok=True)
         for u in range(s.robots):
-            log = subprocess.DEVNULL if logs is None else (logs / f"arena{arena_id}-robot{u}.log").open("w")
-            robots.append(subprocess.Popen(
+            robots.append(spawn(
                 python_module("fleet.train_robot", *option_words(run=s.run, arena_run=s.arena_run, robot=u,
                                                                  connect=[local], seed=s.seed * 7919 + arena_id)),
-                stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True))
+                None if logs is None else logs / f"arena{arena_id}-robot{u}.log"))
         print(f"fleet arena {arena_id}: {s.robots} robots (pids {[r.pid for r in robots]}), "
               f"trainer at {' '.join(connect)}", file=sys.stderr, flush=True)
         why = arena.run()

@@ -35,6 +35,7 @@ from aiohttp import WSMsgType, web
 from fleet import messages as msg
 from fleet.feed import Feed
 from fleet.options import TOKEN_ENV, add_watch_arguments, option_words
+from fleet.spawn import python_module, spawn, terminate
 from fleet.transport import Node, make_config
 
 if TYPE_CHECKING:
@@ -84,9 +85,8 @@ class Dashboard:
         if not self._authorized(request):
             return web.json_response({"error": "bad or missing token"}, status=403)
         env = {k: v for k, v in os.environ.items() if k != TOKEN_ENV}  # the robot needs no token
-        p = subprocess.Popen([sys.executable, "-m", "fleet.cli", "join",
-                              *option_words(run=self.feed.run, connect=list(self.connect), seed=len(self.joiners))],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, env=env)
+        p = spawn(python_module("fleet.cli", "join", *option_words(run=self.feed.run, connect=list(self.connect),
+                                                                   seed=len(self.joiners))), env=env)
         self.joiners.append(p)
         return web.json_response({"joined_pid": p.pid})
 
@@ -110,9 +110,7 @@ class Dashboard:
 
     async def _stop(self, app: web.Application) -> None:
         self._task.cancel()
-        for p in self.joiners:
-            if p.poll() is None:
-                p.terminate()
+        terminate(self.joiners)
 
     async def _pump(self) -> None:
         """Fetch the map, then send every client the changes ten times a second."""

@@ -29,6 +29,7 @@ from fleet import messages as msg
 from fleet import report
 from fleet.link import MECHANISM, LinkSpec, Partition
 from fleet.options import TOKEN_ENV, option_words
+from fleet.spawn import python_module, reap, spawn
 from fleet.transport import Node, free_port, make_config
 
 WORLD = -1  # the world process, as a --kill target
@@ -138,25 +139,6 @@ class Launch:
     map: str = ""  # the run's --map (the Foxglove server reads its resolution and origin)
 
 
-def python_module(module: str, *args: str) -> list[str]:
-    return [sys.executable, "-m", module, *args]
-
-
-def reap(procs: list[subprocess.Popen], grace_s: float = 10.0) -> None:
-    """Wait up to ``grace_s`` for every process; then SIGTERM, then SIGKILL, whatever still runs."""
-    deadline = time.monotonic() + grace_s
-    for sig in (None, signal.SIGTERM, signal.SIGKILL):
-        for p in procs:
-            if p.poll() is None and sig is not None:
-                p.send_signal(sig)
-        for p in procs:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
-        if all(p.poll() is not None for p in procs):
-            return
-        deadline = time.monotonic() + 3.0
-
-
 class Fleet:
     """One run's processes on this host and the Zenoh session the launcher watches them with."""
 
@@ -190,12 +172,7 @@ class Fleet:
         """Start one child, its output in ``logs/<name>.log``; only ``env`` adds a dashboard token to it."""
         log = self.logs / f"{name}.log"
         child_env = {k: v for k, v in os.environ.items() if k != TOKEN_ENV} | (env or {})
-        with log.open("w") as f:
-            # A new session: Ctrl-C in the terminal reaches the launcher only, which then
-            # stops the fleet in order instead of every process dying at once.
-            proc = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    start_new_session=True, env=child_env)
-        child = Child(name, robot, proc, log)
+        child = Child(name, robot, spawn(cmd, log, child_env), log)
         self.children.append(child)
         return child
 

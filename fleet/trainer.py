@@ -45,8 +45,8 @@ from agents.maddpg import (
     owed_updates,
 )
 from fleet import messages as msg
-from fleet.launcher import python_module, reap
 from fleet.options import option_words
+from fleet.spawn import python_module, reap, spawn
 from fleet.transport import Item, Node, make_config
 
 MAX_GAP = 1000  # transitions an arena may seem to skip (lost messages) before a jump counts as forged
@@ -252,11 +252,9 @@ def serve(tn_args: dict, listen: list[str], connect: list[str], arenas: int, are
         logs.mkdir(parents=True, exist_ok=True)
         endpoints = [ep.replace("0.0.0.0", "127.0.0.1") for ep in listen]
         for k in range(arenas):
-            with (logs / f"arena{k}.log").open("w") as f:
-                procs.append(subprocess.Popen(
-                    python_module("fleet.arena", *option_words(run=tn.run, arena=k, connect=endpoints, logs=logs),
-                                  *arena_args),
-                    stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True))
+            procs.append(spawn(python_module("fleet.arena", *option_words(run=tn.run, arena=k, connect=endpoints,
+                                                                          logs=logs), *arena_args),
+                               logs / f"arena{k}.log"))
         say(f"trainer on {' '.join(listen)} (run {tn.run}); {arenas} local arena(s), pids {[p.pid for p in procs]}")
 
         def all_arenas_gone() -> bool:
