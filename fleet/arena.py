@@ -32,7 +32,7 @@ import numpy as np
 from agents.env import EnvConfig, ExplorationEnv
 from agents.observation import DIRECTION_WEIGHT, EGO_SCALES
 from fleet import messages as msg
-from fleet.options import Many, add_training_arguments, nonnegative_int, option_words, positive_float
+from fleet.options import add_endpoints_argument, add_training_arguments, nonnegative_int, option_words, positive_float
 from fleet.spawn import python_module, reap, spawn
 from fleet.transport import Item, Node, free_port, make_config
 from world.grid import Cell
@@ -274,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
 def add_arena_arguments(p: argparse.ArgumentParser) -> None:
     add_training_arguments(p)
     p.add_argument("--arena", type=nonnegative_int, default=None, help="this arena's id (default: random)")
-    p.add_argument("--connect", nargs="+", action=Many, required=True, help="the trainer's Zenoh endpoints")
+    add_endpoints_argument(p, "--connect", "the trainer's Zenoh endpoints", required=True)
     p.add_argument("--trainer-timeout", type=positive_float, default=120.0,
                    help="seconds to wait for a vanished trainer before stopping")
     p.add_argument("--logs", type=Path, default=None, help="folder for the robots' logs (default: discard)")

@@ -24,6 +24,7 @@ from fleet.options import NOISE_RATE as NOISE_RATE  # re-exported (tests check i
 from fleet.options import (
     TOKEN_ENV,
     Many,
+    add_endpoints_argument,
     add_rosbag_arguments,
     add_run_arguments,
     add_training_arguments,
@@ -96,9 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve the run live to Foxglove (WebSocket, ROS 2 CDR: /map, poses, paths, /tf, coverage) "
                         "on 127.0.0.1:PORT (default 8766)")
     u.add_argument("--run", default="", help="run name (default: a fresh unique one)")
-    u.add_argument("--listen", nargs="+", action=Many, default=[],
-                   help="endpoints for the embedded router (default tcp/127.0.0.1:<free port>)")
-    u.add_argument("--connect", nargs="+", action=Many, default=[], help="use an existing Zenoh router instead")
+    add_endpoints_argument(u, "--listen", "endpoints for the embedded router (default tcp/127.0.0.1:<free port>)",
+                           default=[])
+    add_endpoints_argument(u, "--connect", "use an existing Zenoh router instead", default=[])
     u.add_argument("--timeout", type=nonnegative_float, default=0.0,
                    help="stop the run after this many seconds of exploring (0: none)")
     u.add_argument("--json", action="store_true", help="print the metrics JSON as the last line of stdout")
@@ -117,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=lambda a: _module_main("fleet.robot_node", a))
 
     z = sub.add_parser("router", help="run a Zenoh router for a multi-host fleet", formatter_class=fmt)
-    z.add_argument("--listen", nargs="+", action=Many, default=["tcp/0.0.0.0:7447"])
+    add_endpoints_argument(z, "--listen", default=["tcp/0.0.0.0:7447"])
     z.set_defaults(func=cmd_router)
 
     k = sub.add_parser("kill", help="SIGKILL one robot of a running fleet", formatter_class=fmt)
@@ -141,16 +142,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--distributed", action="store_true",
                    help="a trainer process fed by --arenas arena processes (world + robots) over Zenoh")
     t.add_argument("--arenas", type=nonnegative_int, default=1, help="with --distributed: local arenas to start")
-    t.add_argument("--listen", nargs="+", action=Many, default=None,
-                   help="with --distributed: the trainer's endpoints (default: a free loopback port)")
+    add_endpoints_argument(t, "--listen", "with --distributed: the trainer's endpoints (default: a free loopback port)")
     t.set_defaults(func=cmd_train)
 
     tr = sub.add_parser("trainer", help="a trainer process that arenas on any host join (fleet arena --connect)",
                         formatter_class=fmt)
     add_training_arguments(tr)
     add_learner_arguments(tr)
-    tr.add_argument("--listen", nargs="+", action=Many, required=True,
-                    help="endpoints to listen on, e.g. tcp/0.0.0.0:7448")
+    add_endpoints_argument(tr, "--listen", "endpoints to listen on, e.g. tcp/0.0.0.0:7448", required=True)
     tr.add_argument("--arenas", type=nonnegative_int, default=0, help="local arenas to start as well")
     tr.set_defaults(func=cmd_train, distributed=True)
 
@@ -232,12 +231,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     ro = sub.add_parser("ros2", help="EXPERIMENTAL: publish a running fleet's ROS 2 topics over Zenoh as rmw_zenoh "
                                      "does (for ROS 2 nodes behind an rmw_zenohd router)", formatter_class=fmt)
-    ro.add_argument("--connect", nargs="+", action=Many, required=True, metavar="ENDPOINT",
-                    help="the rmw_zenohd router, e.g. tcp/ROS_HOST:7447")
+    add_endpoints_argument(ro, "--connect", "the rmw_zenohd router, e.g. tcp/ROS_HOST:7447", required=True,
+                           metavar="ENDPOINT")
     ro.add_argument("--fleet", type=Path, help="the output folder of a running 'fleet up' (reads fleet.json)")
     ro.add_argument("--run", default="", help="run name (instead of --fleet)")
-    ro.add_argument("--fleet-connect", nargs="+", action=Many, default=[], metavar="ENDPOINT",
-                    help="the fleet's Zenoh endpoints (with --run; default: --connect, a fleet on the same router)")
+    add_endpoints_argument(ro, "--fleet-connect", "the fleet's Zenoh endpoints (with --run; default: --connect, a "
+                           "fleet on the same router)", default=[], metavar="ENDPOINT")
     ro.add_argument("--map", default=None, help="the run's map, for its resolution and origin")
     ro.add_argument("--domain", type=nonnegative_int, default=0, help="ROS_DOMAIN_ID of the topics")
     ro.add_argument("--dt", type=positive_float, default=0.1, metavar="SECONDS", help="seconds per step (k -> k * dt)")
@@ -324,7 +323,7 @@ def add_learner_arguments(p: argparse.ArgumentParser) -> None:
 def add_fleet_locator(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fleet", type=Path, help="the output folder of a running 'fleet up' (reads fleet.json)")
     p.add_argument("--run", default="", help="run name (instead of --fleet)")
-    p.add_argument("--connect", nargs="+", action=Many, default=[], help="Zenoh endpoints (instead of --fleet)")
+    add_endpoints_argument(p, "--connect", "Zenoh endpoints (instead of --fleet)", default=[])
 
 
 def locate(args: argparse.Namespace) -> tuple[str, list[str]]:
@@ -350,9 +349,9 @@ def _module_main(module: str, args: argparse.Namespace) -> int:
 def cmd_router(args: argparse.Namespace) -> int:
     import time
 
-    from fleet.transport import Node, make_config
+    from fleet.transport import Node, config_from_args
 
-    with Node(make_config("router", listen=args.listen)):
+    with Node(config_from_args(args, "router")):
         print(f"fleet: Zenoh router on {', '.join(args.listen)} (Ctrl-C to stop)", file=sys.stderr)
         try:
             while True:

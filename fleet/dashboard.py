@@ -36,7 +36,7 @@ from fleet import messages as msg
 from fleet.feed import Feed
 from fleet.options import TOKEN_ENV, add_watch_arguments, option_words
 from fleet.spawn import python_module, spawn, terminate
-from fleet.transport import Node, make_config
+from fleet.transport import Node, config_from_args
 
 if TYPE_CHECKING:
     from fleet.live import FoxgloveLink
@@ -138,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(exc))
     token = a.token or os.environ.get(TOKEN_ENV) or secrets.token_urlsafe(12)
     try:
-        node = Node(make_config("client", connect=a.connect))
+        node = Node(config_from_args(a, "client"))
     except ConnectionError as exc:
         print(f"fleet watch: error: {exc}", file=sys.stderr)
         return 3

@@ -341,15 +341,15 @@ def serve(run: str, connect: list[str], links: Sequence[Link], map_spec: str | N
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of the live bridge process (``python -m fleet.live``)."""
-    from fleet.options import Many, port
+    from fleet.options import add_endpoints_argument, port
 
     p.add_argument("--run", required=True, help="the fleet's run name")
-    p.add_argument("--connect", nargs="+", action=Many, required=True, help="the fleet's Zenoh endpoints")
+    add_endpoints_argument(p, "--connect", "the fleet's Zenoh endpoints", required=True)
     p.add_argument("--map", default=None, help="the run's map (for its resolution and origin only)")
     p.add_argument("--foxglove", type=port, default=None, metavar="PORT", help="serve Foxglove on this port")
     p.add_argument("--host", default="127.0.0.1", help="the Foxglove server's address (loopback by default)")
-    p.add_argument("--ros2", nargs="+", action=Many, default=[], metavar="ENDPOINT",
-                   help="publish rmw_zenoh topics through this Zenoh router (rmw_zenohd), e.g. tcp/HOST:7447")
+    add_endpoints_argument(p, "--ros2", "publish rmw_zenoh topics through this Zenoh router (rmw_zenohd), e.g. "
+                           "tcp/HOST:7447", default=[], metavar="ENDPOINT")
     p.add_argument("--domain", type=nonnegative_int, default=0, help="the ROS domain id of the rmw_zenoh topics")
     p.add_argument("--dt", type=positive_float, default=DT, help="seconds per step (step k is stamped k * dt)")
     p.add_argument("--until-done", action="store_true", help="exit once the run has ended")

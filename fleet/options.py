@@ -136,6 +136,28 @@ def option_words(**options: object) -> list[str]:
     return words
 
 
+CONNECT_HELP = "Zenoh endpoints, e.g. tcp/127.0.0.1:7447"
+LISTEN_HELP = "Zenoh endpoints to listen on (peer mode)"
+
+
+def add_endpoints_argument(p: argparse.ArgumentParser, flag: str, help: str | None = None, *,
+                           required: bool = False, default: list[str] | None = None,
+                           metavar: str | None = None) -> None:
+    """One option of Zenoh endpoints (``--connect``, ``--listen``, ...): one or more, adding up over repeats
+    (:class:`Many`); each command gives it its own help, default or ``required``."""
+    p.add_argument(flag, nargs="+", action=Many, required=required, default=default, metavar=metavar, help=help)
+
+
+def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
+    """``--connect`` and ``--listen`` of a process that may be a client or a peer (``fleet world``, ``fleet robot``).
+
+    :func:`fleet.transport.config_from_args` builds the Zenoh config from them (and from any option that
+    :func:`add_endpoints_argument` declared as ``--connect`` or ``--listen``).
+    """
+    add_endpoints_argument(p, "--connect", CONNECT_HELP, default=[])
+    add_endpoints_argument(p, "--listen", LISTEN_HELP, default=[])
+
+
 DEFAULT_MAP = "office"  # the map of a run given none
 NOISE_RATE = 0.1  # the paper's; agents.maddpg.Config.noise_rate (not imported here: it needs torch)
 
@@ -166,8 +188,7 @@ def add_world_arguments(p: argparse.ArgumentParser) -> None:
     """Options of the world-simulator process (``fleet world``)."""
     add_run_arguments(p)
     p.add_argument("--run", required=True, help="run name (the key-expression prefix fleet/<run>/)")
-    p.add_argument("--connect", nargs="+", action=Many, default=[], help="Zenoh endpoints, e.g. tcp/127.0.0.1:7447")
-    p.add_argument("--listen", nargs="+", action=Many, default=[], help="Zenoh endpoints to listen on (peer mode)")
+    add_zenoh_arguments(p)
     p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
     p.add_argument("--tick", type=positive_float, default=0.02, help="realtime: seconds per world step")
     p.add_argument("--startup-timeout", type=positive_float, default=120.0, help="seconds to wait for the robots")
@@ -196,7 +217,7 @@ def add_rosbag_arguments(p: argparse.ArgumentParser, what: str = "the run") -> N
 def add_watch_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``fleet watch`` (the dashboard process)."""
     p.add_argument("--run", required=True, help="the fleet's run name")
-    p.add_argument("--connect", nargs="+", action=Many, required=True, help="the fleet's Zenoh endpoints")
+    add_endpoints_argument(p, "--connect", "the fleet's Zenoh endpoints", required=True)
     p.add_argument("--host", default="127.0.0.1", help="address to serve on (loopback by default)")
     p.add_argument("--port", type=port, default=8765)
     p.add_argument("--token", default=None,

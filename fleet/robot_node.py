@@ -28,8 +28,15 @@ import numpy as np
 from agents.brain import Brain
 from agents.policies import DEFAULT_POLICY, POLICIES, Observation, make_policy
 from fleet import messages as msg
-from fleet.options import Many, nonnegative_float, nonnegative_int, parse_cell, positive_float, positive_int
-from fleet.transport import Item, Node, make_config
+from fleet.options import (
+    add_zenoh_arguments,
+    nonnegative_float,
+    nonnegative_int,
+    parse_cell,
+    positive_float,
+    positive_int,
+)
+from fleet.transport import Item, Node, config_from_args
 from world.grid import UNKNOWN, Cell
 
 
@@ -251,8 +258,7 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run", required=True, help="run name (the key-expression prefix fleet/<run>/)")
     p.add_argument("--robot", type=nonnegative_int, required=True, help="this robot's id")
     p.add_argument("--policy", default=DEFAULT_POLICY, choices=sorted(POLICIES))
-    p.add_argument("--connect", nargs="+", action=Many, default=[], help="Zenoh endpoints, e.g. tcp/127.0.0.1:7447")
-    p.add_argument("--listen", nargs="+", action=Many, default=[], help="Zenoh endpoints to listen on (peer mode)")
+    add_zenoh_arguments(p)
     p.add_argument("--start", type=parse_cell, help="start cell R,C")
     p.add_argument("--speed", type=nonnegative_float, default=0.0,
                    help="cells per second (0: as fast as the world allows)")
@@ -270,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     msg.check_run_name(a.run)
     try:
-        node = Node(make_config("client" if a.connect else "peer", a.listen, a.connect))
+        node = Node(config_from_args(a, "client" if a.connect else "peer"))
     except ConnectionError as exc:
         print(f"robot {a.robot}: {exc}", file=sys.stderr)
         return 3

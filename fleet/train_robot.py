@@ -24,8 +24,8 @@ from agents.actor_numpy import NumpyActor
 from agents.env import plan_path
 from agents.observation import ObsSpec
 from fleet import messages as msg
-from fleet.options import Many, nonnegative_int, positive_float
-from fleet.transport import Node, make_config
+from fleet.options import add_endpoints_argument, nonnegative_int, positive_float
+from fleet.transport import Node, config_from_args
 from world.grid import UNKNOWN
 
 
@@ -138,12 +138,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--run", required=True, help="the training run's name")
     p.add_argument("--arena-run", required=True, help="the arena's own run name")
     p.add_argument("--robot", type=nonnegative_int, required=True)
-    p.add_argument("--connect", nargs="+", action=Many, required=True, help="Zenoh endpoints of the arena")
+    add_endpoints_argument(p, "--connect", "Zenoh endpoints of the arena", required=True)
     p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--world-timeout", type=positive_float, default=30.0)
     a = p.parse_args(argv)
     try:
-        node = Node(make_config("client", connect=a.connect), block=True)
+        node = Node(config_from_args(a, "client"), block=True)
     except ConnectionError as exc:
         print(f"robot {a.robot}: {exc}", file=sys.stderr)
         return 3

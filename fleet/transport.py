@@ -9,6 +9,7 @@ validates them in its own loop, so a bad message can never break the session.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import os
@@ -18,6 +19,7 @@ import threading
 import traceback
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import zenoh
 
@@ -67,6 +69,14 @@ def make_config(mode: str = "client", listen: Iterable[str] = (), connect: Itera
     if security is not None:
         security.apply(conf)
     return conf
+
+
+def config_from_args(args: argparse.Namespace, mode: str, **kwargs: Any) -> zenoh.Config:
+    """:func:`make_config` from a process's ``--listen`` and ``--connect`` (either may be absent), as
+    :func:`fleet.options.add_zenoh_arguments` and :func:`fleet.options.add_endpoints_argument` declare them;
+    ``kwargs`` go to :func:`make_config`."""
+    return make_config(mode, getattr(args, "listen", None) or [], getattr(args, "connect", None) or [],
+                       **kwargs)
 
 
 def free_port(host: str = "127.0.0.1") -> int:

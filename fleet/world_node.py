@@ -50,7 +50,7 @@ from fleet import messages as msg
 from fleet import report
 from fleet.options import add_world_arguments
 from fleet.rosbag import BagError, WorldRecorder, next_bag, open_map
-from fleet.transport import Item, Node, make_config
+from fleet.transport import Item, Node, config_from_args
 from world.grid import Cell, is_valid_move
 from world.maps import MapError, random_starts
 from world.sensor import DEFAULT_RANGE
@@ -799,7 +799,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     # Listening, the world is a peer that robots connect to directly (one hop per message).
     try:
-        node = Node(make_config("peer" if args.listen else "client", args.listen, args.connect))
+        node = Node(config_from_args(args, "peer" if args.listen else "client"))
     except ConnectionError as exc:
         print(f"fleet world: error: {exc}", file=sys.stderr)
         return 2

@@ -172,3 +172,26 @@ def test_sessions_run_zenohs_receive_runtime_on_one_thread_unless_the_environmen
     own = _zenoh_threads("(rx:(worker_threads:2))")
     assert own["got"] == 200 and own["runtime"] == "(rx:(worker_threads:2))"
     assert own["threads"]["rx"] == 2
+
+
+def test_zenoh_options_are_declared_once_and_build_the_config() -> None:
+    import argparse
+    import json
+
+    from fleet.options import add_endpoints_argument, add_zenoh_arguments
+    from fleet.transport import config_from_args
+
+    p = argparse.ArgumentParser()
+    add_zenoh_arguments(p)
+    a = p.parse_args(["--listen=tcp/127.0.0.1:7001", "--connect", "tcp/127.0.0.1:7002", "--connect=tcp/127.0.0.1:7003"])
+    conf = config_from_args(a, "peer")
+    assert json.loads(conf.get_json("mode")) == "peer"
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7001"]
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7002", "tcp/127.0.0.1:7003"]
+    assert p.parse_args([]).connect == [] and p.parse_args([]).listen == []
+
+    only = argparse.ArgumentParser()  # a process with --connect alone (no --listen attribute at all)
+    add_endpoints_argument(only, "--connect", "the arena's", required=True)
+    conf = config_from_args(only.parse_args(["--connect=tcp/127.0.0.1:7004"]), "client", connect_timeout_s=2.0)
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7004"]
+    assert json.loads(conf.get_json("connect/timeout_ms")) == 2000
