@@ -19,6 +19,7 @@ stops cleanly after ``trainer_timeout_s``.
 from __future__ import annotations
 
 import argparse
+import logging
 import secrets
 import signal
 import subprocess
@@ -38,6 +39,8 @@ from fleet.transport import Item, Node, free_port, make_config
 from world.grid import Cell
 from world.maps import MapError, check_starts
 from world.splits import load_maps
+
+log = logging.getLogger(__name__)
 
 
 class ArenaStopped(Exception):
@@ -287,7 +290,7 @@ def run_arena(s: ArenaSettings, connect: list[str], logs: Path | None) -> int:
     try:
         node = Node(make_config("router", listen=[local], connect=connect), block=True)
     except ConnectionError as exc:
-        print(f"fleet arena: error: {exc}", file=sys.stderr)
+        log.error(f"fleet arena: error: {exc}")
         return 3
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM leaves like Ctrl-C
     robots: list[subprocess.Popen] = []
@@ -300,16 +303,16 @@ def run_arena(s: ArenaSettings, connect: list[str], logs: Path | None) -> int:
                 python_module("fleet.train_robot", *option_words(run=s.run, arena_run=s.arena_run, robot=u,
                                                                  connect=[local], seed=s.seed * 7919 + arena_id)),
                 None if logs is None else logs / f"arena{arena_id}-robot{u}.log"))
-        print(f"fleet arena {arena_id}: {s.robots} robots (pids {[r.pid for r in robots]}), "
-              f"trainer at {' '.join(connect)}", file=sys.stderr, flush=True)
+        log.info(f"fleet arena {arena_id}: {s.robots} robots (pids {[r.pid for r in robots]}), "
+                 f"trainer at {' '.join(connect)}")
         why = arena.run()
-        print(f"fleet arena {arena_id}: stopped after {arena.episode} episodes: {why}; "
-              f"{arena.rejected} bad messages rejected, {arena.ack_timeouts} ack timeouts", file=sys.stderr, flush=True)
+        log.info(f"fleet arena {arena_id}: stopped after {arena.episode} episodes: {why}; "
+                 f"{arena.rejected} bad messages rejected, {arena.ack_timeouts} ack timeouts")
         return 0 if "said stop" in why else 1
     except KeyboardInterrupt:
         return 130
     except (MapError, ValueError) as exc:
-        print(f"fleet arena: error: {exc}", file=sys.stderr)
+        log.error(f"fleet arena: error: {exc}")
         return 2
     finally:
         reap(robots, grace_s=5.0)
@@ -317,4 +320,7 @@ def run_arena(s: ArenaSettings, connect: list[str], logs: Path | None) -> int:
 
 
 if __name__ == "__main__":
+    from fleet.options import setup_logging
+
+    setup_logging()
     sys.exit(main())

@@ -28,6 +28,7 @@ from fleet.options import (
     add_rosbag_arguments,
     add_run_arguments,
     add_training_arguments,
+    add_verbosity_arguments,
     add_watch_arguments,
     add_world_arguments,
     nonnegative_float,
@@ -38,6 +39,8 @@ from fleet.options import (
     positive_float,
     positive_int,
     probability,
+    setup_logging,
+    verbosity,
 )
 from fleet.rosbag import open_map
 from world.maps import MapError, bundled_maps, check_starts, load_map, random_starts
@@ -61,6 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--security", type=Path, default=None,
                    help="a security file (TLS + user/password, see 'fleet secure'); every process started inherits it "
                         "(also: environment variable FLEET_SECURITY)")
+    add_verbosity_arguments(p)
     sub = p.add_subparsers(dest="command", required=True)
     fmt = argparse.ArgumentDefaultsHelpFormatter
 
@@ -543,7 +547,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             listen = args.listen or [f"tcp/127.0.0.1:{free_port()}"]
             summary = serve({"cfg": cfg, "eval_env": eval_env, "run": args.run, "out": out, "resume": args.resume},
                             listen, [], args.arenas, training_arguments(args), progress,
-                            say=lambda text: print(f"fleet: {text}", file=sys.stderr, flush=True))
+)
             episodes, transitions, updates = summary["episodes"], summary["transitions"], summary["updates"]
             done = (f"{summary['transitions']} transitions ({summary['transitions_per_s']:.1f}/s), "
                     f"{summary['updates']} updates ({summary['updates_per_s']:.1f}/s)")
@@ -784,6 +788,7 @@ STARTED = time.perf_counter()  # when this process imported the CLI: the start o
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    setup_logging(verbosity(args))
     try:
         if args.security is not None:
             from fleet.security import ENV, Security

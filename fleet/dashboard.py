@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import logging
 import os
 import secrets
 import subprocess
@@ -37,6 +38,8 @@ from fleet.feed import Feed
 from fleet.options import TOKEN_ENV, add_watch_arguments, option_words
 from fleet.spawn import python_module, spawn, terminate
 from fleet.transport import Node, config_from_args
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from fleet.live import FoxgloveLink
@@ -140,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         node = Node(config_from_args(a, "client"))
     except ConnectionError as exc:
-        print(f"fleet watch: error: {exc}", file=sys.stderr)
+        log.error(f"fleet watch: error: {exc}")
         return 3
     url = f"http://{a.host}:{a.port}/?token={quote(token, safe='')}"
 
@@ -157,11 +160,11 @@ def main(argv: list[str] | None = None) -> int:
             web.run_app(dash.app, host=a.host, port=a.port, print=listening, handle_signals=True)
         except OSError as exc:  # the port is taken, or the address is not this host's
             why = os.strerror(exc.errno) if exc.errno else str(exc)
-            print(f"fleet watch: error: cannot serve on {a.host}:{a.port}: {why}", file=sys.stderr, flush=True)
+            log.error(f"fleet watch: error: cannot serve on {a.host}:{a.port}: {why}")
             return 3
         return 0
     except RuntimeError as exc:  # the Foxglove port is taken
-        print(f"fleet watch: error: {exc}", file=sys.stderr, flush=True)
+        log.error(f"fleet watch: error: {exc}")
         return 3
     finally:
         stop.set()
@@ -184,4 +187,7 @@ def start_foxglove(a: argparse.Namespace, stop: threading.Event) -> tuple[thread
 
 
 if __name__ == "__main__":
+    from fleet.options import setup_logging
+
+    setup_logging()
     sys.exit(main())

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import http.client
 import json
+import logging
 import os
 import secrets
 import signal
@@ -31,6 +32,8 @@ from fleet.link import MECHANISM, LinkSpec, Partition
 from fleet.options import TOKEN_ENV, option_words
 from fleet.spawn import python_module, reap, spawn
 from fleet.transport import Node, free_port, make_config
+
+log = logging.getLogger(__name__)
 
 WORLD = -1  # the world process, as a --kill target
 DASHBOARD_START_S = 60.0  # how long the launcher waits for its dashboard (or Foxglove server) to answer
@@ -334,7 +337,7 @@ class Fleet:
 
     def say(self, text: str) -> None:
         if not self.launch.quiet:
-            print(f"fleet: {text}", file=sys.stderr, flush=True)
+            log.info(f"fleet: {text}")
 
     def watch(self) -> dict | None:
         """Follow the run until the world process ends; the world's result, if it sent one."""

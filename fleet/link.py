@@ -26,6 +26,7 @@ import asyncio
 import collections
 import contextlib
 import json
+import logging
 import random
 import re
 import signal
@@ -35,6 +36,8 @@ from dataclasses import asdict, dataclass, field
 from decimal import Decimal
 
 from fleet.options import nonnegative_int
+
+log = logging.getLogger(__name__)
 
 MECHANISM = "userspace relay (fleet.link)"
 CHUNK = 64 * 1024
@@ -431,7 +434,7 @@ async def serve(listen: str, to: str, spec: LinkSpec, seed: int, cut: bool) -> S
     loop.add_signal_handler(signal.SIGUSR2, relay.heal)
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
-    print(f"link: {listen} -> {to}: {spec.text()} ({relay.proto}, seed {seed})", file=sys.stderr, flush=True)
+    log.info(f"link: {listen} -> {to}: {spec.text()} ({relay.proto}, seed {seed})")
     await stop.wait()
     await relay.close()
     return relay.stats
@@ -449,11 +452,14 @@ def main(argv: list[str] | None = None) -> int:
         spec = LinkSpec.parse(args.spec)
         stats = asyncio.run(serve(args.listen, args.to, spec, args.seed, args.cut))
     except ValueError as exc:
-        print(f"link: error: {exc}", file=sys.stderr)
+        log.error(f"link: error: {exc}")
         return 2
     print(json.dumps({"link_stats": asdict(stats)}), flush=True)
     return 0
 
 
 if __name__ == "__main__":
+    from fleet.options import setup_logging
+
+    setup_logging()
     sys.exit(main())

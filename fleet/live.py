@@ -41,6 +41,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import hashlib
+import logging
 import os
 import struct
 import sys
@@ -58,6 +59,8 @@ from fleet.options import nonnegative_int, positive_float
 from fleet.rosbag import DT, RosMessages, typestore
 from fleet.transport import Node, make_config
 from world.maps import MapError
+
+log = logging.getLogger(__name__)
 
 FOXGLOVE_PORT = 8766  # next to the dashboard's 8765
 ROS_NODE = "fleet_explore"
@@ -319,7 +322,7 @@ def map_frame(spec: str | None) -> tuple[float, tuple[float, float, float]]:
     try:
         truth = open_map(spec)
     except (MapError, OSError, ValueError) as exc:
-        print(f"fleet live: map {spec}: {exc}; using 1 m cells at the origin", file=sys.stderr, flush=True)
+        log.warning(f"fleet live: map {spec}: {exc}; using 1 m cells at the origin")
         return 1.0, (0.0, 0.0, 0.0)
     return truth.resolution, truth.origin
 
@@ -375,11 +378,10 @@ def main(argv: list[str] | None = None) -> int:
         if a.ros2:
             ros_node = Node(make_config("client", connect=a.ros2))
             links.append(Ros2Link(ros_node.session, a.domain))
-            print(f"fleet live: ROS 2 topics (rmw_zenoh, domain {a.domain}) through {', '.join(a.ros2)}",
-                  file=sys.stderr, flush=True)
+            log.info(f"fleet live: ROS 2 topics (rmw_zenoh, domain {a.domain}) through {', '.join(a.ros2)}")
         serve(a.run, a.connect, links, a.map, until_done=a.until_done, dt=a.dt)
     except (ConnectionError, RuntimeError) as exc:  # no router, or the Foxglove port is taken
-        print(f"fleet live: error: {exc}", file=sys.stderr, flush=True)
+        log.error(f"fleet live: error: {exc}")
         return 3
     except KeyboardInterrupt:
         return 0
@@ -393,4 +395,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from fleet.options import setup_logging
+
+    setup_logging()
     sys.exit(main())

@@ -11,7 +11,9 @@ from the package.
 from __future__ import annotations
 
 import argparse
+import logging
 import math
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -134,6 +136,48 @@ def option_words(**options: object) -> list[str]:
         else:
             words.append(f"{flag}={value}")
     return words
+
+
+class _Stderr(logging.Handler):
+    """Plain lines on whatever ``sys.stderr`` is when a record comes (pytest's capture too)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            sys.stderr.write(self.format(record) + "\n")
+            sys.stderr.flush()
+        except Exception:  # noqa: BLE001 - logging must never break the process
+            self.handleError(record)
+
+
+def setup_logging(verbosity: int = 0) -> None:
+    """Send the fleet's diagnostics (the ``fleet.*`` loggers) to stderr as plain lines.
+
+    Each message carries its own prefix (``fleet: ...``, ``world: ...``, ``robot 1: ...``), so the text is what
+    the processes printed before they logged. ``verbosity`` < 0: warnings and errors only; 0: information
+    too; > 0: debug messages as well. Calling it again replaces the level.
+    """
+    handler = _Stderr()
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    for name in ("fleet", "__main__"):  # a process module run as ``python -m fleet.X`` logs as __main__
+        log = logging.getLogger(name)
+        for h in [h for h in log.handlers if isinstance(h, _Stderr)]:
+            log.removeHandler(h)
+        log.addHandler(handler)
+        log.setLevel(logging.WARNING if verbosity < 0 else logging.INFO if verbosity == 0 else logging.DEBUG)
+        log.propagate = False
+
+
+def add_verbosity_arguments(p: argparse.ArgumentParser) -> None:
+    """``-v/--verbose`` and ``-q/--quiet`` (the ``fleet`` command's, before the subcommand)."""
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more diagnostics on stderr (debug messages)")
+    p.add_argument("-q", "--quiet", dest="log_quiet", action="store_true",
+                   help="only warnings and errors on stderr (a subcommand's own --quiet does this too)")
+
+
+def verbosity(args: argparse.Namespace) -> int:
+    """The :func:`setup_logging` level that ``-v``/``-q`` (and a subcommand's ``--quiet``) ask for."""
+    quiet = getattr(args, "log_quiet", False) or getattr(args, "quiet", False)
+    return getattr(args, "verbose", 0) - (1 if quiet else 0)
 
 
 CONNECT_HELP = "Zenoh endpoints, e.g. tcp/127.0.0.1:7447"

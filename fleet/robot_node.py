@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import resource
 import signal
@@ -38,6 +39,8 @@ from fleet.options import (
 )
 from fleet.transport import Item, Node, config_from_args
 from world.grid import UNKNOWN, Cell
+
+log = logging.getLogger(__name__)
 
 
 def peak_rss_mb() -> float:
@@ -230,8 +233,7 @@ class RobotNode:
                 self.hello()
                 next_hello = now + 0.5
             if not world_alive and now - world_seen_at > self.world_timeout_s:
-                print(f"robot {self.robot}: world gone for {self.world_timeout_s:.0f} s, stopping",
-                      file=sys.stderr)
+                log.warning(f"robot {self.robot}: world gone for {self.world_timeout_s:.0f} s, stopping")
                 return 3
             item = self.node.inbox.get(timeout=0.1)
             if item is None:
@@ -278,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         node = Node(config_from_args(a, "client" if a.connect else "peer"))
     except ConnectionError as exc:
-        print(f"robot {a.robot}: {exc}", file=sys.stderr)
+        log.error(f"robot {a.robot}: {exc}")
         return 3
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM leaves like Ctrl-C
     try:
@@ -291,11 +293,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         return 130
     except TimeoutError as exc:
-        print(f"robot {a.robot}: {exc}", file=sys.stderr)
+        log.error(f"robot {a.robot}: {exc}")
         return 3
     finally:
         node.close()
 
 
 if __name__ == "__main__":
+    from fleet.options import setup_logging
+
+    setup_logging()
     sys.exit(main())

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import signal
 import sys
@@ -27,6 +28,8 @@ from fleet import messages as msg
 from fleet.options import add_endpoints_argument, nonnegative_int, positive_float
 from fleet.transport import Node, config_from_args
 from world.grid import UNKNOWN
+
+log = logging.getLogger(__name__)
 
 
 def wrap(a: float) -> float:
@@ -95,11 +98,10 @@ class TrainingRobot:
         parent = os.getppid()
         while True:
             if os.getppid() != parent:  # the arena process died (SIGKILL): its robots go with it
-                print(f"robot {self.robot}: arena process gone, stopping", file=sys.stderr)
+                log.warning(f"robot {self.robot}: arena process gone, stopping")
                 return 3
             if not world_alive and time.monotonic() - world_seen > self.world_timeout_s:
-                print(f"robot {self.robot}: no arena world for {self.world_timeout_s:.0f} s, stopping",
-                      file=sys.stderr)
+                log.warning(f"robot {self.robot}: no arena world for {self.world_timeout_s:.0f} s, stopping")
                 return 3
             item = self.node.inbox.get(timeout=0.1)
             if item is None:
@@ -145,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         node = Node(config_from_args(a, "client"), block=True)
     except ConnectionError as exc:
-        print(f"robot {a.robot}: {exc}", file=sys.stderr)
+        log.error(f"robot {a.robot}: {exc}")
         return 3
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM leaves like Ctrl-C
     try:
@@ -161,4 +163,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from fleet.options import setup_logging
+
+    setup_logging()
     sys.exit(main())

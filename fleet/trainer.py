@@ -23,6 +23,7 @@ while it is gone and go on when its liveliness token is back.
 from __future__ import annotations
 
 import json
+import logging
 import subprocess
 import time
 from collections.abc import Callable
@@ -48,6 +49,8 @@ from fleet import messages as msg
 from fleet.options import option_words
 from fleet.spawn import python_module, reap, spawn
 from fleet.transport import Item, Node, make_config
+
+log = logging.getLogger(__name__)
 
 MAX_GAP = 1000  # transitions an arena may seem to skip (lost messages) before a jump counts as forged
 DIST_FIELDS = TRAIN_FIELDS[:-1] + ["arena", "policy_lag_mean", "policy_lag_max", "wall_s"]
@@ -238,12 +241,14 @@ class TrainerNode:
 
 
 def serve(tn_args: dict, listen: list[str], connect: list[str], arenas: int, arena_args: list[str],
-          progress: Callable[[int, dict], None] | None = None, say: Callable[[str], None] = print) -> dict:
+          progress: Callable[[int, dict], None] | None = None, say: Callable[[str], None] | None = None) -> dict:
     """Open the trainer's Zenoh router, spawn ``arenas`` local arenas, train; the summary.
 
     ``tn_args`` are :class:`TrainerNode`'s arguments (cfg, eval_env, run, out, ...).
-    Arenas on other hosts join with ``fleet arena --connect`` at any time.
+    Arenas on other hosts join with ``fleet arena --connect`` at any time. ``say`` tells what started
+    (default: the ``fleet.trainer`` logger, as ``fleet: ...``).
     """
+    say = say or (lambda text: log.info(f"fleet: {text}"))
     node = Node(make_config("router", listen=listen, connect=connect), block=True)
     procs: list[subprocess.Popen] = []
     try:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import secrets
 import signal
 import sys
@@ -55,6 +56,8 @@ from world.grid import Cell, is_valid_move
 from world.maps import MapError, random_starts
 from world.sensor import DEFAULT_RANGE
 from world.sim import InvalidMove, World, WorldConfig
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -216,7 +219,7 @@ class WorldNode:
         if item.tag == "wake":
             return
         if item.tag == "error":  # a direct handler failed on Zenoh's side: say so, the step times out
-            print(f"world: handling a message failed:\n{item.payload.decode()}", file=sys.stderr, flush=True)
+            log.error(f"world: handling a message failed:\n{item.payload.decode()}")
             self.rejected["internal error (see the world's log)"] += 1
             return
         self.received += 1
@@ -297,8 +300,8 @@ class WorldNode:
         self.events.append({"event": kind, "robot": rid, "time_s": round(time.monotonic() - self.t0, 4),
                             "step": w.steps if w else 0, "coverage": w.coverage if w else 0.0})
         who = "world:" if rid < 0 else f"world: robot {rid}"
-        print(f"{who} {kind} at step {w.steps if w else 0}, "
-              f"coverage {100 * (w.coverage if w else 0):.1f}%", file=sys.stderr, flush=True)
+        log.info(f"{who} {kind} at step {w.steps if w else 0}, "
+                 f"coverage {100 * (w.coverage if w else 0):.1f}%")
 
     # ------------------------------------------------------------------ persistence
 
@@ -411,13 +414,13 @@ class WorldNode:
     def _bag_failed(self, exc: BaseException) -> None:
         rec, self.recorder = self.recorder, None
         self.bag["error"] = f"step {self.world.steps}: {type(exc).__name__}: {exc}"
-        print(f"world: recording the bag {self.bag.get('bag')} failed at {self.bag['error']}; the run goes on "
-              f"without it (what was written is kept)", file=sys.stderr, flush=True)
+        log.error(f"world: recording the bag {self.bag.get('bag')} failed at {self.bag['error']}; the run goes on "
+                  f"without it (what was written is kept)")
         if rec is not None:
             try:
                 rec.bag.abort()
             except Exception as again:  # noqa: BLE001 - the writer is broken; the message above says why
-                print(f"world: closing the broken bag failed too: {again}", file=sys.stderr, flush=True)
+                log.error(f"world: closing the broken bag failed too: {again}")
 
     def stop_recording(self) -> None:
         """Finish the bag (the final map and paths, ``metadata.yaml``); its summary goes into the results."""
@@ -426,8 +429,7 @@ class WorldNode:
         try:
             self.bag.update(self.recorder.close())
             self.recorder = None
-            print(f"world: recorded {self.bag['messages']} messages to {self.bag['bag']}", file=sys.stderr,
-                  flush=True)
+            log.info(f"world: recorded {self.bag['messages']} messages to {self.bag['bag']}")
         except Exception as exc:  # noqa: BLE001
             self._bag_failed(exc)
 
@@ -801,7 +803,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         node = Node(config_from_args(args, "peer" if args.listen else "client"))
     except ConnectionError as exc:
-        print(f"fleet world: error: {exc}", file=sys.stderr)
+        log.error(f"fleet world: error: {exc}")
         return 2
     world: WorldNode | None = None
     try:
@@ -810,7 +812,7 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(signal.SIGTERM, world.terminate)
         metrics = world.run()
     except (MapError, TimeoutError, ValueError) as exc:
-        print(f"fleet world: error: {exc}", file=sys.stderr)
+        log.error(f"fleet world: error: {exc}")
         return 2
     finally:
         if world is not None:
@@ -821,4 +823,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from fleet.options import setup_logging
+
+    setup_logging()
     sys.exit(main())

@@ -246,3 +246,25 @@ def test_generated_values_that_start_with_a_dash_parse_back() -> None:
     add_watch_arguments(watch)
     w = watch.parse_args(["--run=-r", "--connect=tcp/127.0.0.1:1", "--token=-typed"])  # a user typing a '-' token
     assert (w.run, w.token) == ("-r", "-typed")
+
+
+def test_setup_logging_prints_plain_lines_and_obeys_verbose_and_quiet(capsys: pytest.CaptureFixture) -> None:
+    import logging
+
+    from fleet.cli import build_parser
+    from fleet.options import setup_logging, verbosity
+
+    log = logging.getLogger("fleet.launcher")
+    try:
+        setup_logging(verbosity(build_parser().parse_args(["maps"])))
+        log.info("fleet: shown")
+        log.debug("fleet: hidden")
+        setup_logging(verbosity(build_parser().parse_args(["-v", "maps"])))
+        log.debug("fleet: debug shown")
+        setup_logging(verbosity(build_parser().parse_args(["-q", "maps"])))
+        log.info("fleet: quiet hides this")
+        log.warning("fleet: warnings stay")
+        assert capsys.readouterr().err == "fleet: shown\nfleet: debug shown\nfleet: warnings stay\n"
+        assert verbosity(build_parser().parse_args(["train", "--quiet"])) == -1  # the subcommand's own --quiet
+    finally:
+        setup_logging()
