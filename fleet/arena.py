@@ -19,6 +19,7 @@ stops cleanly after ``trainer_timeout_s``.
 from __future__ import annotations
 
 import argparse
+import logging
 import secrets
 import signal
 import subprocess
@@ -32,12 +33,14 @@ import numpy as np
 from agents.env import EnvConfig, ExplorationEnv
 from agents.observation import DIRECTION_WEIGHT, EGO_SCALES
 from fleet import messages as msg
-from fleet.launcher import python_module, reap
-from fleet.options import Many, add_training_arguments, nonnegative_int, option_words, positive_float
+from fleet.options import add_endpoints_argument, add_training_arguments, nonnegative_int, option_words, positive_float
+from fleet.spawn import python_module, reap, spawn
 from fleet.transport import Item, Node, free_port, make_config
 from world.grid import Cell
 from world.maps import MapError, check_starts
 from world.splits import load_maps
+
+log = logging.getLogger(__name__)
 
 
 class ArenaStopped(Exception):
@@ -274,7 +277,7 @@ def main(argv: list[str] | None = None) -> int:
 def add_arena_arguments(p: argparse.ArgumentParser) -> None:
     add_training_arguments(p)
     p.add_argument("--arena", type=nonnegative_int, default=None, help="this arena's id (default: random)")
-    p.add_argument("--connect", nargs="+", action=Many, required=True, help="the trainer's Zenoh endpoints")
+    add_endpoints_argument(p, "--connect", "the trainer's Zenoh endpoints", required=True)
     p.add_argument("--trainer-timeout", type=positive_float, default=120.0,
                    help="seconds to wait for a vanished trainer before stopping")
     p.add_argument("--logs", type=Path, default=None, help="folder for the robots' logs (default: discard)")
@@ -287,7 +290,7 @@ def run_arena(s: ArenaSettings, connect: list[str], logs: Path | None) -> int:
     try:
         node = Node(make_config("router", listen=[local], connect=connect), block=True)
     except ConnectionError as exc:
-        print(f"fleet arena: error: {exc}", file=sys.stderr)
+        log.error(f"fleet arena: error: {exc}")
         return 3
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM leaves like Ctrl-C
     robots: list[subprocess.Popen] = []
@@ -296,21 +299,20 @@ def run_arena(s: ArenaSettings, connect: list[str], logs: Path | None) -> int:
         if logs is not None:
             logs.mkdir(parents=True, exist_ok=True)
         for u in range(s.robots):
-            log = subprocess.DEVNULL if logs is None else (logs / f"arena{arena_id}-robot{u}.log").open("w")
-            robots.append(subprocess.Popen(
+            robots.append(spawn(
                 python_module("fleet.train_robot", *option_words(run=s.run, arena_run=s.arena_run, robot=u,
                                                                  connect=[local], seed=s.seed * 7919 + arena_id)),
-                stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True))
-        print(f"fleet arena {arena_id}: {s.robots} robots (pids {[r.pid for r in robots]}), "
-              f"trainer at {' '.join(connect)}", file=sys.stderr, flush=True)
+                None if logs is None else logs / f"arena{arena_id}-robot{u}.log"))
+        log.info(f"fleet arena {arena_id}: {s.robots} robots (pids {[r.pid for r in robots]}), "
+                 f"trainer at {' '.join(connect)}")
         why = arena.run()
-        print(f"fleet arena {arena_id}: stopped after {arena.episode} episodes: {why}; "
-              f"{arena.rejected} bad messages rejected, {arena.ack_timeouts} ack timeouts", file=sys.stderr, flush=True)
+        log.info(f"fleet arena {arena_id}: stopped after {arena.episode} episodes: {why}; "
+                 f"{arena.rejected} bad messages rejected, {arena.ack_timeouts} ack timeouts")
         return 0 if "said stop" in why else 1
     except KeyboardInterrupt:
         return 130
     except (MapError, ValueError) as exc:
-        print(f"fleet arena: error: {exc}", file=sys.stderr)
+        log.error(f"fleet arena: error: {exc}")
         return 2
     finally:
         reap(robots, grace_s=5.0)
@@ -318,4 +320,7 @@ def run_arena(s: ArenaSettings, connect: list[str], logs: Path | None) -> int:
 
 
 if __name__ == "__main__":
+    from fleet.options import setup_logging
+
+    setup_logging()
     sys.exit(main())

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import logging
 import os
 import secrets
 import subprocess
@@ -35,7 +36,10 @@ from aiohttp import WSMsgType, web
 from fleet import messages as msg
 from fleet.feed import Feed
 from fleet.options import TOKEN_ENV, add_watch_arguments, option_words
-from fleet.transport import Node, make_config
+from fleet.spawn import python_module, spawn, terminate
+from fleet.transport import Node, config_from_args
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from fleet.live import FoxgloveLink
@@ -84,9 +88,8 @@ class Dashboard:
         if not self._authorized(request):
             return web.json_response({"error": "bad or missing token"}, status=403)
         env = {k: v for k, v in os.environ.items() if k != TOKEN_ENV}  # the robot needs no token
-        p = subprocess.Popen([sys.executable, "-m", "fleet.cli", "join",
-                              *option_words(run=self.feed.run, connect=list(self.connect), seed=len(self.joiners))],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, env=env)
+        p = spawn(python_module("fleet.cli", "join", *option_words(run=self.feed.run, connect=list(self.connect),
+                                                                   seed=len(self.joiners))), env=env)
         self.joiners.append(p)
         return web.json_response({"joined_pid": p.pid})
 
@@ -110,9 +113,7 @@ class Dashboard:
 
     async def _stop(self, app: web.Application) -> None:
         self._task.cancel()
-        for p in self.joiners:
-            if p.poll() is None:
-                p.terminate()
+        terminate(self.joiners)
 
     async def _pump(self) -> None:
         """Fetch the map, then send every client the changes ten times a second."""
@@ -140,9 +141,9 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(exc))
     token = a.token or os.environ.get(TOKEN_ENV) or secrets.token_urlsafe(12)
     try:
-        node = Node(make_config("client", connect=a.connect))
+        node = Node(config_from_args(a, "client"))
     except ConnectionError as exc:
-        print(f"fleet watch: error: {exc}", file=sys.stderr)
+        log.error(f"fleet watch: error: {exc}")
         return 3
     url = f"http://{a.host}:{a.port}/?token={quote(token, safe='')}"
 
@@ -159,11 +160,11 @@ def main(argv: list[str] | None = None) -> int:
             web.run_app(dash.app, host=a.host, port=a.port, print=listening, handle_signals=True)
         except OSError as exc:  # the port is taken, or the address is not this host's
             why = os.strerror(exc.errno) if exc.errno else str(exc)
-            print(f"fleet watch: error: cannot serve on {a.host}:{a.port}: {why}", file=sys.stderr, flush=True)
+            log.error(f"fleet watch: error: cannot serve on {a.host}:{a.port}: {why}")
             return 3
         return 0
     except RuntimeError as exc:  # the Foxglove port is taken
-        print(f"fleet watch: error: {exc}", file=sys.stderr, flush=True)
+        log.error(f"fleet watch: error: {exc}")
         return 3
     finally:
         stop.set()
@@ -186,4 +187,7 @@ def start_foxglove(a: argparse.Namespace, stop: threading.Event) -> tuple[thread
 
 
 if __name__ == "__main__":
+    from fleet.options import setup_logging
+
+    setup_logging()
     sys.exit(main())

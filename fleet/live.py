@@ -41,6 +41,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import hashlib
+import logging
 import os
 import struct
 import sys
@@ -58,6 +59,8 @@ from fleet.options import nonnegative_int, positive_float
 from fleet.rosbag import DT, RosMessages, typestore
 from fleet.transport import Node, make_config
 from world.maps import MapError
+
+log = logging.getLogger(__name__)
 
 FOXGLOVE_PORT = 8766  # next to the dashboard's 8765
 ROS_NODE = "fleet_explore"
@@ -319,7 +322,7 @@ def map_frame(spec: str | None) -> tuple[float, tuple[float, float, float]]:
     try:
         truth = open_map(spec)
     except (MapError, OSError, ValueError) as exc:
-        print(f"fleet live: map {spec}: {exc}; using 1 m cells at the origin", file=sys.stderr, flush=True)
+        log.warning(f"fleet live: map {spec}: {exc}; using 1 m cells at the origin")
         return 1.0, (0.0, 0.0, 0.0)
     return truth.resolution, truth.origin
 
@@ -341,15 +344,15 @@ def serve(run: str, connect: list[str], links: Sequence[Link], map_spec: str | N
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of the live bridge process (``python -m fleet.live``)."""
-    from fleet.options import Many, port
+    from fleet.options import add_endpoints_argument, port
 
     p.add_argument("--run", required=True, help="the fleet's run name")
-    p.add_argument("--connect", nargs="+", action=Many, required=True, help="the fleet's Zenoh endpoints")
+    add_endpoints_argument(p, "--connect", "the fleet's Zenoh endpoints", required=True)
     p.add_argument("--map", default=None, help="the run's map (for its resolution and origin only)")
     p.add_argument("--foxglove", type=port, default=None, metavar="PORT", help="serve Foxglove on this port")
     p.add_argument("--host", default="127.0.0.1", help="the Foxglove server's address (loopback by default)")
-    p.add_argument("--ros2", nargs="+", action=Many, default=[], metavar="ENDPOINT",
-                   help="publish rmw_zenoh topics through this Zenoh router (rmw_zenohd), e.g. tcp/HOST:7447")
+    add_endpoints_argument(p, "--ros2", "publish rmw_zenoh topics through this Zenoh router (rmw_zenohd), e.g. "
+                           "tcp/HOST:7447", default=[], metavar="ENDPOINT")
     p.add_argument("--domain", type=nonnegative_int, default=0, help="the ROS domain id of the rmw_zenoh topics")
     p.add_argument("--dt", type=positive_float, default=DT, help="seconds per step (step k is stamped k * dt)")
     p.add_argument("--until-done", action="store_true", help="exit once the run has ended")
@@ -375,11 +378,10 @@ def main(argv: list[str] | None = None) -> int:
         if a.ros2:
             ros_node = Node(make_config("client", connect=a.ros2))
             links.append(Ros2Link(ros_node.session, a.domain))
-            print(f"fleet live: ROS 2 topics (rmw_zenoh, domain {a.domain}) through {', '.join(a.ros2)}",
-                  file=sys.stderr, flush=True)
+            log.info(f"fleet live: ROS 2 topics (rmw_zenoh, domain {a.domain}) through {', '.join(a.ros2)}")
         serve(a.run, a.connect, links, a.map, until_done=a.until_done, dt=a.dt)
     except (ConnectionError, RuntimeError) as exc:  # no router, or the Foxglove port is taken
-        print(f"fleet live: error: {exc}", file=sys.stderr, flush=True)
+        log.error(f"fleet live: error: {exc}")
         return 3
     except KeyboardInterrupt:
         return 0
@@ -393,4 +395,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    from fleet.options import setup_logging
+
+    setup_logging()
     sys.exit(main())

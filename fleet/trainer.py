@@ -23,6 +23,7 @@ while it is gone and go on when its liveliness token is back.
 from __future__ import annotations
 
 import json
+import logging
 import subprocess
 import time
 from collections.abc import Callable
@@ -45,9 +46,11 @@ from agents.maddpg import (
     owed_updates,
 )
 from fleet import messages as msg
-from fleet.launcher import python_module, reap
 from fleet.options import option_words
+from fleet.spawn import python_module, reap, spawn
 from fleet.transport import Item, Node, make_config
+
+log = logging.getLogger(__name__)
 
 MAX_GAP = 1000  # transitions an arena may seem to skip (lost messages) before a jump counts as forged
 DIST_FIELDS = TRAIN_FIELDS[:-1] + ["arena", "policy_lag_mean", "policy_lag_max", "wall_s"]
@@ -238,12 +241,14 @@ class TrainerNode:
 
 
 def serve(tn_args: dict, listen: list[str], connect: list[str], arenas: int, arena_args: list[str],
-          progress: Callable[[int, dict], None] | None = None, say: Callable[[str], None] = print) -> dict:
+          progress: Callable[[int, dict], None] | None = None, say: Callable[[str], None] | None = None) -> dict:
     """Open the trainer's Zenoh router, spawn ``arenas`` local arenas, train; the summary.
 
     ``tn_args`` are :class:`TrainerNode`'s arguments (cfg, eval_env, run, out, ...).
-    Arenas on other hosts join with ``fleet arena --connect`` at any time.
+    Arenas on other hosts join with ``fleet arena --connect`` at any time. ``say`` tells what started
+    (default: the ``fleet.trainer`` logger, as ``fleet: ...``).
     """
+    say = say or (lambda text: log.info(f"fleet: {text}"))
     node = Node(make_config("router", listen=listen, connect=connect), block=True)
     procs: list[subprocess.Popen] = []
     try:
@@ -252,11 +257,9 @@ def serve(tn_args: dict, listen: list[str], connect: list[str], arenas: int, are
         logs.mkdir(parents=True, exist_ok=True)
         endpoints = [ep.replace("0.0.0.0", "127.0.0.1") for ep in listen]
         for k in range(arenas):
-            with (logs / f"arena{k}.log").open("w") as f:
-                procs.append(subprocess.Popen(
-                    python_module("fleet.arena", *option_words(run=tn.run, arena=k, connect=endpoints, logs=logs),
-                                  *arena_args),
-                    stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True))
+            procs.append(spawn(python_module("fleet.arena", *option_words(run=tn.run, arena=k, connect=endpoints,
+                                                                          logs=logs), *arena_args),
+                               logs / f"arena{k}.log"))
         say(f"trainer on {' '.join(listen)} (run {tn.run}); {arenas} local arena(s), pids {[p.pid for p in procs]}")
 
         def all_arenas_gone() -> bool:
