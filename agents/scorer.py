@@ -482,15 +482,21 @@ def evaluate_and_save(trainer: ScorerTrainer, eval_env: ExplorationEnv, out: Pat
     return figures
 
 
-def train(cfg: ScorerConfig, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path, *,
-          resume: Path | None = None, progress: Callable[[int, dict], None] | None = None) -> ScorerTrainer:
-    """Train ``cfg.episodes`` episodes; ``train.csv``, ``checkpoint.pt``, ``scorer.npz`` (and ``best/``) in ``out``."""
+def start(cfg: ScorerConfig, env: ExplorationEnv, out: Path, resume: Path | None,
+          fields: list[str]) -> tuple[ScorerTrainer, TrainLog]:
+    """A trainer (restored from ``resume`` if given) and its ``out/train.csv`` log with ``fields``."""
     torch.set_num_threads(cfg.torch_threads)
     out.mkdir(parents=True, exist_ok=True)
     trainer = ScorerTrainer(cfg, env.config.n_robots, env.state_dim, env.config.sensor_range)
     if resume is not None:
         trainer.restore(resume)
-    log = TrainLog(out / "train.csv", TRAIN_FIELDS, append=resume is not None)
+    return trainer, TrainLog(out / "train.csv", fields, append=resume is not None)
+
+
+def train(cfg: ScorerConfig, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path, *,
+          resume: Path | None = None, progress: Callable[[int, dict], None] | None = None) -> ScorerTrainer:
+    """Train ``cfg.episodes`` episodes; ``train.csv``, ``checkpoint.pt``, ``scorer.npz`` (and ``best/``) in ``out``."""
+    trainer, log = start(cfg, env, out, resume, TRAIN_FIELDS)
     envs = [env] + [ExplorationEnv(env.maps, env.config, seed=[cfg.seed, e]) for e in range(1, cfg.envs)]
     slots = [Slot(e, cfg.k_max, cfg=cfg) for e in envs]
     log_episodes(trainer, lambda: step_slots(trainer, slots, learn=True),

@@ -28,10 +28,9 @@ import torch
 from agents.candidates import candidate_set
 from agents.env import ExplorationEnv
 from agents.explore import ExploreConfig, Explorer
-from agents.maddpg import TrainLog
 from agents.navigation import Surveyor
 from agents.policies.scorer import Scorer
-from agents.scorer import ScorerConfig, ScorerTrainer, evaluate_and_save, scorer_meta
+from agents.scorer import ScorerConfig, ScorerTrainer, evaluate_and_save, scorer_meta, start
 from agents.scorer_numpy import MASKED, NumpyScorer
 from world.sim import World, WorldConfig
 
@@ -156,12 +155,7 @@ def train(cfg: ScorerConfig, env: ExplorationEnv, eval_env: ExplorationEnv, out:
 
     The labels live in memory only: a resumed run keeps its actor and counters, not its labels.
     """
-    torch.set_num_threads(cfg.torch_threads)
-    out.mkdir(parents=True, exist_ok=True)
-    trainer = ScorerTrainer(cfg, env.config.n_robots, env.state_dim, env.config.sensor_range)
-    if resume is not None:
-        trainer.restore(resume)
-    log = TrainLog(out / "train.csv", ROLLOUT_FIELDS, append=resume is not None)
+    trainer, log = start(cfg, env, out, resume, ROLLOUT_FIELDS)
     meta = scorer_meta(env, trainer)
     ec = env.config
     base = Scorer(ec.min_frontier, prior_only(trainer.numpy_actor(meta)))
