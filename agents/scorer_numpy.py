@@ -93,3 +93,9 @@ class NumpyScorer:
     def load(path: str | Path) -> NumpyScorer:
         arrays, meta = load_arrays(path, FORMAT, lambda meta: list(PARAMS), "scorer")
         return NumpyScorer(arrays, meta)
+
+
+def prior_only(like: NumpyScorer) -> NumpyScorer:
+    """The scorer with its network's score head zeroed: the prior alone (no prior: every score 0, the nearest)."""
+    return NumpyScorer({k: np.zeros_like(v) if k.startswith("s2") else v for k, v in like.p.items()},
+                       dict(like.meta))

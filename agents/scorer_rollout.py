@@ -31,17 +31,11 @@ from agents.explore import ExploreConfig, Explorer
 from agents.navigation import Surveyor
 from agents.policies.scorer import Scorer
 from agents.scorer import ScorerConfig, ScorerTrainer, evaluate_and_save, scorer_meta, start
-from agents.scorer_numpy import MASKED, NumpyScorer
+from agents.scorer_numpy import MASKED, prior_only
 from world.sim import World, WorldConfig
 
 ROLLOUT_FIELDS = ["episode", "labels", "rollouts", "prior_regret", "coverage", "d98", "loss", "eval_coverage",
                   "eval_d98", "eval_overlap", "eval_short", "wall_s"]
-
-
-def prior_only(like: NumpyScorer) -> NumpyScorer:
-    """The scorer with its network's score head zeroed: the prior alone (no prior: every score 0, the nearest)."""
-    return NumpyScorer({k: np.zeros_like(v) if k.startswith("s2") else v for k, v in like.p.items()},
-                       dict(like.meta))
 
 
 def team_cost(result: dict) -> float:

@@ -513,6 +513,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     except (ValueError, RuntimeError) as exc:
         print(f"fleet train: error: {exc}", file=sys.stderr)
         return 2
+    rollout = scorer and cfg.teacher == "rollout"
     out = args.out or Path("runs") / f"train-{args.algo}-s{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     (out / "train_config.json").write_text(json.dumps(
@@ -546,15 +547,14 @@ def cmd_train(args: argparse.Namespace) -> int:
             signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM: checkpoint, stop the arenas
             listen = args.listen or [f"tcp/127.0.0.1:{free_port()}"]
             summary = serve({"cfg": cfg, "eval_env": eval_env, "run": args.run, "out": out, "resume": args.resume},
-                            listen, [], args.arenas, training_arguments(args), progress,
-)
+                            listen, [], args.arenas, training_arguments(args), progress)
             episodes, transitions, updates = summary["episodes"], summary["transitions"], summary["updates"]
             done = (f"{summary['transitions']} transitions ({summary['transitions_per_s']:.1f}/s), "
                     f"{summary['updates']} updates ({summary['updates_per_s']:.1f}/s)")
         else:
             env = ExplorationEnv(maps, env_cfg, seed=args.seed)
-            trainer = (train if not scorer else train_rollout if cfg.teacher == "rollout" else train_scorer)(
-                cfg, env, eval_env, out, resume=args.resume, progress=progress)
+            learn = train_rollout if rollout else train_scorer if scorer else train
+            trainer = learn(cfg, env, eval_env, out, resume=args.resume, progress=progress)
             episodes, transitions, updates = trainer.episode, trainer.env_steps, trainer.updates
             done = f"{transitions} transitions, {updates} updates"
     except CheckpointError as exc:
@@ -568,7 +568,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     finally:
         if bar is not None:
             bar.close()
-    curve = {"column": "d98", "label": "D98 of each taught run"} if scorer and cfg.teacher == "rollout" else {}
+    curve = {"column": "d98", "label": "D98 of each taught run"} if rollout else {}
     report.plot_training(out / "train.csv", out / "reward_curve.png", f"{args.algo.upper()}, {len(maps)} map(s)",
                          **curve)
     print(f"trained {episodes} episodes{'; ' + done if done else ''}; actors, checkpoint, train.csv and "

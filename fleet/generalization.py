@@ -41,7 +41,7 @@ from agents.explore import Explorer
 from agents.policies import make_policy
 from agents.policies.base import Policy
 from agents.policies.learned import TRAINED
-from agents.scorer_numpy import NumpyScorer
+from agents.scorer_numpy import NumpyScorer, prior_only
 from fleet import report
 from fleet.stats import Estimate, bootstrap_mean, iqm
 from world.grid import Cell
@@ -210,12 +210,6 @@ def random_scorer(like: NumpyScorer, seed: tuple[int, ...]) -> NumpyScorer:
         bound = 1 / math.sqrt(f if k.startswith("e1") else h)
         params[k] = rng.uniform(-bound, bound, size=v.shape)
     return NumpyScorer(params, dict(like.meta))
-
-
-def prior_only(like: NumpyScorer) -> NumpyScorer:
-    """The scorer with its network's score head zeroed: the prior alone (no prior: every score 0, the nearest)."""
-    return NumpyScorer({k: np.zeros_like(v) if k.startswith("s2") else v for k, v in like.p.items()},
-                       dict(like.meta))
 
 
 def scorer_ablations(method: Method, search: list[Episode], inits: int = 3, ranks: int = 4,
