@@ -436,7 +436,9 @@ def load_checkpoint(path: Path, fmt: str, older: dict[str, str] | None = None) -
 
 def deployed_run(env: ExplorationEnv, actors: list[NumpyActor], seed: int) -> dict:
     """One run of ``actors`` as a robot runs them (:class:`~agents.policies.learned.Learned` in an
-    :class:`~agents.explore.Explorer`): the map and starts of ``env.reset(seed)``, its move budget.
+    :class:`~agents.explore.Explorer`): the map and starts of ``env.reset(seed)``, to the target coverage
+    (only :func:`~agents.explore.default_max_steps` as a safety net: the training episodes' step limit
+    stops big maps short of 98%, and then every evaluation ties and none is selected).
 
     A robot re-decides on reaching its goal or losing it as a frontier, not every
     ``max_moves`` cells as in a training step, so only this run shows what ``fleet eval`` will.
@@ -445,8 +447,7 @@ def deployed_run(env: ExplorationEnv, actors: list[NumpyActor], seed: int) -> di
     truth, starts = env.draw(np.random.default_rng(seed))
     world = World(truth, starts, WorldConfig(cfg.sensor_range, 1))
     policies = [Learned(cfg.min_frontier, actor, robot=u) for u, actor in enumerate(actors)]
-    budget = ExploreConfig(target_coverage=cfg.target_coverage, max_steps=cfg.max_steps * cfg.max_moves)
-    return Explorer(world, policies, budget).run().metrics
+    return Explorer(world, policies, ExploreConfig(target_coverage=cfg.target_coverage)).run().metrics
 
 
 def _mean_or_none(values: list[float | None]) -> float | None:

@@ -453,13 +453,14 @@ def scorer_meta(env: ExplorationEnv, trainer: ScorerTrainer) -> dict:
 
 
 def deployed_run(env: ExplorationEnv, actor: NumpyScorer, seed: int) -> dict:
-    """One run of the scorer as robots run it (:class:`Scorer` in an :class:`Explorer`), ``env.reset(seed)``'s draw."""
+    """One run of the scorer as robots run it (:class:`Scorer` in an :class:`Explorer`), ``env.reset(seed)``'s draw,
+    to the target coverage (only :func:`~agents.explore.default_max_steps` as a safety net: the training
+    episodes' step limit stops big maps short of 98%, and then every evaluation ties and none is selected)."""
     cfg = env.config
     truth, starts = env.draw(np.random.default_rng(seed))
     world = World(truth, starts, WorldConfig(cfg.sensor_range, 1))
     policies = [Scorer(cfg.min_frontier, actor, robot=u) for u in range(len(starts))]
-    budget = ExploreConfig(target_coverage=cfg.target_coverage, max_steps=cfg.max_steps * cfg.max_moves)
-    return Explorer(world, policies, budget).run().metrics
+    return Explorer(world, policies, ExploreConfig(target_coverage=cfg.target_coverage)).run().metrics
 
 
 def evaluate_and_save(trainer: ScorerTrainer, eval_env: ExplorationEnv, out: Path) -> dict:

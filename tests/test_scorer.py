@@ -296,3 +296,14 @@ def test_fleet_train_algo_scorer_then_explore(tmp_path: Path, room_yaml: Path) -
     assert last_json(ex)["coverage"] >= 0.98
     bad = run_fleet("train", "--algo", "scorer", "--distributed", "--map", str(room_yaml), "--episodes", "1", "--quiet")
     assert bad.returncode == 2 and "in process only" in bad.stderr
+
+
+def test_evaluation_runs_reach_the_target_past_the_training_step_limit() -> None:
+    """A training episode of one decision cannot explore the room; the evaluation's deployed run must,
+    or every evaluation ties at "all runs short" and the best checkpoint is never selected."""
+    from agents.scorer import deployed_run
+
+    env = small_env(max_steps=1, max_moves=2)
+    actor = ScorerNet(N_FEATURES, 8).to_numpy({"k_max": 12, "sensor_range": 6, "min_frontier": 5})
+    run = deployed_run(env, actor, seed=10_000)
+    assert run["d98"] is not None and run["coverage"] >= env.config.target_coverage
