@@ -58,7 +58,6 @@ from agents.maddpg import (
     owed_updates,
     resolve_device,
     save_checkpoint,
-    selection_score,
     soft_update,
 )
 from agents.networks import Linears
@@ -70,7 +69,8 @@ from world.sim import World, WorldConfig
 
 CHECKPOINT_FORMAT = "fleet-scorer-checkpoint-v1"
 TRAIN_FIELDS = ["episode", "env", "reward", "coverage", "d98", "overlap", "steps", "transitions", "updates",
-                "critic_loss", "actor_loss", "eval_coverage", "eval_d98", "eval_overlap", "eval_short", "wall_s"]
+                "critic_loss", "actor_loss", "eval_coverage", "eval_d98", "eval_cost", "eval_overlap", "eval_short",
+                "wall_s"]
 
 
 @dataclass
@@ -452,6 +452,12 @@ def scorer_meta(env: ExplorationEnv, trainer: ScorerTrainer) -> dict:
             "min_frontier": env.config.min_frontier, "episode": trainer.episode}
 
 
+def team_cost(result: dict) -> float:
+    """What a run cost the team, as the protocol counts D98: its D98, or its whole distance when it never
+    got there (on many maps free cells that no path reaches keep the coverage below 98%)."""
+    return float(result["d98"] if result["d98"] is not None else result["distance"])
+
+
 def deployed_run(env: ExplorationEnv, actor: NumpyScorer, seed: int) -> dict:
     """One run of the scorer as robots run it (:class:`Scorer` in an :class:`Explorer`), ``env.reset(seed)``'s draw,
     to the target coverage (only :func:`~agents.explore.default_max_steps` as a safety net: the training
@@ -471,13 +477,14 @@ def evaluate_and_save(trainer: ScorerTrainer, eval_env: ExplorationEnv, out: Pat
     d98 = [r["d98"] for r in runs if r["d98"] is not None]
     figures = {"eval_coverage": float(np.mean([r["coverage"] for r in runs])),
                "eval_d98": float(np.mean(d98)) if d98 else None,
+               "eval_cost": float(np.mean([team_cost(r) for r in runs])),
                "eval_overlap": float(np.mean([r["overlap"] for r in runs])),
                "eval_short": sum(r["d98"] is None for r in runs)}
-    score = selection_score(figures)
+    score = (0, figures["eval_cost"])  # the trainer keeps (runs short, D98) pairs; here the short ones count too
     if score < trainer.best:
         trainer.best, trainer.best_episode = score, trainer.episode
-        trainer.numpy_actor({**meta, "selected_by": "fewest evaluation runs short of 98%, then mean D98: "
-                             f"{score[0]}, {score[1]:.1f}"}).save(out / "best" / "scorer.npz")
+        trainer.numpy_actor({**meta, "selected_by": "least mean evaluation D98, a run short of 98% counting "
+                             f"its whole distance: {score[1]:.1f}"}).save(out / "best" / "scorer.npz")
     trainer.checkpoint(out / "checkpoint.pt")
     actor.save(out / "scorer.npz")
     return figures

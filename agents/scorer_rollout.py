@@ -30,17 +30,12 @@ from agents.env import ExplorationEnv
 from agents.explore import ExploreConfig, Explorer
 from agents.navigation import Surveyor
 from agents.policies.scorer import Scorer
-from agents.scorer import ScorerConfig, ScorerTrainer, evaluate_and_save, scorer_meta, start
+from agents.scorer import ScorerConfig, ScorerTrainer, evaluate_and_save, scorer_meta, start, team_cost
 from agents.scorer_numpy import MASKED, prior_only
 from world.sim import World, WorldConfig
 
 ROLLOUT_FIELDS = ["episode", "labels", "rollouts", "prior_regret", "coverage", "d98", "loss", "eval_coverage",
-                  "eval_d98", "eval_overlap", "eval_short", "wall_s"]
-
-
-def team_cost(result: dict) -> float:
-    """What a run cost the team: D98, or its whole distance when it never got there."""
-    return float(result["d98"] if result["d98"] is not None else result["distance"])
+                  "eval_d98", "eval_cost", "eval_overlap", "eval_short", "wall_s"]
 
 
 def rollout_costs(explorer: Explorer, u: int, goals: list[tuple[int, int]], base: Scorer) -> list[float]:

@@ -307,3 +307,24 @@ def test_evaluation_runs_reach_the_target_past_the_training_step_limit() -> None
     actor = ScorerNet(N_FEATURES, 8).to_numpy({"k_max": 12, "sensor_range": 6, "min_frontier": 5})
     run = deployed_run(env, actor, seed=10_000)
     assert run["d98"] is not None and run["coverage"] >= env.config.target_coverage
+
+
+def test_best_is_the_least_evaluation_cost_a_short_run_counting_its_whole_distance(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Runs short of 98% are map-bound (unreachable free cells): they count their whole distance, as the
+    protocol's D98 does, instead of ranking first and tying every evaluation."""
+    import agents.scorer as scorer
+
+    env = small_env()
+    t = ScorerTrainer(ScorerConfig(eval_episodes=2, scorer_hidden=8, hidden=(8,)), 2, env.state_dim)
+    runs = iter([{"d98": 100.0}, {"d98": None, "distance": 500.0},   # cost 300: kept
+                 {"d98": 90.0}, {"d98": 110.0},                       # cost 100: kept
+                 {"d98": None, "distance": 150.0}, {"d98": 40.0}])    # cost 95, one short: kept
+    monkeypatch.setattr(scorer, "deployed_run", lambda *a: {"coverage": 0.97, "overlap": 0.1, **next(runs)})
+    best = []
+    for episode in (10, 20, 30):
+        t.episode = episode
+        figures = scorer.evaluate_and_save(t, env, tmp_path)
+        best.append(NumpyScorer.load(tmp_path / "best" / "scorer.npz").meta["episode"])
+    assert best == [10, 20, 30] and figures["eval_cost"] == 95.0 and figures["eval_short"] == 1
+    assert figures["eval_d98"] == 40.0 and t.best == (0, 95.0)
