@@ -66,6 +66,7 @@ from agents.scorer_numpy import MASKED, PARAMS, NumpyScorer, param_shapes
 from agents.vector_env import episode_summary
 from world.sensor import DEFAULT_RANGE
 from world.sim import World, WorldConfig
+from world.splits import Episode
 
 CHECKPOINT_FORMAT = "fleet-scorer-checkpoint-v1"
 TRAIN_FIELDS = ["episode", "env", "reward", "coverage", "d98", "overlap", "steps", "transitions", "updates",
@@ -97,10 +98,13 @@ class ScorerConfig(Config):
     label_prob: float = 0.01  # teacher="rollout": chance that a decision is labelled
     rollout_tau: float = 25.0  # teacher="rollout": cells of team distance per unit of the target's logits
     rollout_steps: int = 20  # teacher="rollout": minibatch steps after each run
+    select_on: str = "train"  # out/best by evaluations on "train" (the eval environment's draws) or on the
+    # "validation" maps of world.splits (2 and 4 robots, eval_episodes start seeds): the checkpoint is a choice
 
     PRIORS = ("none", "cost_function", "cost_function@untuned")
     DECIDE = ("step", "goal")
     TEACHERS = ("critic", "rollout")
+    SELECT_ON = ("train", "validation")
     REWARDS = ("gain", "team")
 
     ALGOS = ("scorer",)
@@ -116,6 +120,8 @@ class ScorerConfig(Config):
                              f"{', '.join(self.REWARDS)}, got {self.decide!r}, {self.reward!r}")
         if not self.progress_weight >= 0:
             raise ValueError("progress_weight must be >= 0")
+        if self.select_on not in self.SELECT_ON:
+            raise ValueError(f"select_on must be one of {', '.join(self.SELECT_ON)}, got {self.select_on!r}")
         if self.teacher not in self.TEACHERS:
             raise ValueError(f"teacher must be one of {', '.join(self.TEACHERS)}, got {self.teacher!r}")
         if self.rollout_candidates < 2 or not 0 < self.label_prob <= 1 or not self.rollout_tau > 0 \
@@ -469,11 +475,22 @@ def deployed_run(env: ExplorationEnv, actor: NumpyScorer, seed: int) -> dict:
     return Explorer(world, policies, ExploreConfig(target_coverage=cfg.target_coverage)).run().metrics
 
 
-def evaluate_and_save(trainer: ScorerTrainer, eval_env: ExplorationEnv, out: Path) -> dict:
-    """Deployed noise-free runs on fixed seeds; checkpoint, export (the best so far also to ``out/best``)."""
+def held_out_run(ep: Episode, actor: NumpyScorer, min_frontier: int) -> dict:
+    """One held-out episode run as the protocol runs it (``fleet.generalization.run_episode``'s world and budget)."""
+    policies = [Scorer(min_frontier, actor, robot=u) for u in range(ep.robots)]
+    return Explorer(World(ep.truth, list(ep.starts)), policies).run().metrics
+
+
+def evaluate_and_save(trainer: ScorerTrainer, eval_env: ExplorationEnv, out: Path,
+                      held_out: list[Episode] | None = None) -> dict:
+    """Deployed noise-free runs on fixed seeds of ``eval_env`` (or on the ``held_out`` episodes, when given);
+    checkpoint, export (the best so far also to ``out/best``)."""
     meta = scorer_meta(eval_env, trainer)
     actor = trainer.numpy_actor(meta)
-    runs = [deployed_run(eval_env, actor, 10_000 + i) for i in range(trainer.cfg.eval_episodes)]
+    if held_out:
+        runs = [held_out_run(ep, actor, eval_env.config.min_frontier) for ep in held_out]
+    else:
+        runs = [deployed_run(eval_env, actor, 10_000 + i) for i in range(trainer.cfg.eval_episodes)]
     d98 = [r["d98"] for r in runs if r["d98"] is not None]
     figures = {"eval_coverage": float(np.mean([r["coverage"] for r in runs])),
                "eval_d98": float(np.mean(d98)) if d98 else None,
@@ -483,7 +500,8 @@ def evaluate_and_save(trainer: ScorerTrainer, eval_env: ExplorationEnv, out: Pat
     score = (0, figures["eval_cost"])  # the trainer keeps (runs short, D98) pairs; here the short ones count too
     if score < trainer.best:
         trainer.best, trainer.best_episode = score, trainer.episode
-        trainer.numpy_actor({**meta, "selected_by": "least mean evaluation D98, a run short of 98% counting "
+        where = f"{len(held_out)} held-out episodes" if held_out else f"{len(runs)} evaluation runs"
+        trainer.numpy_actor({**meta, "selected_by": f"least mean D98 of {where}, a run short of 98% counting "
                              f"its whole distance: {score[1]:.1f}"}).save(out / "best" / "scorer.npz")
     trainer.checkpoint(out / "checkpoint.pt")
     actor.save(out / "scorer.npz")
@@ -502,12 +520,13 @@ def start(cfg: ScorerConfig, env: ExplorationEnv, out: Path, resume: Path | None
 
 
 def train(cfg: ScorerConfig, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path, *,
-          resume: Path | None = None, progress: Callable[[int, dict], None] | None = None) -> ScorerTrainer:
+          resume: Path | None = None, progress: Callable[[int, dict], None] | None = None,
+          held_out: list[Episode] | None = None) -> ScorerTrainer:
     """Train ``cfg.episodes`` episodes; ``train.csv``, ``checkpoint.pt``, ``scorer.npz`` (and ``best/``) in ``out``."""
     trainer, log = start(cfg, env, out, resume, TRAIN_FIELDS)
     envs = [env] + [ExplorationEnv(env.maps, env.config, seed=[cfg.seed, e]) for e in range(1, cfg.envs)]
     slots = [Slot(e, cfg.k_max, cfg=cfg) for e in envs]
     log_episodes(trainer, lambda: step_slots(trainer, slots, learn=True),
-                 lambda: evaluate_and_save(trainer, eval_env, out), log, progress, time.perf_counter())
+                 lambda: evaluate_and_save(trainer, eval_env, out, held_out), log, progress, time.perf_counter())
     return trainer
 

@@ -33,6 +33,7 @@ from agents.policies.scorer import Scorer
 from agents.scorer import ScorerConfig, ScorerTrainer, evaluate_and_save, scorer_meta, start, team_cost
 from agents.scorer_numpy import MASKED, prior_only
 from world.sim import World, WorldConfig
+from world.splits import Episode
 
 ROLLOUT_FIELDS = ["episode", "labels", "rollouts", "prior_regret", "coverage", "d98", "loss", "eval_coverage",
                   "eval_d98", "eval_cost", "eval_overlap", "eval_short", "wall_s"]
@@ -139,7 +140,8 @@ def fit(trainer: ScorerTrainer, rows: list, steps: int, rng: np.random.Generator
 
 
 def train(cfg: ScorerConfig, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path, *,
-          resume: Path | None = None, progress: Callable[[int, dict], None] | None = None) -> ScorerTrainer:
+          resume: Path | None = None, progress: Callable[[int, dict], None] | None = None,
+          held_out: list[Episode] | None = None) -> ScorerTrainer:
     """``cfg.episodes`` taught runs; ``train.csv``, ``checkpoint.pt``, ``scorer.npz`` (and ``best/``) in ``out``.
 
     The labels live in memory only: a resumed run keeps its actor and counters, not its labels.
@@ -166,7 +168,7 @@ def train(cfg: ScorerConfig, env: ExplorationEnv, eval_env: ExplorationEnv, out:
                "prior_regret": float(np.mean(regret)) if regret else None, "coverage": m["coverage"],
                "d98": m["d98"], "loss": loss, "wall_s": time.perf_counter() - t0}
         if trainer.episode % cfg.eval_every == 0 or trainer.episode == cfg.episodes:
-            row.update(evaluate_and_save(trainer, eval_env, out))
+            row.update(evaluate_and_save(trainer, eval_env, out, held_out))
         log.write(row)
         if progress is not None:
             progress(trainer.episode, row)

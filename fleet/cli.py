@@ -295,6 +295,10 @@ def add_learner_arguments(p: argparse.ArgumentParser) -> None:
                         "(default 25)")
     p.add_argument("--rollout-steps", type=positive_int,
                    help="scorer, --teacher rollout: minibatch steps after each run (default 20)")
+    p.add_argument("--select-on", choices=("train", "validation"),
+                   help="scorer: pick out/best by evaluations on the training maps' draws, or on the validation "
+                        "maps of world.splits (2 and 4 robots, --eval-episodes start seeds each; the test maps "
+                        "stay unseen) (default train)")
     p.add_argument("--episodes", type=positive_int, default=1000)
     p.add_argument("--eval-every", type=positive_int, default=10, help="episodes between evaluations and checkpoints")
     p.add_argument("--eval-episodes", type=positive_int, default=5,
@@ -500,7 +504,7 @@ def cmd_train(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     for k in ("temperature", "prior", "decide", "reward", "progress_weight", "teacher", "rollout_candidates",
-              "label_prob", "rollout_tau", "rollout_steps"):
+              "label_prob", "rollout_tau", "rollout_steps", "select_on"):
         if scorer and getattr(args, k) is not None:
             hyper[k] = getattr(args, k)
     kind = ScorerConfig if scorer else Config
@@ -553,8 +557,12 @@ def cmd_train(args: argparse.Namespace) -> int:
                     f"{summary['updates']} updates ({summary['updates_per_s']:.1f}/s)")
         else:
             env = ExplorationEnv(maps, env_cfg, seed=args.seed)
-            learn = train_rollout if rollout else train_scorer if scorer else train
-            trainer = learn(cfg, env, eval_env, out, resume=args.resume, progress=progress)
+            if scorer:
+                held_out = selection_episodes(cfg) if cfg.select_on == "validation" else None
+                learn = train_rollout if rollout else train_scorer
+                trainer = learn(cfg, env, eval_env, out, resume=args.resume, progress=progress, held_out=held_out)
+            else:
+                trainer = train(cfg, env, eval_env, out, resume=args.resume, progress=progress)
             episodes, transitions, updates = trainer.episode, trainer.env_steps, trainer.updates
             done = f"{transitions} transitions, {updates} updates"
     except CheckpointError as exc:
@@ -583,6 +591,14 @@ def cmd_train(args: argparse.Namespace) -> int:
                           "transitions_per_s": transitions / wall, "utd": cfg.utd, "batch_size": cfg.batch_size,
                           "envs": cfg.envs, "device": str(resolve_device(cfg.device))}))
     return 0
+
+
+def selection_episodes(cfg) -> list:
+    """The validation episodes a scorer's checkpoints are chosen on: every validation map, 2 and 4 robots,
+    ``cfg.eval_episodes`` start seeds (the episodes ``fleet eval --generalization --split validation`` runs)."""
+    from world import splits
+
+    return splits.episodes([r.load() for r in splits.refs("validation")], (2, 4), cfg.eval_episodes)
 
 
 def cmd_eval(args: argparse.Namespace) -> int:

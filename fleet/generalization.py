@@ -44,26 +44,10 @@ from agents.policies.learned import TRAINED
 from agents.scorer_numpy import NumpyScorer, prior_only
 from fleet import report
 from fleet.stats import Estimate, bootstrap_mean, iqm
-from world.grid import Cell
-from world.maps import GroundTruth, random_starts
 from world.sim import World
-from world.splits import content_hash
+from world.splits import Episode, content_hash, episodes
 
 Factory = Callable[[int, int], Policy]  # (robot id, robot count) -> that robot's policy
-
-
-@dataclass(frozen=True)
-class Episode:
-    """One map, robot count and start seed: the unit every method is run on."""
-
-    truth: GroundTruth
-    robots: int
-    seed: int
-    starts: tuple[Cell, ...]
-
-    @property
-    def key(self) -> tuple[str, int, int]:
-        return self.truth.name, self.robots, self.seed
 
 
 @dataclass
@@ -75,12 +59,6 @@ class Method:
     kind: str = "baseline"  # "baseline", "learned" or "ablation"
     of: str | None = None  # the learned method an ablation belongs to
     info: dict = field(default_factory=dict)
-
-
-def episodes(maps: list[GroundTruth], robots: tuple[int, ...] = (2, 4), seeds: int = 5) -> list[Episode]:
-    """Seed-major list of episodes (a prefix covers every map); starts from ``random_starts`` and the seed."""
-    return [Episode(m, n, s, tuple(random_starts(m, n, np.random.default_rng(s))))
-            for s in range(seeds) for m in maps for n in robots]
 
 
 def run_episode(ep: Episode, make: Factory) -> dict:

@@ -27,9 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from agents.policies import POLICIES, make_policy, tuned
-from fleet.generalization import Episode, run_episode
+from fleet.generalization import run_episode
 from world import splits
 from world.maps import random_starts
+from world.splits import Episode
 
 Sampler = Callable[[np.random.Generator], float | int]
 

@@ -328,3 +328,22 @@ def test_best_is_the_least_evaluation_cost_a_short_run_counting_its_whole_distan
         best.append(NumpyScorer.load(tmp_path / "best" / "scorer.npz").meta["episode"])
     assert best == [10, 20, 30] and figures["eval_cost"] == 95.0 and figures["eval_short"] == 1
     assert figures["eval_d98"] == 40.0 and t.best == (0, 95.0)
+
+
+def test_held_out_episodes_select_the_best_checkpoint(tmp_path: Path) -> None:
+    """With held-out episodes the evaluation runs those (as the protocol runs them), not the env's draws."""
+    from agents.scorer import evaluate_and_save, held_out_run, team_cost
+    from world.splits import episodes
+
+    from .conftest import open_room
+
+    env = small_env()
+    t = ScorerTrainer(ScorerConfig(eval_episodes=1, scorer_hidden=8, hidden=(8,)), 2, env.state_dim)
+    held_out = episodes([open_room()], (2, 3), seeds=1)
+    figures = evaluate_and_save(t, env, tmp_path, held_out)
+    actor = NumpyScorer.load(tmp_path / "scorer.npz")
+    want = np.mean([team_cost(held_out_run(ep, actor, env.config.min_frontier)) for ep in held_out])
+    assert figures["eval_cost"] == pytest.approx(want)
+    assert "2 held-out episodes" in NumpyScorer.load(tmp_path / "best" / "scorer.npz").meta["selected_by"]
+    with pytest.raises(ValueError, match="select_on"):
+        ScorerConfig(select_on="test")

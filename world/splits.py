@@ -34,7 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from world.maps import GroundTruth, MapError, bundled_maps, load_map
+from world.grid import Cell
+from world.maps import GroundTruth, MapError, bundled_maps, load_map, random_starts
 
 SETS = ("train", "validation", "test")
 TRAIN_SEEDS = range(0, 1_000_000)
@@ -105,6 +106,26 @@ def refs(which: str, generated_maps: int | None = None) -> list[MapRef]:
     return ([MapRef(n, "explore-bench") for n in EXPLORE_BENCH[which]] +
             [MapRef(n, "bundled") for n in BUNDLED[which]] +
             [MapRef(f"gen{s}_{'x'.join(map(str, generated_size(s)))}", "generated", s) for s in seeds])
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One map, robot count and start seed: the unit every method is run on."""
+
+    truth: GroundTruth
+    robots: int
+    seed: int
+    starts: tuple[Cell, ...]
+
+    @property
+    def key(self) -> tuple[str, int, int]:
+        return self.truth.name, self.robots, self.seed
+
+
+def episodes(maps: list[GroundTruth], robots: tuple[int, ...] = (2, 4), seeds: int = 5) -> list[Episode]:
+    """Seed-major list of episodes (a prefix covers every map); starts from ``random_starts`` and the seed."""
+    return [Episode(m, n, s, tuple(random_starts(m, n, np.random.default_rng(s))))
+            for s in range(seeds) for m in maps for n in robots]
 
 
 def content_hash(truth: GroundTruth) -> str:
