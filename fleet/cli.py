@@ -723,15 +723,8 @@ def cmd_explore(args: argparse.Namespace) -> int:
                     "sensor_range": args.sensor_range, "fusion_period": args.fusion_period,
                     "comm_range": args.comm_range, "drop_rate": args.drop_rate, "resolution": truth.resolution,
                     "origin": list(truth.origin)})
-    report.write_metrics(out, metrics)
-    report.write_trajectories(out, result.trails)
-    report.write_curve(out, result.curve)
-    report.write_fused_map(out, world.fused)
-    if not args.no_plot:
-        title = (f"{truth.name}, {args.policy}, {len(starts)} robots: coverage {metrics['coverage']:.1%}, "
-                 f"D={metrics['distance']:.0f}, S_o={metrics['overlap']:.1%}")
-        report.plot_map(out / "map.png", world.known_map(), result.trails, title)
-        report.plot_curves(out / "coverage.png", {args.policy: result.curve}, title)
+    report.write_run(out, metrics, result.trails, result.curve, world.fused,
+                     None if args.no_plot else world.known_map())
     _summary(metrics, out, to=sys.stderr if args.json else sys.stdout)
     if args.json:
         print(json.dumps(report._jsonable(metrics)))

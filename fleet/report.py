@@ -70,6 +70,27 @@ def write_fused_map(out: Path, fused: np.ndarray) -> Path:
     return path
 
 
+def write_run(out: Path, metrics: dict, trails: list[list[Cell]], curve: list[tuple[int, float, float]],
+              fused: np.ndarray, known: np.ndarray | None, clock: str = "") -> None:
+    """Every output of one run into ``out``, the same for ``fleet explore`` and the world process.
+
+    ``known`` is the final known map for ``map.png``; ``None`` writes no plots. ``clock`` (the world
+    process's lockstep or realtime) goes into the plots' title.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    write_metrics(out, metrics)
+    write_trajectories(out, trails)
+    write_curve(out, curve)
+    write_fused_map(out, fused)
+    if known is None:
+        return
+    how = f" ({clock})" if clock else ""
+    title = (f"{metrics['map_name']}, {metrics['policy']}, {len(trails)} robots{how}: coverage "
+             f"{metrics['coverage']:.1%}, D={metrics['distance']:.0f}, S_o={metrics['overlap']:.1%}")
+    plot_map(out / "map.png", known, trails, title)
+    plot_curves(out / "coverage.png", {metrics["policy"]: curve}, title)
+
+
 def plot_map(path: Path, known: np.ndarray, trails: list[list[Cell]], title: str = "") -> Path:
     """Final map (free white, occupied black, unknown grey) with every trajectory (Fig. 6 style)."""
     plt = _pyplot()

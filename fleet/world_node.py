@@ -716,17 +716,9 @@ class WorldNode:
         return metrics
 
     def write(self, metrics: dict) -> None:
-        out = self.s.out
-        out.mkdir(parents=True, exist_ok=True)
-        report.write_metrics(out, metrics)
-        report.write_trajectories(out, self.world.trails)
-        report.write_curve(out, list(self.world.metrics.curve))
-        report.write_fused_map(out, self.world.fused)
-        if self.s.plot:
-            title = (f"{self.truth.name}, {metrics['policy']}, {self.world.n} robots ({self.s.clock}): coverage "
-                     f"{metrics['coverage']:.1%}, D={metrics['distance']:.0f}, S_o={metrics['overlap']:.1%}")
-            report.plot_map(out / "map.png", self.world.known_map(), self.world.trails, title)
-            report.plot_curves(out / "coverage.png", {metrics["policy"]: list(self.world.metrics.curve)}, title)
+        w = self.world
+        report.write_run(self.s.out, metrics, w.trails, list(w.metrics.curve), w.fused,
+                         w.known_map() if self.s.plot else None, clock=self.s.clock)
 
     def run(self) -> dict:
         """The whole run: wait for robots, explore, tell everyone, write and publish results."""

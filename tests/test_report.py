@@ -1,0 +1,46 @@
+"""A run's outputs, written by the one function both ``fleet explore`` and the world process use."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from fleet import report
+from world.grid import FREE, OCCUPIED
+
+
+def _run() -> tuple[dict, list[list[tuple[int, int]]], list[tuple[int, float, float]], np.ndarray]:
+    """A small two-robot run: metrics, trails, curve and fused map."""
+    metrics = {"map_name": "tiny", "policy": "greedy", "coverage": 0.5, "distance": 3.0, "overlap": 0.25,
+               "d90": None, "wall_s": float("inf")}
+    trails = [[(1, 1), (1, 2), (2, 2)], [(3, 3), (3, 4)]]
+    curve = [(0, 0.0, 0.1), (1, 2.0, 0.3), (2, 3.0, 0.5)]
+    fused = np.full((5, 6), FREE, dtype=np.uint8)
+    fused[0] = OCCUPIED
+    return metrics, trails, curve, fused
+
+
+def test_write_run_writes_every_output_and_reads_back(tmp_path: Path) -> None:
+    metrics, trails, curve, fused = _run()
+    out = tmp_path / "new" / "run"
+    report.write_run(out, metrics, trails, curve, fused, fused, clock="lockstep")
+    assert sorted(p.name for p in out.iterdir()) == ["coverage.csv", "coverage.png", "fused_map.npy", "map.png",
+                                                     "metrics.json", "trajectories.csv"]
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["policy"] == "greedy" and saved["wall_s"] is None  # non-finite floats become null
+    assert report.read_trajectories(out / "trajectories.csv") == trails
+    with (out / "coverage.csv").open() as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == ["step", "distance", "coverage"] and rows[-1] == ["2", "3.0000", "0.500000"]
+    assert np.array_equal(np.load(out / "fused_map.npy", allow_pickle=False), fused)
+    assert (out / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_write_run_without_a_known_map_writes_no_plots(tmp_path: Path) -> None:
+    metrics, trails, curve, fused = _run()
+    report.write_run(tmp_path, metrics, trails, curve, fused, None)
+    assert not (tmp_path / "map.png").exists() and not (tmp_path / "coverage.png").exists()
+    assert (tmp_path / "metrics.json").exists() and (tmp_path / "fused_map.npy").exists()
