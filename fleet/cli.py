@@ -440,7 +440,7 @@ def cmd_up(args: argparse.Namespace) -> int:
                               target_coverage=args.target_coverage, max_steps=args.max_steps, tick=args.tick,
                               starts=_cells(args.starts), keep_largest=args.keep_largest, no_plot=args.no_plot)
     if args.rosbag is not None:
-        from fleet.world_node import check_bag_path
+        from fleet.world_core import check_bag_path
 
         bag = args.rosbag.resolve()  # the world process may run elsewhere one day; here it shares our folder
         check_bag_path(bag)  # fail here, before spawning anything
