@@ -294,29 +294,29 @@ def run_arena(s: ArenaSettings, connect: list[str], logs: Path | None) -> int:
         return 3
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM leaves like Ctrl-C
     robots: list[subprocess.Popen] = []
-    try:
-        arena = Arena(s, node)
-        if logs is not None:
-            logs.mkdir(parents=True, exist_ok=True)
-        for u in range(s.robots):
-            robots.append(spawn(
-                python_module("fleet.train_robot", *option_words(run=s.run, arena_run=s.arena_run, robot=u,
-                                                                 connect=[local], seed=s.seed * 7919 + arena_id)),
-                None if logs is None else logs / f"arena{arena_id}-robot{u}.log"))
-        log.info(f"fleet arena {arena_id}: {s.robots} robots (pids {[r.pid for r in robots]}), "
-                 f"trainer at {' '.join(connect)}")
-        why = arena.run()
-        log.info(f"fleet arena {arena_id}: stopped after {arena.episode} episodes: {why}; "
-                 f"{arena.rejected} bad messages rejected, {arena.ack_timeouts} ack timeouts")
-        return 0 if "said stop" in why else 1
-    except KeyboardInterrupt:
-        return 130
-    except (MapError, ValueError) as exc:
-        log.error(f"fleet arena: error: {exc}")
-        return 2
-    finally:
-        reap(robots, grace_s=5.0)
-        node.close()
+    with node:
+        try:
+            arena = Arena(s, node)
+            if logs is not None:
+                logs.mkdir(parents=True, exist_ok=True)
+            for u in range(s.robots):
+                robots.append(spawn(
+                    python_module("fleet.train_robot", *option_words(run=s.run, arena_run=s.arena_run, robot=u,
+                                                                     connect=[local], seed=s.seed * 7919 + arena_id)),
+                    None if logs is None else logs / f"arena{arena_id}-robot{u}.log"))
+            log.info(f"fleet arena {arena_id}: {s.robots} robots (pids {[r.pid for r in robots]}), "
+                     f"trainer at {' '.join(connect)}")
+            why = arena.run()
+            log.info(f"fleet arena {arena_id}: stopped after {arena.episode} episodes: {why}; "
+                     f"{arena.rejected} bad messages rejected, {arena.ack_timeouts} ack timeouts")
+            return 0 if "said stop" in why else 1
+        except KeyboardInterrupt:
+            return 130
+        except (MapError, ValueError) as exc:
+            log.error(f"fleet arena: error: {exc}")
+            return 2
+        finally:
+            reap(robots, grace_s=5.0)
 
 
 if __name__ == "__main__":

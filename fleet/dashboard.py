@@ -152,26 +152,26 @@ def main(argv: list[str] | None = None) -> int:
 
     stop = threading.Event()
     live = None
-    try:
-        if a.foxglove is not None:
-            live = start_foxglove(a, stop)
-        dash = Dashboard(Feed(node, a.run), a.connect, token)
+    with node:
         try:
-            web.run_app(dash.app, host=a.host, port=a.port, print=listening, handle_signals=True)
-        except OSError as exc:  # the port is taken, or the address is not this host's
-            why = os.strerror(exc.errno) if exc.errno else str(exc)
-            log.error(f"fleet watch: error: cannot serve on {a.host}:{a.port}: {why}")
+            if a.foxglove is not None:
+                live = start_foxglove(a, stop)
+            dash = Dashboard(Feed(node, a.run), a.connect, token)
+            try:
+                web.run_app(dash.app, host=a.host, port=a.port, print=listening, handle_signals=True)
+            except OSError as exc:  # the port is taken, or the address is not this host's
+                why = os.strerror(exc.errno) if exc.errno else str(exc)
+                log.error(f"fleet watch: error: cannot serve on {a.host}:{a.port}: {why}")
+                return 3
+            return 0
+        except RuntimeError as exc:  # the Foxglove port is taken
+            log.error(f"fleet watch: error: {exc}")
             return 3
-        return 0
-    except RuntimeError as exc:  # the Foxglove port is taken
-        log.error(f"fleet watch: error: {exc}")
-        return 3
-    finally:
-        stop.set()
-        if live is not None:
-            live[0].join(timeout=5)
-            live[1].close()
-        node.close()
+        finally:
+            stop.set()
+            if live is not None:
+                live[0].join(timeout=5)
+                live[1].close()
 
 
 def start_foxglove(a: argparse.Namespace, stop: threading.Event) -> tuple[threading.Thread, FoxgloveLink]:

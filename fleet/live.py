@@ -369,28 +369,26 @@ def main(argv: list[str] | None = None) -> int:
     if a.foxglove is None and not a.ros2:
         p.error("say where to publish: --foxglove PORT and/or --ros2 ENDPOINT")
     links: list[Link] = []
-    ros_node: Node | None = None
-    try:
-        if a.foxglove is not None:
-            fox = FoxgloveLink(a.host, a.foxglove)
-            links.append(fox)
-            print(f"fleet live: Foxglove on ws://{a.host}:{fox.port}", file=sys.stderr, flush=True)
-        if a.ros2:
-            ros_node = Node(make_config("client", connect=a.ros2))
-            links.append(Ros2Link(ros_node.session, a.domain))
-            log.info(f"fleet live: ROS 2 topics (rmw_zenoh, domain {a.domain}) through {', '.join(a.ros2)}")
-        serve(a.run, a.connect, links, a.map, until_done=a.until_done, dt=a.dt)
-    except (ConnectionError, RuntimeError) as exc:  # no router, or the Foxglove port is taken
-        log.error(f"fleet live: error: {exc}")
-        return 3
-    except KeyboardInterrupt:
-        return 0
-    finally:
-        for link in links:
-            with contextlib.suppress(Exception):
-                link.close()
-        if ros_node is not None:
-            ros_node.close()
+    with contextlib.ExitStack() as nodes:  # the ROS 2 session, if any, closes after the links that use it
+        try:
+            if a.foxglove is not None:
+                fox = FoxgloveLink(a.host, a.foxglove)
+                links.append(fox)
+                print(f"fleet live: Foxglove on ws://{a.host}:{fox.port}", file=sys.stderr, flush=True)
+            if a.ros2:
+                ros_node = nodes.enter_context(Node(make_config("client", connect=a.ros2)))
+                links.append(Ros2Link(ros_node.session, a.domain))
+                log.info(f"fleet live: ROS 2 topics (rmw_zenoh, domain {a.domain}) through {', '.join(a.ros2)}")
+            serve(a.run, a.connect, links, a.map, until_done=a.until_done, dt=a.dt)
+        except (ConnectionError, RuntimeError) as exc:  # no router, or the Foxglove port is taken
+            log.error(f"fleet live: error: {exc}")
+            return 3
+        except KeyboardInterrupt:
+            return 0
+        finally:
+            for link in links:
+                with contextlib.suppress(Exception):
+                    link.close()
     return 0
 
 

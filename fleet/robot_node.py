@@ -283,20 +283,19 @@ def main(argv: list[str] | None = None) -> int:
         log.error(f"robot {a.robot}: {exc}")
         return 3
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM leaves like Ctrl-C
-    try:
-        robot = RobotNode(node, a.run, a.robot, a.policy, start=a.start, speed=a.speed,
-                          min_frontier=a.min_frontier, redecide_distance=a.redecide_distance,
-                          world_timeout_s=a.world_timeout, join=a.join, seed=a.seed, weights=a.weights)
-        code = robot.loop()
-        print(json.dumps({"robot_stats": robot.stats()}), flush=True)
-        return code
-    except KeyboardInterrupt:
-        return 130
-    except TimeoutError as exc:
-        log.error(f"robot {a.robot}: {exc}")
-        return 3
-    finally:
-        node.close()
+    with node:
+        try:
+            robot = RobotNode(node, a.run, a.robot, a.policy, start=a.start, speed=a.speed,
+                              min_frontier=a.min_frontier, redecide_distance=a.redecide_distance,
+                              world_timeout_s=a.world_timeout, join=a.join, seed=a.seed, weights=a.weights)
+            code = robot.loop()
+            print(json.dumps({"robot_stats": robot.stats()}), flush=True)
+            return code
+        except KeyboardInterrupt:
+            return 130
+        except TimeoutError as exc:
+            log.error(f"robot {a.robot}: {exc}")
+            return 3
 
 
 if __name__ == "__main__":

@@ -150,16 +150,15 @@ def main(argv: list[str] | None = None) -> int:
         log.error(f"robot {a.robot}: {exc}")
         return 3
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM leaves like Ctrl-C
-    try:
-        robot = TrainingRobot(node, a.run, a.arena_run, a.robot, a.seed, a.world_timeout)
-        code = robot.loop()
-        print(json.dumps({"robot": a.robot, "decisions": robot.decisions, "weights_version": robot.version,
-                          "rejected": robot.rejected}), flush=True)
-        return code
-    except KeyboardInterrupt:
-        return 130
-    finally:
-        node.close()
+    with node:
+        try:
+            robot = TrainingRobot(node, a.run, a.arena_run, a.robot, a.seed, a.world_timeout)
+            code = robot.loop()
+            print(json.dumps({"robot": a.robot, "decisions": robot.decisions, "weights_version": robot.version,
+                              "rejected": robot.rejected}), flush=True)
+            return code
+        except KeyboardInterrupt:
+            return 130
 
 
 if __name__ == "__main__":

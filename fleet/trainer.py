@@ -249,32 +249,33 @@ def serve(tn_args: dict, listen: list[str], connect: list[str], arenas: int, are
     (default: the ``fleet.trainer`` logger, as ``fleet: ...``).
     """
     say = say or (lambda text: log.info(f"fleet: {text}"))
-    node = Node(make_config("router", listen=listen, connect=connect), block=True)
     procs: list[subprocess.Popen] = []
-    try:
-        tn = TrainerNode(node=node, **tn_args)
-        logs = tn.out / "logs"
-        logs.mkdir(parents=True, exist_ok=True)
-        endpoints = [ep.replace("0.0.0.0", "127.0.0.1") for ep in listen]
-        for k in range(arenas):
-            procs.append(spawn(python_module("fleet.arena", *option_words(run=tn.run, arena=k, connect=endpoints,
-                                                                          logs=logs), *arena_args),
-                               logs / f"arena{k}.log"))
-        say(f"trainer on {' '.join(listen)} (run {tn.run}); {arenas} local arena(s), pids {[p.pid for p in procs]}")
+    with Node(make_config("router", listen=listen, connect=connect), block=True) as node:
+        try:
+            tn = TrainerNode(node=node, **tn_args)
+            logs = tn.out / "logs"
+            logs.mkdir(parents=True, exist_ok=True)
+            endpoints = [ep.replace("0.0.0.0", "127.0.0.1") for ep in listen]
+            for k in range(arenas):
+                procs.append(spawn(python_module("fleet.arena", *option_words(run=tn.run, arena=k,
+                                                                              connect=endpoints, logs=logs),
+                                                 *arena_args),
+                                   logs / f"arena{k}.log"))
+            say(f"trainer on {' '.join(listen)} (run {tn.run}); {arenas} local arena(s), "
+                f"pids {[p.pid for p in procs]}")
 
-        def all_arenas_gone() -> bool:
-            return bool(procs) and all(p.poll() is not None for p in procs)
+            def all_arenas_gone() -> bool:
+                return bool(procs) and all(p.poll() is not None for p in procs)
 
-        summary = tn.train(progress, should_stop=all_arenas_gone)
-        stopped_early = all_arenas_gone() and tn.trainer.episode < tn.cfg.episodes
-        reap(procs, grace_s=10.0)
-        summary["arena_processes"] = [{"pid": p.pid, "exit_code": p.returncode} for p in procs]
-        (tn.out / "trainer.json").write_text(json.dumps(summary, indent=2))
-        if stopped_early:
-            codes = [p.returncode for p in procs]
-            raise RuntimeError(f"every arena ended (exit codes {codes}) before training was done; see {logs}/")
-        return summary
-    finally:
-        node.put(msg.key(tn_args["run"], "train", "control"), msg.Control("stop"))
-        reap(procs, grace_s=10.0)
-        node.close()
+            summary = tn.train(progress, should_stop=all_arenas_gone)
+            stopped_early = all_arenas_gone() and tn.trainer.episode < tn.cfg.episodes
+            reap(procs, grace_s=10.0)
+            summary["arena_processes"] = [{"pid": p.pid, "exit_code": p.returncode} for p in procs]
+            (tn.out / "trainer.json").write_text(json.dumps(summary, indent=2))
+            if stopped_early:
+                codes = [p.returncode for p in procs]
+                raise RuntimeError(f"every arena ended (exit codes {codes}) before training was done; see {logs}/")
+            return summary
+        finally:
+            node.put(msg.key(tn_args["run"], "train", "control"), msg.Control("stop"))
+            reap(procs, grace_s=10.0)
