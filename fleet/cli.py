@@ -11,6 +11,7 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -721,6 +722,8 @@ def cmd_explore(args: argparse.Namespace) -> int:
     config = ExploreConfig(args.target_coverage, args.max_steps, args.redecide_distance)
     explorer = Explorer(world, policies, config)
     progress = _progress_bar(args.quiet, args.target_coverage)
+    goals = report.GoalLog()
+    progress = _logging_goals(goals, explorer, progress)
     recorder = None
     if args.rosbag is not None:
         from fleet.rosbag import ExploreRecorder
@@ -740,13 +743,25 @@ def cmd_explore(args: argparse.Namespace) -> int:
                     "comm_range": args.comm_range, "drop_rate": args.drop_rate, "resolution": truth.resolution,
                     "origin": list(truth.origin)})
     report.write_run(out, metrics, result.trails, result.curve, world.fused,
-                     None if args.no_plot else world.known_map())
+                     None if args.no_plot else world.known_map(), goals=goals.rows)
     _summary(metrics, out, to=sys.stderr if args.json else sys.stdout)
     if args.json:
         print(json.dumps(report._jsonable(metrics)))
     if result.reason == "interrupted":
         return 130
     return 0 if result.reason in ("coverage", "no_reachable_frontier") else 1
+
+
+def _logging_goals(log: report.GoalLog, explorer: Explorer,
+                   progress: Callable[[float, int], None] | None) -> Callable[[float, int], None]:
+    """A progress callback that logs the brains' goals after every step (``goals.csv``), then calls ``progress``."""
+
+    def update(coverage: float, step: int) -> None:
+        log.update(step, {u: b.goal for u, b in enumerate(explorer.brains)})
+        if progress is not None:
+            progress(coverage, step)
+
+    return update
 
 
 def _recording(recorder, progress):

@@ -1,5 +1,5 @@
-"""Run outputs: ``metrics.json``, ``trajectories.csv``, ``coverage.csv``, ``fused_map.npy``, ``map.png``,
-``coverage.png``.
+"""Run outputs: ``metrics.json``, ``trajectories.csv``, ``goals.csv``, ``coverage.csv``, ``fused_map.npy``,
+``map.png``, ``coverage.png``.
 
 ``map.png`` shows the final fused map with each robot's trajectory in its own
 colour, like the seed paper's Fig. 6; ``coverage.png`` the coverage-vs-distance curve.
@@ -53,6 +53,42 @@ def read_trajectories(path: Path) -> list[list[Cell]]:
     return [trails[u] for u in sorted(trails)]
 
 
+GoalChange = tuple[int, int, Cell | None]  # (step, robot, goal or None): a robot's goal from that step on
+
+
+class GoalLog:
+    """Each robot's goal over a run, kept as changes (``goals.csv``): what the explorer or the world knew."""
+
+    def __init__(self) -> None:
+        self.rows: list[GoalChange] = []
+        self.now: dict[int, Cell | None] = {}
+
+    def update(self, step: int, goals: dict[int, Cell | None]) -> None:
+        """The robots' goals at ``step`` (robot -> cell or ``None``); only changes are kept (none at first)."""
+        for u, goal in goals.items():
+            cell = None if goal is None else (int(goal[0]), int(goal[1]))
+            if self.now.get(u) != cell:
+                self.rows.append((int(step), int(u), cell))
+                self.now[u] = cell
+
+
+def write_goals(out: Path, changes: list[GoalChange]) -> Path:
+    """``goals.csv``: one row per goal change, ``step, robot, row, col`` (row and col empty: no goal from then)."""
+    path = out / "goals.csv"
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["step", "robot", "row", "col"])
+        w.writerows((k, u, *(("", "") if g is None else g)) for k, u, g in changes)
+    return path
+
+
+def read_goals(path: Path) -> list[GoalChange]:
+    """Inverse of :func:`write_goals`."""
+    with path.open() as f:
+        return [(int(r["step"]), int(r["robot"]), None if r["row"] == "" else (int(r["row"]), int(r["col"])))
+                for r in csv.DictReader(f)]
+
+
 def write_curve(out: Path, curve: list[tuple[int, float, float]]) -> Path:
     """The coverage-vs-distance curve: ``step, distance, coverage``."""
     path = out / "coverage.csv"
@@ -71,15 +107,19 @@ def write_fused_map(out: Path, fused: np.ndarray) -> Path:
 
 
 def write_run(out: Path, metrics: dict, trails: list[list[Cell]], curve: list[tuple[int, float, float]],
-              fused: np.ndarray, known: np.ndarray | None, clock: str = "") -> None:
+              fused: np.ndarray, known: np.ndarray | None, clock: str = "",
+              goals: list[GoalChange] | None = None) -> None:
     """Every output of one run into ``out``, the same for ``fleet explore`` and the world process.
 
     ``known`` is the final known map for ``map.png``; ``None`` writes no plots. ``clock`` (the world
-    process's lockstep or realtime) goes into the plots' title.
+    process's lockstep or realtime) goes into the plots' title. ``goals`` (a :class:`GoalLog`'s rows)
+    is written as ``goals.csv`` so that ``fleet export`` can draw them; ``None`` writes none.
     """
     out.mkdir(parents=True, exist_ok=True)
     write_metrics(out, metrics)
     write_trajectories(out, trails)
+    if goals is not None:
+        write_goals(out, goals)
     write_curve(out, curve)
     write_fused_map(out, fused)
     if known is None:

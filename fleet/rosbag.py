@@ -14,13 +14,15 @@ RIHS01 type hash of that distro. Stamps come from the run's step clock: step k i
 - ``/tf`` (``tf2_msgs/msg/TFMessage``): ``map`` -> ``robot_<i>/base_link`` for every robot with a pose that step.
 - ``/exploration/coverage`` (``std_msgs/msg/Float32``): known explorable cells / explorable cells, 0..1;
   ``/exploration/distance`` (``std_msgs/msg/Float32``): the summed travel distance D in cells.
-- ``/exploration/goals`` (``visualization_msgs/msg/MarkerArray``, live recording only): one sphere per robot at
-  its claimed goal (marker id = robot id, deleted while it has none).
+- ``/exploration/goals`` (``visualization_msgs/msg/MarkerArray``): one sphere per robot at its claimed goal
+  (marker id = robot id, deleted while it has none), at step 0 and whenever a goal changes.
 
 :func:`export_run` turns a finished run folder into a bag. A run folder holds the final fused map only, so that
-bag has one ``/map`` (the final map, at the last step); poses come from ``trajectories.csv`` (pose k of a robot is
-its k-th cell, stamped at step k: the world step in lock-step runs where every robot moves every step; a robot
-that waited, or joined late, is stamped by its own cell count), coverage and distance from ``coverage.csv``.
+bag's ``/map`` is rebuilt by re-sensing along the trajectories (when the run's map can be opened here) and ends with
+the fused map at the last step; poses come from ``trajectories.csv`` (pose k of a robot is its k-th cell, stamped
+at step k: the world step in lock-step runs where every robot moves every step; a robot that waited, or joined
+late, is stamped by its own cell count), coverage and distance from ``coverage.csv``, goals from ``goals.csv`` (world
+steps; a run folder without one, from before it was written, exports without ``/exploration/goals``).
 :class:`ExploreRecorder` records a ``fleet explore`` run live instead: the fused map every N steps (10), paths every
 M (100), every robot's pose and coverage every step, goals when they change, all on the true step clock;
 it is a :class:`WorldRecorder`, which the fleet's world process (``fleet up --rosbag``) uses the same way.
@@ -330,19 +332,22 @@ def export_run(run_dir: Path, out: Path, *, dt: float = DT, every: int = 0, map_
     (0: about :data:`PATHS_PER_RUN` per robot); with ``rebuild``, ``/map`` every ``map_every`` steps (0: about
     :data:`PATHS_PER_RUN` over the run), rebuilt by re-sensing along the trajectories (a map that cannot be
     opened here: none); and the run's fused map at its last step. Returns the bag's topics and message counts."""
-    from fleet.report import read_trajectories
+    from fleet.report import read_goals, read_trajectories
 
     try:
         metrics = json.loads((run_dir / "metrics.json").read_text())
         trails = read_trajectories(run_dir / "trajectories.csv")
         curve = _read_curve(run_dir / "coverage.csv")
         fused = np.load(run_dir / "fused_map.npy", allow_pickle=False)
-    except (OSError, ValueError, KeyError) as exc:
+        goal_file = run_dir / "goals.csv"
+        changes = read_goals(goal_file) if goal_file.exists() else None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
         raise BagError(f"{run_dir}: not a run's output folder (metrics.json, trajectories.csv, coverage.csv, "
-                       f"fused_map.npy): {exc}") from None
+                       f"fused_map.npy, goals.csv): {exc}") from None
     if fused.ndim != 2 or not trails:
         raise BagError(f"{run_dir}: fused_map.npy is not a 2-D map, or trajectories.csv is empty")
     last = max(max(len(t) for t in trails) - 1, max(curve, default=0))
+    goals_at = _goal_steps(changes, len(trails), last) if changes is not None else {}
     every = every or max(1, math.ceil(last / PATHS_PER_RUN))
     map_every = map_every or max(1, math.ceil(last / PATHS_PER_RUN))
     rebuilt = rebuild_maps(metrics, trails, last + 1) if rebuild else None
@@ -362,11 +367,25 @@ def export_run(run_dir: Path, out: Path, *, dt: float = DT, every: int = 0, map_
                     bag.path(k, u)
             if k in curve:
                 bag.progress(k, curve[k][1], curve[k][0])
+            if k in goals_at:
+                bag.goals(k, goals_at[k])
         bag.map(last, fused)
     except BaseException:
         bag.abort()
         raise
     return {**bag.close(), "steps": last, "dt": dt, "path_every": every}
+
+
+def _goal_steps(changes: list[tuple[int, int, Cell | None]], robots: int, last: int
+                ) -> dict[int, dict[int, Cell | None]]:
+    """``goals.csv``'s changes as step -> every robot's goal then, at step 0 (none yet, as a live recording starts)
+    and at each step where one changed (a change past ``last`` counts at ``last``)."""
+    goals: dict[int, Cell | None] = dict.fromkeys(range(robots))
+    out = {0: dict(goals)}
+    for step, u, goal in sorted(changes, key=lambda c: c[0]):
+        goals[u] = goal
+        out[min(step, last)] = dict(goals)
+    return out
 
 
 class WorldRecorder:

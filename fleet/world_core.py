@@ -113,6 +113,7 @@ class WorldCore:
         self.lock = RLock()
         self._direct: Callable[[Item], bool] | None = None
         self.recorder: WorldRecorder | None = None
+        self.goal_log = report.GoalLog()  # the robots' goals over the run, for goals.csv
         self.bag: dict = {}  # the bag's summary (or why it failed) for the results
         if settings.rosbag is not None and settings.resume is None:
             check_bag_path(settings.rosbag)  # before any robot waits on this world
@@ -450,7 +451,9 @@ class WorldCore:
         return {m.index: m.last_action.goal if m.last_action is not None else None for m in self.live()}
 
     def record(self) -> None:
-        """The step just completed into the bag, if recording; a failure stops the recording, not the run."""
+        """The step just completed into the goal log and the bag, if recording; a failure stops the recording,
+        not the run."""
+        self.goal_log.update(self.world.steps, self._goals())
         if self.recorder is None:
             return
         try:
@@ -536,4 +539,4 @@ class WorldCore:
         """The run's outputs into the run's folder (:func:`fleet.report.write_run`)."""
         w = self.world
         report.write_run(self.s.out, metrics, w.trails, list(w.metrics.curve), w.fused,
-                         w.known_map() if self.s.plot else None, clock=self.s.clock)
+                         w.known_map() if self.s.plot else None, clock=self.s.clock, goals=self.goal_log.rows)

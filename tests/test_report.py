@@ -26,9 +26,12 @@ def _run() -> tuple[dict, list[list[tuple[int, int]]], list[tuple[int, float, fl
 def test_write_run_writes_every_output_and_reads_back(tmp_path: Path) -> None:
     metrics, trails, curve, fused = _run()
     out = tmp_path / "new" / "run"
-    report.write_run(out, metrics, trails, curve, fused, fused, clock="lockstep")
-    assert sorted(p.name for p in out.iterdir()) == ["coverage.csv", "coverage.png", "fused_map.npy", "map.png",
-                                                     "metrics.json", "trajectories.csv"]
+    goals = [(0, 0, (1, 3)), (0, 1, (3, 5)), (2, 0, None)]
+    report.write_run(out, metrics, trails, curve, fused, fused, clock="lockstep", goals=goals)
+    assert sorted(p.name for p in out.iterdir()) == ["coverage.csv", "coverage.png", "fused_map.npy", "goals.csv",
+                                                     "map.png", "metrics.json", "trajectories.csv"]
+    assert report.read_goals(out / "goals.csv") == goals
+    assert (out / "goals.csv").read_text().splitlines() == ["step,robot,row,col", "0,0,1,3", "0,1,3,5", "2,0,,"]
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["policy"] == "greedy" and saved["wall_s"] is None  # non-finite floats become null
     assert report.read_trajectories(out / "trajectories.csv") == trails
@@ -37,6 +40,14 @@ def test_write_run_writes_every_output_and_reads_back(tmp_path: Path) -> None:
     assert rows[0] == ["step", "distance", "coverage"] and rows[-1] == ["2", "3.0000", "0.500000"]
     assert np.array_equal(np.load(out / "fused_map.npy", allow_pickle=False), fused)
     assert (out / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_goal_log_keeps_only_changes() -> None:
+    log = report.GoalLog()
+    log.update(1, {0: None, 1: (2, 2)})
+    log.update(2, {0: (4, 4), 1: (2, 2)})
+    log.update(3, {0: None, 1: (2, 2)})
+    assert log.rows == [(1, 1, (2, 2)), (2, 0, (4, 4)), (3, 0, None)]
 
 
 def test_write_run_without_a_known_map_writes_no_plots(tmp_path: Path) -> None:

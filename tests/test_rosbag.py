@@ -3,8 +3,10 @@ independently, with the mcap reader; maps loaded from bags with `--map bag:`, an
 
 from __future__ import annotations
 
+import csv
 import json
 import math
+import shutil
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -187,6 +189,62 @@ def test_live_recording_matches_the_run(run: dict[str, Path]) -> None:
     assert coverage[-1] == pytest.approx(metrics["coverage"], abs=1e-6) and coverage == sorted(coverage)
 
 
+def recorded_goals(run_dir: Path, robots: int) -> dict[int, dict[int, tuple[int, int] | None]]:
+    """``goals.csv`` read with the csv module alone: step -> every robot's goal then (step 0: none yet)."""
+    with (run_dir / "goals.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert rows and list(rows[0]) == ["step", "robot", "row", "col"]
+    now: dict[int, tuple[int, int] | None] = dict.fromkeys(range(robots))
+    out = {0: dict(now)}
+    for r in rows:
+        now[int(r["robot"])] = None if r["row"] == "" else (int(r["row"]), int(r["col"]))
+        out[int(r["step"])] = dict(now)
+    return out
+
+
+def goal_markers(msg, shape: tuple[int, int]) -> dict[int, tuple[int, int] | None]:
+    """A goals MarkerArray back to robot -> goal cell (``None`` for a DELETE)."""
+    out = {}
+    for mk in msg.markers:
+        assert mk.ns == "goals" and mk.type == 2 and mk.header.frame_id == "map"  # SPHERE
+        out[mk.id] = cell_of(mk.pose, shape, 0.1, (-12.5, -12.5)) if mk.action == 0 else None
+        assert mk.action in (0, 2)  # ADD or DELETE
+    return out
+
+
+def test_export_draws_the_recorded_goals(run: dict[str, Path]) -> None:
+    """``goals.csv`` holds the brains' goals; the exported bag's goal markers (rosbags and mcap) are exactly
+    those, and the same messages as the live recording's."""
+    fused = np.load(run["out"] / "fused_map.npy")
+    trails = report.read_trajectories(run["out"] / "trajectories.csv")
+    expected = recorded_goals(run["out"], len(trails))
+    assert len(expected) > 2  # goals changed during the run
+    assert all(g is None or fused[g] == FREE for goals in expected.values() for g in goals.values())
+    got = {t: goal_markers(m, fused.shape) for topic, _, t, m in rosbags_messages(run["bag"])
+           if topic == "/exploration/goals"}
+    assert got == {round(k * 0.1 * 1e9): g for k, g in expected.items()}
+    live = {t: goal_markers(m, fused.shape) for topic, _, t, m in rosbags_messages(run["live"])
+            if topic == "/exploration/goals"}
+    assert live == got
+    (mcap_file,) = run["bag"].glob("*.mcap")
+    with mcap_file.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        decoded = {m.log_time: goal_markers(d, fused.shape)
+                   for _, _, m, d in reader.iter_decoded_messages(topics=["/exploration/goals"])}
+    assert decoded == got
+
+
+def test_a_run_folder_without_goals_exports_without_them(run: dict[str, Path], tmp_path: Path) -> None:
+    """Run folders written before goals.csv existed still export, with no goals topic."""
+    old = tmp_path / "old"
+    shutil.copytree(run["out"], old)
+    (old / "goals.csv").unlink()
+    done = rosbag.export_run(old, tmp_path / "bag", rebuild=False)
+    assert "/exploration/goals" not in done["topics"] and done["topics"]["/robot_0/pose"] > 0
+    with Reader(tmp_path / "bag") as reader:
+        assert "/exploration/goals" not in {c.topic for c in reader.connections}
+
+
 def write_grid_bag(path: Path, data: np.ndarray, width: int, height: int, *, topic: str = "/map",
                    storage: StoragePlugin = StoragePlugin.MCAP, origin: tuple[float, float] = (1.5, -2.0),
                    resolution: float = 0.05) -> Path:
@@ -317,7 +375,8 @@ def test_fleet_up_records_a_lockstep_run(tmp_path: Path, room_yaml: Path) -> Non
     assert counts["/exploration/coverage"] == counts["/exploration/distance"] == len(curve) == steps + 1
     assert counts["/map"] == len(range(0, steps + 1, 10)) + (steps % 10 != 0)
     assert counts["/robot_0/path"] == len(range(0, steps + 1, 100)) + (steps % 100 != 0)
-    assert counts["/exploration/goals"] >= 1
+    goals = {t: goal_markers(m, fused.shape) for topic, _, t, m in msgs if topic == "/exploration/goals"}
+    assert goals == {round(k * 0.1 * 1e9): g for k, g in recorded_goals(out, 2).items()} and len(goals) > 2
     grid = [m for topic, _, _, m in msgs if topic == "/map"][-1]
     assert (grid.info.height, grid.info.width) == fused.shape
     np.testing.assert_array_equal(grid.data, to_ros(fused))
