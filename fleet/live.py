@@ -27,9 +27,12 @@ Links (where the messages go):
     sporadic heartbeats (500 ms), so a late rmw_zenoh subscription (an AdvancedSubscriber asking for history)
     gets the last map.
 
-  What differs: the GID is a BLAKE2b-128 digest of the publisher's token where rmw_zenoh uses XXH3-128 (a ROS
-  node sees a consistent but different publisher GID), and it was checked against plain Zenoh subscribers, not a
-  ROS 2 install. rmw_zenoh 0.1.x (Humble, Zenoh 0.11) used another attachment and no AdvancedPublisher.
+  - the GID (in the attachment) is rmw_zenoh's: XXH3-128 (seed 0) of the publisher's liveliness token, its low
+    64 bits then its high 64 bits, little-endian (``Entity``'s constructor in ``liveliness_utils.cpp``, since
+    ros2/rmw_zenoh#298, October 2024), so a ROS node sees the GID a rmw_zenoh publisher with this token would have.
+
+  What differs: it was checked against plain Zenoh subscribers, not a ROS 2 install. rmw_zenoh 0.1.x (Humble,
+  Zenoh 0.11) used another attachment and no AdvancedPublisher.
 
     fleet up ... --foxglove [PORT]
     fleet watch --run NAME --connect ENDPOINT --foxglove [PORT]
@@ -40,7 +43,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import hashlib
 import logging
 import os
 import struct
@@ -51,6 +53,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+import xxhash
 import zenoh
 
 from fleet import messages as msg
@@ -175,6 +178,11 @@ def qos_text(latched: bool) -> str:
     return f":{durability}:,{depth}:,:,:,,"
 
 
+def gid_of(token_key: str) -> bytes:
+    """rmw_zenoh's 16-byte GID of an entity: XXH3-128 of its liveliness token, low then high 64 bits, LE."""
+    return xxhash.xxh3_128_intdigest(token_key.encode()).to_bytes(16, "little")
+
+
 def attachment(seq: int, stamp_ns: int, gid: bytes) -> bytes:
     """rmw_zenoh's attachment: sequence number, source timestamp, GID (zenoh-ext serialization)."""
     return struct.pack("<qqB16s", seq, stamp_ns, len(gid), gid)
@@ -223,8 +231,7 @@ class Ros2Link:
             pub = self.session.declare_publisher(key, reliability=zenoh.Reliability.RELIABLE,
                                                  congestion_control=zenoh.CongestionControl.DROP)
         token = self.session.liveliness().declare_token(token_key)
-        gid = hashlib.blake2b(token_key.encode(), digest_size=16).digest()
-        self.publishers[topic] = p = _Publisher(key, token_key, gid, pub, token)
+        self.publishers[topic] = p = _Publisher(key, token_key, gid_of(token_key), pub, token)
         return p
 
     def send(self, topic: str, msgtype: str, stamp_ns: int, data: bytes, latched: bool) -> None:

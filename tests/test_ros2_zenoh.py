@@ -10,10 +10,11 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+import xxhash
 import zenoh
 import zenoh.ext as zext
 
-from fleet.live import ATTACHMENT_BYTES, Ros2Link, serve
+from fleet.live import ATTACHMENT_BYTES, Ros2Link, gid_of, serve
 from fleet.rosbag import from_ros, typestore
 from fleet.transport import Node, free_port, make_config
 from tests.conftest import wait_until
@@ -93,6 +94,19 @@ def test_liveliness_tokens_follow_rmw_zenoh(bridged: tuple) -> None:
                          ":1:,1:,:,:,,"]  # transient-local, keep-last 1; the rest rmw_zenoh's defaults
     pose = next(k for k in keys if "/%robot_0%pose/" in k)
     assert pose.endswith("/geometry_msgs::msg::dds_::PoseStamped_/" + typestore().hash_rihs01(POSE) + "/::,10:,:,:,,")
+    for sample, token in ((got["map"][0], maps[0]), (got["pose"][0], pose)):  # each attachment's GID: its token's
+        assert sample.attachment.to_bytes()[17:] == xxhash.xxh3_128_intdigest(token.encode()).to_bytes(16, "little")
+
+
+@pytest.mark.parametrize(("token", "gid"), [
+    ("@ros2_lv/0/999bf91283606d2068c7524e5badfa6c/0/0/NN/%/%/fleet_explore", "04ea65db6917ada268c54fa89cf31218"),
+    ("@ros2_lv/0/999bf91283606d2068c7524e5badfa6c/0/1/MP/%/%/fleet_explore/%map/nav_msgs::msg::dds_::OccupancyGrid_/"
+     "RIHS01_8d348150c12913a31ee0ec170fbf25089e4745d17035792a1ba94d6f0bc0cfc7/:1:,1:,:,:,,",
+     "ff57fc7aa65349e40bd1895acfde23fe")])
+def test_gid_is_rmw_zenohs_hash_of_the_token(token: str, gid: str) -> None:
+    """Golden GIDs from a port of rmw_zenoh's own simplified_xxhash3.cpp (not xxhash): the 17..128-byte and
+    129..240-byte paths that node and publisher tokens take, low64 then high64 as its memcpy lays them out."""
+    assert gid_of(token).hex() == gid
 
 
 def test_a_late_subscriber_still_gets_the_map(bridged: tuple) -> None:
