@@ -59,7 +59,7 @@ import zenoh
 from fleet import messages as msg
 from fleet.feed import Feed
 from fleet.options import nonnegative_int, positive_float
-from fleet.rosbag import DT, RosMessages, typestore
+from fleet.rosbag import DT, FRONTIER_TOPIC, GRID, MAP_TOPIC, MARKERS, RosMessages, typestore
 from fleet.transport import Node, make_config
 from world.maps import MapError
 
@@ -75,6 +75,9 @@ HEARTBEAT_S = 0.5  # rmw_zenoh's SAMPLE_MISS_DETECTION_HEARTBEAT_PERIOD for reli
 
 class Link(Protocol):
     """Where live ROS 2 messages go: one call per serialized message."""
+
+    def wants(self, topic: str, msgtype: str) -> bool:
+        """Whether a message on ``topic`` would reach anyone now (asking may advertise the topic)."""
 
     def send(self, topic: str, msgtype: str, stamp_ns: int, data: bytes, latched: bool) -> None:
         """Publish ``data`` (CDR) on ``topic``; ``latched``: late subscribers get the last one."""
@@ -95,11 +98,16 @@ class LiveMessages(RosMessages):
         self.links = list(links)
         self.sent = 0
 
+    def wanted(self, topic: str, msgtype: str) -> bool:
+        """Whether some link has a subscriber for ``topic`` (each link is asked: the question advertises it)."""
+        return any([link.wants(topic, msgtype) for link in self.links])
+
     def emit(self, topic: str, msgtype: str, step: int, message: Any, latched: bool = False) -> None:
-        """Serialize (CDR) and send on every link."""
+        """Serialize (CDR) and send on every link that wants it."""
         data = bytes(self.ts.serialize_cdr(message, msgtype))
         for link in self.links:
-            link.send(topic, msgtype, self.ns(step), data, latched)
+            if link.wants(topic, msgtype):
+                link.send(topic, msgtype, self.ns(step), data, latched)
         self.sent += 1
 
 
@@ -140,6 +148,10 @@ class FoxgloveLink:
             ch = self._fg.Channel(topic, schema=schema, message_encoding="cdr", context=self.context)
             self.channels[topic] = ch
         return ch
+
+    def wants(self, topic: str, msgtype: str) -> bool:
+        """Whether a client subscribes to the topic's channel (advertised here on first ask)."""
+        return self._channel(topic, msgtype).has_sinks()
 
     def send(self, topic: str, msgtype: str, stamp_ns: int, data: bytes, latched: bool) -> None:
         """Log the message on its channel, stamped with the step clock."""
@@ -234,6 +246,10 @@ class Ros2Link:
         self.publishers[topic] = p = _Publisher(key, token_key, gid_of(token_key), pub, token)
         return p
 
+    def wants(self, topic: str, msgtype: str) -> bool:
+        """Always: remote ROS subscribers are not tracked (a late one of ``/map`` gets the publisher's cache)."""
+        return True
+
     def send(self, topic: str, msgtype: str, stamp_ns: int, data: bytes, latched: bool) -> None:
         """Put the CDR bytes on the topic's key with rmw_zenoh's attachment."""
         p = self.publishers.get(topic) or self._declare(topic, msgtype, latched)
@@ -293,7 +309,8 @@ class Bridge:
         self.map_dirty |= bool(feed.changed)
         feed.changed = []
         now = time.monotonic()
-        if self.map_dirty and (final or now - self.last_map >= MAP_PERIOD_S):
+        if self.map_dirty and (final or now - self.last_map >= MAP_PERIOD_S) and (
+                out.wanted(MAP_TOPIC, GRID) or out.wanted(FRONTIER_TOPIC, MARKERS)):  # else kept dirty for later
             out.map(step, feed.map)
             self.map_dirty, self.last_map = False, now
         if final or now - self.last_paths >= PATH_PERIOD_S:
@@ -334,6 +351,17 @@ def map_frame(spec: str | None) -> tuple[float, tuple[float, float, float]]:
     return truth.resolution, truth.origin
 
 
+TOPIC_TYPES = (GRID, MARKERS, "geometry_msgs/msg/PoseStamped", "nav_msgs/msg/Path", "tf2_msgs/msg/TFMessage",
+               "std_msgs/msg/Float32")
+
+
+def warm_up() -> None:
+    """Load the typestore and generate its CDR serializers now, before serving, not during the run."""
+    ts = typestore()
+    for msgtype in TOPIC_TYPES:
+        ts.get_msgdef(msgtype)
+
+
 def ready_key(run: str, pid: int) -> str:
     """The liveliness token a bridge declares once it serves (the launcher waits for it)."""
     return msg.key(run, "alive", "live", pid)
@@ -343,6 +371,7 @@ def serve(run: str, connect: list[str], links: Sequence[Link], map_spec: str | N
           stop: threading.Event | None = None, until_done: bool = False, dt: float = DT) -> None:
     """Bridge the run ``run`` (fleet endpoints ``connect``) to ``links`` until stopped."""
     resolution, origin = map_frame(map_spec)
+    warm_up()
     with Node(make_config("client", connect=connect)) as node:
         bridge = Bridge(node, run, links, resolution, origin, dt)
         node.token(ready_key(run, os.getpid()))

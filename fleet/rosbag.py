@@ -60,6 +60,9 @@ FRAME = "map"
 FREE_MAX = 19  # ROS cell values 0..19 are free (probability < map_server's free_thresh 0.196)
 OCCUPIED_MIN = 65  # 65..100 are occupied (>= occupied_thresh 0.65); -1 and 20..64 are unknown (state 2)
 FRONTIER_TOPIC = "/exploration/frontiers"
+GOAL_TOPIC = "/exploration/goals"
+MARKERS = "visualization_msgs/msg/MarkerArray"
+POSE = "geometry_msgs/msg/PoseStamped"
 FRONTIER_POINTS = 4000  # cells drawn per frontier message at most (a 1000 x 1000 map can have tens of thousands)
 PATHS_PER_RUN = 50  # export's default: about this many path messages per robot over a run
 
@@ -119,6 +122,11 @@ class RosMessages(abc.ABC):
     def emit(self, topic: str, msgtype: str, step: int, message: Any, latched: bool = False) -> None:
         """Deliver one built message (``latched``: transient-local, the map)."""
 
+    def wanted(self, topic: str, msgtype: str) -> bool:
+        """Whether a message on ``topic`` would go anywhere now (a bag takes all; live links may have no
+        subscriber): builders skip the work of unwanted ones, keeping only the state later messages need."""
+        return True
+
     def ns(self, step: int) -> int:
         """The stamp of ``step`` in nanoseconds: ``step * dt`` seconds."""
         return round(step * self.dt * 1e9)
@@ -134,16 +142,18 @@ class RosMessages(abc.ABC):
         return x0 + lx * math.cos(yaw) - ly * math.sin(yaw), y0 + lx * math.sin(yaw) + ly * math.cos(yaw)
 
     def map(self, step: int, cells: np.ndarray) -> None:
-        """``/map``: ``cells`` (project states) as an OccupancyGrid."""
-        t = self.ts.types
-        x0, y0, yaw = self.origin
-        info = t["nav_msgs/msg/MapMetaData"](
-            map_load_time=_stamp(self.ns(step)), resolution=self.resolution, width=cells.shape[1],
-            height=cells.shape[0], origin=t["geometry_msgs/msg/Pose"](
-                position=t["geometry_msgs/msg/Point"](x=x0, y=y0, z=0.0), orientation=_quaternion(yaw)))
-        self.emit(MAP_TOPIC, GRID, step, t[GRID](header=self._header(step), info=info, data=to_ros(cells)),
-                    latched=True)
-        self.frontiers(step, cells)
+        """``/map``: ``cells`` (project states) as an OccupancyGrid, then its frontiers (each if wanted)."""
+        if self.wanted(MAP_TOPIC, GRID):
+            t = self.ts.types
+            x0, y0, yaw = self.origin
+            info = t["nav_msgs/msg/MapMetaData"](
+                map_load_time=_stamp(self.ns(step)), resolution=self.resolution, width=cells.shape[1],
+                height=cells.shape[0], origin=t["geometry_msgs/msg/Pose"](
+                    position=t["geometry_msgs/msg/Point"](x=x0, y=y0, z=0.0), orientation=_quaternion(yaw)))
+            self.emit(MAP_TOPIC, GRID, step, t[GRID](header=self._header(step), info=info, data=to_ros(cells)),
+                      latched=True)
+        if self.wanted(FRONTIER_TOPIC, MARKERS):
+            self.frontiers(step, cells)
 
     def frontiers(self, step: int, cells: np.ndarray) -> None:
         """``/exploration/frontiers``: the map's frontier clusters (``agents.frontiers``), one POINTS marker each
@@ -162,8 +172,7 @@ class RosMessages(abc.ABC):
                 self.position((int(i // w), int(i % w))) for i in fr.cells[mine])]
             markers.append(self._marker(step, "frontiers", c + 1, marker.ADD, marker.POINTS, points,
                                         (1.0, 0.55, 0.0)))
-        self.emit(FRONTIER_TOPIC, "visualization_msgs/msg/MarkerArray", step,
-                  t["visualization_msgs/msg/MarkerArray"](markers=markers))
+        self.emit(FRONTIER_TOPIC, MARKERS, step, t[MARKERS](markers=markers))
 
     def track(self, step: int, u: int, cell: Cell) -> tuple[Any, Any]:
         """Robot ``u`` is on ``cell`` at ``step``: its heading and path follow; (PoseStamped, its transform)."""
@@ -186,29 +195,35 @@ class RosMessages(abc.ABC):
     def pose(self, step: int, u: int, cell: Cell) -> Any:
         """``/robot_<u>/pose`` at ``step``; a new cell also extends the robot's path. Returns the transform."""
         pose, transform = self.track(step, u, cell)
-        self.emit(f"/robot_{u}/pose", "geometry_msgs/msg/PoseStamped", step, pose)
+        if self.wanted(topic := f"/robot_{u}/pose", POSE):
+            self.emit(topic, POSE, step, pose)
         return transform
 
     def poses(self, step: int, cells: dict[int, Cell]) -> None:
         """Every robot's pose at ``step``, and one ``/tf`` message with all their transforms."""
         transforms = [self.pose(step, u, cell) for u, cell in cells.items()]
-        if transforms:
+        if transforms and self.wanted("/tf", "tf2_msgs/msg/TFMessage"):
             tf = self.ts.types["tf2_msgs/msg/TFMessage"](transforms=transforms)
             self.emit("/tf", "tf2_msgs/msg/TFMessage", step, tf)
 
     def path(self, step: int, u: int) -> None:
         """``/robot_<u>/path``: every cell robot ``u`` has been on so far."""
+        if not self.wanted(f"/robot_{u}/path", "nav_msgs/msg/Path"):
+            return
         msg = self.ts.types["nav_msgs/msg/Path"](header=self._header(step), poses=list(self.trails.get(u, [])))
         self.emit(f"/robot_{u}/path", "nav_msgs/msg/Path", step, msg)
 
     def progress(self, step: int, coverage: float, distance: float) -> None:
         """``/exploration/coverage`` (fraction) and ``/exploration/distance`` (cells)."""
         f32 = self.ts.types["std_msgs/msg/Float32"]
-        self.emit("/exploration/coverage", "std_msgs/msg/Float32", step, f32(data=float(coverage)))
-        self.emit("/exploration/distance", "std_msgs/msg/Float32", step, f32(data=float(distance)))
+        for topic, value in (("/exploration/coverage", coverage), ("/exploration/distance", distance)):
+            if self.wanted(topic, "std_msgs/msg/Float32"):
+                self.emit(topic, "std_msgs/msg/Float32", step, f32(data=float(value)))
 
     def goals(self, step: int, goals: dict[int, Cell | None]) -> None:
         """``/exploration/goals``: a sphere per robot at its goal (DELETE for a robot without one)."""
+        if not self.wanted(GOAL_TOPIC, MARKERS):
+            return
         t = self.ts.types
         marker = t["visualization_msgs/msg/Marker"]
         markers = []
@@ -218,8 +233,7 @@ class RosMessages(abc.ABC):
                              _colour(u), scale=5.0)
             m.pose.position.x, m.pose.position.y = x, y
             markers.append(m)
-        self.emit("/exploration/goals", "visualization_msgs/msg/MarkerArray", step,
-                    t["visualization_msgs/msg/MarkerArray"](markers=markers))
+        self.emit(GOAL_TOPIC, MARKERS, step, t[MARKERS](markers=markers))
 
     def _marker(self, step: int, ns: str, ident: int, action: int, kind: int, points: list,
                 rgb: tuple[float, float, float], scale: float = 1.0) -> Any:

@@ -108,6 +108,45 @@ def test_foxglove_serves_the_map_and_poses_of_a_run() -> None:
     assert ts.deserialize_cdr(seen["messages"]["/exploration/coverage"][1], "std_msgs/msg/Float32").data == 0.5
 
 
+class CountingLink(FoxgloveLink):
+    """A Foxglove link that notes the topics it was given messages for."""
+
+    def __init__(self, host: str, port: int) -> None:
+        super().__init__(host, port)
+        self.sent: list[str] = []
+
+    def send(self, topic: str, msgtype: str, stamp_ns: int, data: bytes, latched: bool) -> None:
+        self.sent.append(topic)
+        super().send(topic, msgtype, stamp_ns, data, latched)
+
+
+def test_only_subscribed_topics_are_built() -> None:
+    """No client, no messages (the topics are still advertised); a client of one topic gets only that one."""
+    world = FakeWorld()
+    port = free_port()
+    link = CountingLink("127.0.0.1", port)
+    stop = threading.Event()
+    bridge = threading.Thread(target=serve, args=(RUN, [world.ep], [link]), kwargs={"stop": stop}, daemon=True)
+    try:
+        world.thread.start()
+        bridge.start()
+        deadline = time.monotonic() + 30
+        while not {"/map", "/robot_0/pose", "/tf"} <= set(link.channels) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(1.5)  # past a map period: a map would have been sent by now
+        assert {"/map", "/robot_0/pose", "/tf", "/exploration/coverage"} <= set(link.channels)
+        assert link.sent == []
+        seen = asyncio.run(foxglove_client(port, {"/robot_0/pose"}))
+    finally:
+        stop.set()
+        bridge.join(timeout=10)
+        link.close()
+        world.close()
+    assert set(link.sent) == {"/robot_0/pose"}
+    pose = typestore().deserialize_cdr(seen["messages"]["/robot_0/pose"][1], "geometry_msgs/msg/PoseStamped")
+    assert pose.header.frame_id == "map"
+
+
 @pytest.mark.slow
 @pytest.mark.e2e
 def test_fleet_up_with_foxglove(tmp_path: Path, room_yaml: Path) -> None:
