@@ -258,6 +258,19 @@ class Fleet:
         return {"mechanism": MECHANISM, "spec": spec.text(), "transport": spec.transport,
                 "seed": self.launch.link_seed, "relays": relays}
 
+    def robot_stats(self) -> dict[str, dict]:
+        """Each robot process's own account (its last ``robot_stats`` line): ticks, round trips, returns."""
+        out: dict[str, dict] = {}
+        for child in self.children:
+            if child.robot is None:
+                continue
+            with contextlib.suppress(OSError, ValueError):
+                for line in child.log.read_text(errors="replace").splitlines():
+                    if line.startswith('{"robot_stats"'):
+                        st = json.loads(line)["robot_stats"]
+                        out[str(child.robot)] = {k: v for k, v in st.items() if k != "rtt_ms"}
+        return out
+
     def check_start(self, world: bool = False) -> None:
         """Raise :class:`ChildFailed` if a child died while the run was starting.
 
@@ -460,6 +473,7 @@ def up(launch: Launch) -> tuple[int, dict]:
     result["processes"] = [c.record() for c in fleet.children]
     result["kills"] = fleet.kills
     result["world_restarts"] = fleet.restarts
+    result["robot_stats"] = fleet.robot_stats()
     if launch.relayed:
         result["link"] = fleet.link_record()
         result["partitions"] = fleet.partitions

@@ -51,13 +51,22 @@ class Membership:
         self.members: dict[int, Member] = {}
         self.by_index: dict[int, Member] = {}
         self.pending: list[msg.Hello] = []  # hellos of robots that join at the next chance
+        self.rejoins: set[int] = set()  # members gone from the run (token vanished) whose hello came again
         self.tokens: set[int] = set()  # robot ids whose liveliness token is alive
         self.early_hellos = 0  # hellos that came before their robot's liveliness token (ignored)
 
-    def hello(self, hello: msg.Hello, cells: np.ndarray) -> None:
+    def hello(self, hello: msg.Hello, cells: np.ndarray, alive: np.ndarray | None = None) -> None:
         """A robot's hello (its id already checked against its key): queued to join, or ignored if it
-        is a repeat or early; a start cell that is not free in ``cells`` (the ground truth) is refused."""
-        if hello.robot in self.members or any(h.robot == hello.robot for h in self.pending):
+        is a repeat or early; a start cell that is not free in ``cells`` (the ground truth) is refused.
+
+        A member that is gone from the run (``alive`` by world index) and whose token is back (its link
+        healed after a partition) is queued to rejoin as itself: same id, same world index and map.
+        """
+        m = self.members.get(hello.robot)
+        if m is not None and alive is not None and not alive[m.index] and hello.robot in self.tokens:
+            self.rejoins.add(hello.robot)
+            return
+        if m is not None or any(h.robot == hello.robot for h in self.pending):
             return  # robots repeat their hello until the first tick
         if hello.robot not in self.tokens:
             # A robot declares its liveliness token before it says hello and repeats the hello
@@ -75,12 +84,19 @@ class Membership:
             self.tokens.add(robot)
             return None
         self.tokens.discard(robot)
+        self.rejoins.discard(robot)
         self.pending = [h for h in self.pending if h.robot != robot]
         return self.members.get(robot)
 
     def ready(self, wanted: set[int]) -> bool:
         """Whether every robot in ``wanted`` said hello."""
         return wanted <= {h.robot for h in self.pending}
+
+    def take_rejoins(self) -> list[Member]:
+        """The members queued to rejoin, in id order, taken off the queue."""
+        taken = [self.members[r] for r in sorted(self.rejoins)]
+        self.rejoins.clear()
+        return taken
 
     def take(self, wanted: set[int] | None = None) -> list[msg.Hello]:
         """The waiting hellos of ``wanted`` robots (default: all), in id order for a set, taken off the queue."""

@@ -6,9 +6,9 @@ fused cells of the others) -> merge it into the local map -> decide a goal if ne
 move and its map delta. The robot reads nothing of another process except Zenoh
 messages, and imports no torch: a learned actor runs from exported numpy weights.
 
-While the world's liveliness token is gone the robot waits; it gives up after
-``--world-timeout`` seconds. A ``kill`` control message for this robot makes it
-SIGKILL itself, exactly as ``kill -9`` would.
+While the world's liveliness token is gone the robot waits, and says hello again until a tick
+comes (a healed partition: it rejoins as itself); it gives up after ``--world-timeout`` seconds.
+A ``kill`` control message for this robot makes it SIGKILL itself, exactly as ``kill -9`` would.
 """
 
 from __future__ import annotations
@@ -80,6 +80,9 @@ class RobotNode:
         self.rejected = 0
         self.sent_at: float | None = None
         self.rtts: list[float] = []  # action sent -> next tick received, seconds
+        self.away = False  # the world's token vanished and no tick has come since
+        self.returns = 0  # ticks that ended such an absence (a healed partition, a restarted world)
+        self.merged_on_return = 0  # cells those ticks added to the map this robot kept while away
         self.action_key = msg.key(run, "robot", robot, "action")
         # Ticks are handled on the tick subscription's own callback thread, not handed on to the
         # main loop: one thread wake-up less per step. In real time the pacing sleep happens there
@@ -174,6 +177,10 @@ class RobotNode:
         sensed_new = self.merge(t.sensed)
         fused_new = self.merge(t.fused)
         self.version += bool(sensed_new.size or fused_new.size)
+        if self.away:
+            self.away = False
+            self.returns += 1
+            self.merged_on_return += int(sensed_new.size + fused_new.size)
         if self.requested is not None:
             if t.pose == self.requested:
                 self.brain.moved(self.pose, t.pose)
@@ -202,7 +209,8 @@ class RobotNode:
                 "rejected": self.rejected, "rtt_ms_p50": float(np.percentile(steady, 50)) if steady.size else None,
                 "rtt_ms_p99": float(np.percentile(steady, 99)) if steady.size else None,
                 "rtt_ms_max": float(rtt.max()) if rtt.size else None,
-                "rtt_ms": [round(float(v), 3) for v in steady[-10000:]],
+                "rtt_ms": [round(float(v), 3) for v in steady[-10000:]], "returns": self.returns,
+                "merged_on_return": self.merged_on_return,
                 "max_rss_mb": peak_rss_mb()}
 
     def loop(self) -> int:
@@ -212,6 +220,17 @@ class RobotNode:
         finally:
             with self.lock:
                 self.exit_code = 0 if self.exit_code is None else self.exit_code
+
+    def lost_world(self) -> None:
+        """The world's token vanished (it died, or this robot's link was cut past the lease): say hello again.
+
+        A restarted world or one that took this robot out of the run while it was away answers the hello
+        with a tick (rejoined as itself); the local map is kept and merged with what that tick carries.
+        """
+        with self.lock:
+            self.got_tick = False
+            self.away = True
+            self.sent_at = None  # a round trip across the outage measures the outage, not the link
 
     def _loop(self) -> int:
         self.warm_up()
@@ -240,6 +259,8 @@ class RobotNode:
                 continue
             try:
                 if item.tag == "world":
+                    if world_alive and not item.alive:
+                        self.lost_world()
                     world_alive = bool(item.alive)
                     world_seen_at = time.monotonic()
                 elif item.tag == "control":

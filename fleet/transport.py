@@ -31,6 +31,12 @@ DEFAULT_PORT = 7447
 # thread Zenoh starts in every process: a fleet runs many processes on few cores, and the extra
 # thread only adds wake-ups. Read when the first session opens; a ZENOH_RUNTIME already set wins.
 LEAN_RUNTIME = "(" + ",".join(f"{r}:(worker_threads:1)" for r in ("app", "acc", "tx", "rx", "net")) + ")"
+# How long a silent link lives (Zenoh's lease) and how many keep-alives each lease carries. A robot whose
+# link is stalled or cut for longer loses its session and, with it, its liveliness token: the world takes it
+# out of the run (a lock-step world waits for it this long at most) and it rejoins when the link heals.
+# Zenoh's default is a 10 s lease; docs/reference.md ("Lossy and partitioned links") says why this one.
+LEASE_S = 3.0
+KEEP_ALIVES = 4
 
 
 def make_config(mode: str = "client", listen: Iterable[str] = (), connect: Iterable[str] = (),
@@ -57,6 +63,8 @@ def make_config(mode: str = "client", listen: Iterable[str] = (), connect: Itera
     # count in its resident memory) a 16 MB pool.
     conf.insert_json5("transport/shared_memory/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false" if mode == "client" else "true")
+    conf.insert_json5("transport/link/tx/lease", str(int(LEASE_S * 1000)))
+    conf.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVES))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     elif mode != "router":

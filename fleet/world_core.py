@@ -207,7 +207,7 @@ class WorldCore:
     def _on_hello(self, hello: msg.Hello, key: str) -> None:
         if hello.robot != self._robot_of_key(key):
             raise msg.MessageError("forged robot id", msg.ErrorCode.FORGED)
-        self.roster.hello(hello, self.truth.cells)
+        self.roster.hello(hello, self.truth.cells, None if self.world is None else self.world.alive)
 
     def _on_action(self, item: Item) -> None:
         a = msg.decode(item.payload, msg.Action, n_cells=self.n_cells, shape=self.truth.shape)
@@ -324,12 +324,22 @@ class WorldCore:
 
     @property
     def joining(self) -> bool:
-        """Whether robots said hello after the start and wait to join."""
-        return bool(self.roster.pending)
+        """Whether robots said hello after the start and wait to join (or to rejoin)."""
+        return bool(self.roster.pending or self.roster.rejoins)
 
     def admit_joiners(self) -> None:
-        """Robots that said hello after the start join here, between steps."""
+        """Robots that said hello after the start join here, between steps; gone members that came back rejoin.
+
+        A rejoining robot (its liveliness token vanished, e.g. its link was partitioned past the Zenoh lease,
+        and came back) takes its old place: same id, world index, pose and map. Its next tick carries every
+        cell the fused map gained while it was away, which its process merges into the map it kept.
+        """
         w = self.world
+        for m in self.roster.take_rejoins():
+            w.revive(m.index)
+            m.last_action = None  # its old goal was released when it went
+            self._event("rejoined", m.robot)
+            self.send_tick(m)
         for h in self.roster.take():
             start = h.start
             if start is None or w.truth.cells[start] != 0:

@@ -228,3 +228,26 @@ def test_lockstep_survives_a_partition_of_one_robot(tmp_path: Path, room_yaml: P
     stalls = cut["link"]["relays"]["1"]["stalls"]
     assert len(stalls) == 1 and stalls[0] >= 1.9 and cut["link"]["relays"]["0"]["stalls"] == []
     assert cut["wall_s"] >= clean["wall_s"] + 1.5
+
+
+@pytest.mark.slow
+@pytest.mark.e2e
+def test_a_partition_past_the_lease_takes_the_robot_out_and_it_rejoins_as_itself(tmp_path: Path,
+                                                                                  room_yaml: Path) -> None:
+    from fleet.transport import LEASE_S
+
+    r = up(tmp_path, room_yaml, "long", "--link", "delay 5ms", "--partition", f"1@1:{2 * LEASE_S:g}")
+    assert r["reason"] == "coverage"
+    events = [(e["event"], e["robot"]) for e in r["events"]]
+    assert events == [("died", 1), ("rejoined", 1)]  # gone once the lease ran out, back once healed
+    died, back = r["events"]
+    (part,) = r["partitions"]
+    assert died["time_s"] - r["startup_s"] < part["healed_s"] and back["step"] > died["step"]
+    assert sorted(x["robot"] for x in r["robots"]) == [0, 1]  # the same robot again, no duplicate
+    one = next(x for x in r["robots"] if x["robot"] == 1)
+    (proc,) = [p for p in r["processes"] if p["name"] == "robot-1"]
+    assert one["alive"] and one["pid"] == proc["pid"] and proc["exit_code"] == 0
+    st = r["robot_stats"]["1"]
+    assert st["returns"] == 1 and st["merged_on_return"] > 0  # its kept map took what the fleet found meanwhile
+    assert st["ticks"] > died["step"] + 10  # and it went on exploring
+    assert all(p["exit_code"] == 0 for p in r["processes"]) and len(r["processes"]) == 5

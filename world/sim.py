@@ -167,6 +167,10 @@ class World:
         """Take robot ``u`` out of the run; its contributions to the maps stay."""
         self.alive[u] = False
 
+    def revive(self, u: int) -> None:
+        """Bring robot ``u`` back where it was (a rejoin after a partition); its map kept gaining from fusion."""
+        self.alive[u] = True
+
     def add_robot(self, start: Cell) -> int:
         """A robot joining the run at ``start``: it starts from the fused map, senses, and gets the next id."""
         check_starts(self.truth, [start])
