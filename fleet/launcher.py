@@ -31,7 +31,7 @@ from fleet import report
 from fleet.link import MECHANISM, LinkSpec, Partition
 from fleet.options import TOKEN_ENV, option_words
 from fleet.spawn import python_module, reap, spawn
-from fleet.transport import Node, free_port, make_config
+from fleet.transport import LINK_TLS_ENV, Node, free_port, make_config
 
 log = logging.getLogger(__name__)
 
@@ -160,6 +160,7 @@ class Fleet:
         self.logs.mkdir(parents=True, exist_ok=True)
         self.kills: list[dict] = []
         self.world_cmd: list[str] = []
+        self.world_env: dict[str, str] | None = None  # what the world's environment adds (restarts too)
         self.restarts: list[dict] = []
         self.stopping = False  # the launcher asked the world to end the run
         self.relays: dict[int, Child] = {}  # robot id -> its link relay
@@ -204,15 +205,18 @@ class Fleet:
         # With a link spec the robots connect to a relay each, which forwards to the world's port.
         proto = la.link.transport if la.link is not None else "tcp"
         world_ep = f"{proto}/127.0.0.1:{free_port()}"
+        env = self.link_tls() if proto == "quic" else None
         self.world_cmd = python_module("fleet.world_node", *option_words(
             run=self.run, listen=[world_ep], connect=self.endpoints, robots=la.robots, out=la.out,
             policy_name=la.policy), *la.world_args)
-        self.world = self.spawn("world", self.world_cmd)
+        self.world_env = env
+        self.world = self.spawn("world", self.world_cmd, env=env)
         for u in range(la.robots):
             speed = la.speeds[u % len(la.speeds)] if la.speeds else 0.0
             ep = self.spawn_relay(u, proto, world_ep) if la.relayed else world_ep
             self.spawn(f"robot-{u}", python_module("fleet.robot_node", *option_words(
-                run=self.run, connect=[ep], robot=u, policy=la.policy, speed=speed), *la.robot_args), robot=u)
+                run=self.run, connect=[ep], robot=u, policy=la.policy, speed=speed), *la.robot_args), robot=u,
+                env=env)
         if fox is not None:
             from fleet.live import ready_key
 
@@ -220,6 +224,18 @@ class Fleet:
             print(f"fleet: Foxglove live on ws://127.0.0.1:{la.foxglove_port} (Foxglove: Open connection, "
                   f"Foxglove WebSocket)", file=sys.stderr, flush=True)
         self.write_info()
+
+    def link_tls(self) -> dict[str, str]:
+        """The environment that gives the world and robots TLS files for their ``quic/`` links.
+
+        A ``FLEET_LINK_TLS`` already set names them; otherwise a throwaway CA and certificate for this run
+        only (``DIR/link-tls``): QUIC always encrypts, and these links are local test links.
+        """
+        if os.environ.get(LINK_TLS_ENV):
+            return {}
+        from fleet.security import make_test_set
+
+        return {LINK_TLS_ENV: str(make_test_set(self.launch.out / "link-tls", hosts=["127.0.0.1", "localhost"]))}
 
     def spawn_relay(self, robot: int, proto: str, world_ep: str) -> str:
         """Start robot ``robot``'s link relay to ``world_ep``; the endpoint the robot connects to instead."""
@@ -329,7 +345,8 @@ class Fleet:
             return False
         self.restarts.append({"pid": self.world.proc.pid, "signal": signal.Signals(-rc).name, "coverage": coverage,
                               "elapsed_s": elapsed})
-        self.world = self.spawn(f"world-{len(self.restarts)}", [*self.world_cmd, *option_words(resume=state)])
+        self.world = self.spawn(f"world-{len(self.restarts)}", [*self.world_cmd, *option_words(resume=state)],
+                                env=self.world_env)
         self.say(f"world process died ({signal.Signals(-rc).name}); restarted from {state} "
                  f"(pid {self.world.proc.pid})")
         self.write_info()

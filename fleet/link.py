@@ -6,8 +6,9 @@ the world: the world listens on ``P``, the relay on ``P2`` and forwards to ``P``
 - **TCP** (``tcp/`` endpoints): every chunk read from one side is written to the other after ``delay`` plus a
   uniform ``jitter`` draw, no earlier than the chunk before it (a TCP stream cannot reorder), and after its
   serialization time at ``rate``. Loss cannot be emulated here: TCP would retransmit and show it as delay.
-- **UDP** (``udp/`` endpoints): every datagram is dropped with probability ``loss``, else sent after ``delay``
-  plus jitter (datagrams may reorder) and its serialization time; a full queue drops at its tail.
+- **UDP** (``udp/`` or ``quic/`` endpoints, QUIC being UDP datagrams): every datagram is dropped with
+  probability ``loss``, else sent after ``delay`` plus jitter (datagrams may reorder) and its
+  serialization time; a full queue drops at its tail.
 - **Partitions**: SIGUSR1 stalls the link (nothing is delivered in either direction, TCP connections stay
   open and fill up, as in a real partition shorter than TCP's timeouts; UDP datagrams are dropped) or, with
   ``--cut``, closes every connection and refuses new ones; SIGUSR2 heals it.
@@ -88,8 +89,13 @@ class LinkSpec:
 
     @property
     def transport(self) -> str:
-        """``udp`` when the spec drops packets (TCP would hide loss as delay), else ``tcp``."""
-        return "udp" if self.loss > 0 else "tcp"
+        """The Zenoh link a fleet uses under this spec: ``quic`` when it drops packets, else ``tcp``.
+
+        Loss needs datagrams (TCP would hide it as delay), and Zenoh's own ``udp`` link does not retransmit:
+        a lost declaration (a subscriber, a liveliness token) is never sent again, so a robot may never come
+        up. QUIC runs over UDP datagrams, which the relay drops, and retransmits what was lost.
+        """
+        return "quic" if self.loss > 0 else "tcp"
 
     def text(self) -> str:
         """The spec in the grammar :meth:`parse` reads."""
@@ -185,9 +191,10 @@ class Clock:
 
 def _host_port(endpoint: str) -> tuple[str, str, int]:
     """``tcp/127.0.0.1:7447`` as ``("tcp", "127.0.0.1", 7447)``."""
-    match = re.fullmatch(r"(tcp|udp)/(.+):(\d+)", endpoint)
+    match = re.fullmatch(r"(tcp|udp|quic)/(.+):(\d+)", endpoint)
     if match is None:
-        raise ValueError(f"a relay endpoint looks like tcp/HOST:PORT or udp/HOST:PORT, got {endpoint!r}")
+        raise ValueError(f"a relay endpoint looks like tcp/HOST:PORT, udp/HOST:PORT or quic/HOST:PORT, "
+                         f"got {endpoint!r}")
     return match.group(1), match.group(2), int(match.group(3))
 
 
@@ -199,6 +206,8 @@ class Relay:
         to_proto, self.to_host, self.to_port = _host_port(to)
         if to_proto != self.proto:
             raise ValueError(f"the relay cannot turn {self.proto} into {to_proto}")
+        if self.proto == "quic":  # QUIC is UDP datagrams: relayed, and dropped, as such
+            self.proto = "udp"
         if self.proto == "tcp" and spec.loss:
             raise ValueError("a TCP relay cannot drop packets (TCP retransmits them): use udp/ endpoints for loss")
         self.spec, self.seed = spec, seed

@@ -89,16 +89,20 @@ class Security:
         """``tcp/HOST:PORT`` as ``tls/HOST:PORT`` when TLS is on."""
         return "tls/" + ep[4:] if self.tls and ep.startswith("tcp/") else ep
 
+    def apply_certificates(self, conf) -> None:
+        """Write only the TLS files into a ``zenoh.Config`` (Zenoh's ``tls/`` and ``quic/`` links read them)."""
+        for key, value in (("root_ca_certificate", self.ca), ("listen_certificate", self.certificate),
+                           ("listen_private_key", self.key), ("connect_certificate", self.certificate),
+                           ("connect_private_key", self.key)):
+            conf.insert_json5(f"transport/link/tls/{key}", json.dumps(str(value)))
+        # Certificates name hosts; fleets are often addressed by IP, and the CA check stays.
+        conf.insert_json5("transport/link/tls/verify_name_on_connect", "false")
+
     def apply(self, conf) -> None:
         """Write the TLS and auth settings into a ``zenoh.Config``."""
         if self.tls:
-            for key, value in (("root_ca_certificate", self.ca), ("listen_certificate", self.certificate),
-                               ("listen_private_key", self.key), ("connect_certificate", self.certificate),
-                               ("connect_private_key", self.key)):
-                conf.insert_json5(f"transport/link/tls/{key}", json.dumps(str(value)))
+            self.apply_certificates(conf)
             conf.insert_json5("transport/link/tls/enable_mtls", "true")
-            # Certificates name hosts; fleets are often addressed by IP, and the CA check stays.
-            conf.insert_json5("transport/link/tls/verify_name_on_connect", "false")
             conf.insert_json5("transport/link/protocols", '["tls"]')
         if self.user:
             conf.insert_json5("transport/auth/usrpwd/user", json.dumps(self.user))

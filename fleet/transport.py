@@ -36,6 +36,7 @@ LEAN_RUNTIME = "(" + ",".join(f"{r}:(worker_threads:1)" for r in ("app", "acc", 
 # out of the run (a lock-step world waits for it this long at most) and it rejoins when the link heals.
 # Zenoh's default is a 10 s lease; docs/reference.md ("Lossy and partitioned links") says why this one.
 LEASE_S = 3.0
+LINK_TLS_ENV = "FLEET_LINK_TLS"  # a security file whose TLS files quic/ links use (fleet up makes one for lossy links)
 KEEP_ALIVES = 4
 
 
@@ -76,7 +77,18 @@ def make_config(mode: str = "client", listen: Iterable[str] = (), connect: Itera
         conf.insert_json5("connect/retry", json.dumps(retry))
     if security is not None:
         security.apply(conf)
+    elif any(ep.startswith("quic/") for ep in listen + connect):
+        link_certificates().apply_certificates(conf)
     return conf
+
+
+def link_certificates() -> Security:
+    """The TLS files of a fleet's ``quic/`` links (QUIC always encrypts): the set ``FLEET_LINK_TLS`` names."""
+    path = os.environ.get(LINK_TLS_ENV)
+    if not path:
+        raise ValueError(f"quic/ endpoints need TLS files: set {LINK_TLS_ENV} to a security file with a tls "
+                         f"section (fleet up --link with loss makes one), or FLEET_SECURITY")
+    return Security.load(path)
 
 
 def config_from_args(args: argparse.Namespace, mode: str, **kwargs: Any) -> zenoh.Config:

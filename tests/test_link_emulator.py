@@ -23,7 +23,7 @@ COMPARED = ("coverage", "d90", "d98", "overlap", "steps", "distance", "explore_b
 def test_link_grammar() -> None:
     s = LinkSpec.parse("delay 50ms jitter 10ms loss 5% rate 1mbit")
     assert (s.delay_s, s.jitter_s, s.loss, s.rate_bps) == (pytest.approx(0.05), pytest.approx(0.01), 0.05, 1e6)
-    assert s.transport == "udp" and LinkSpec.parse("delay 2s").transport == "tcp"
+    assert s.transport == "quic" and LinkSpec.parse("delay 2s").transport == "tcp"
     assert LinkSpec.parse(s.text()) == s
     assert LinkSpec.parse("rate 500kbit delay 800us") == LinkSpec(delay_s=0.0008, rate_bps=5e5)
     for spec in (LinkSpec(0.0000015, 0.000001, 1e-7, 1.5), LinkSpec(2.5, 0.0, 1.0, 3e9)):
@@ -251,3 +251,20 @@ def test_a_partition_past_the_lease_takes_the_robot_out_and_it_rejoins_as_itself
     assert st["returns"] == 1 and st["merged_on_return"] > 0  # its kept map took what the fleet found meanwhile
     assert st["ticks"] > died["step"] + 10  # and it went on exploring
     assert all(p["exit_code"] == 0 for p in r["processes"]) and len(r["processes"]) == 5
+
+
+@pytest.mark.slow
+@pytest.mark.e2e
+def test_lockstep_under_heavy_loss_equals_the_clean_run(tmp_path: Path, room_yaml: Path) -> None:
+    clean = up(tmp_path, room_yaml, "clean")
+    lossy = up(tmp_path, room_yaml, "lossy", "--link", "loss 20%")
+    for k in COMPARED:  # QUIC retransmits what the relay drops: every tick and action arrives, only later
+        assert clean[k] == lossy[k], k
+    assert (tmp_path / "clean" / "trajectories.csv").read_text() == \
+        (tmp_path / "lossy" / "trajectories.csv").read_text()
+    link = lossy["link"]
+    assert link["transport"] == "quic" and link["spec"] == "delay 0ms loss 20%"
+    for relay in link["relays"].values():  # the relay really dropped about a fifth of the datagrams
+        assert 0.1 < relay["dropped"] / relay["datagrams"] < 0.3
+    assert lossy["events"] == [] and lossy["rejected"] == {}
+    assert all(p["exit_code"] == 0 for p in lossy["processes"]) and len(lossy["processes"]) == 5
