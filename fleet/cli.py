@@ -18,45 +18,47 @@ import numpy as np
 
 from agents.explore import ExploreConfig, Explorer
 from agents.observation import ObsSpec
-from agents.policies import DEFAULT_POLICY, POLICIES, make_policy
+from agents.policies import make_policy
 from fleet import report
 from fleet.options import NOISE_RATE as NOISE_RATE  # re-exported (tests check it against agents.maddpg)
 from fleet.options import (
     TOKEN_ENV,
     Many,
     add_endpoints_argument,
-    add_rosbag_arguments,
-    add_run_arguments,
+    add_options,
     add_training_arguments,
     add_verbosity_arguments,
     add_watch_arguments,
-    add_world_arguments,
     nonnegative_float,
     nonnegative_int,
     option_words,
-    parse_cell,
     port,
     positive_float,
     positive_int,
     probability,
+    settings_argv,
+    settings_from,
     setup_logging,
     verbosity,
 )
 from fleet.rosbag import open_map
+from fleet.settings import (
+    POLICY_OPTIONS,
+    ROSBAG_OPTIONS,
+    RUN_OPTIONS,
+    RobotSettings,
+    WorldSettings,
+    add_policy_arguments,
+    add_robot_arguments,
+    add_rosbag_arguments,
+    add_run_arguments,
+    add_world_arguments,
+)
 from world.maps import MapError, bundled_maps, check_starts, load_map, random_starts
 from world.sim import World, WorldConfig
 from world.splits import load_maps
 
 EVAL_JITTER = 5  # cells: training evaluations move fixed starts this far, as Table I's seeds 1-4 do
-
-
-def add_policy_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--policy", default=DEFAULT_POLICY, choices=sorted(POLICIES),
-                   help=f"exploration policy (default {DEFAULT_POLICY})")
-    p.add_argument("--min-frontier", type=positive_int, default=5, help="minimum frontier cluster size")
-    p.add_argument("--redecide-distance", type=nonnegative_float, default=0.0,
-                   help="also re-decide after this many cells of travel (0: off)")
-    p.add_argument("--weights", type=Path, help="learned policies: a folder of actor_<u>.npz files (or one file)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -80,11 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=fmt)
     add_run_arguments(u)
     add_policy_arguments(u)
-    u.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
-                   help="lockstep: deterministic, same result as 'fleet explore'; realtime: robots run free")
+    add_options(u, WorldSettings, ["clock"])
     u.add_argument("--speeds", type=nonnegative_float, nargs="+", action=Many, default=[],
                    help="realtime: cells per second of each robot (cycled); default as fast as possible")
-    u.add_argument("--tick", type=positive_float, default=0.02, help="realtime: seconds per world step")
+    add_options(u, WorldSettings, ["tick_s"])
     u.add_argument("--kill", action="append", default=[], metavar="ID@WHEN",
                    help="SIGKILL robot ID (or the world: world@0.5, restarted from its saved state) when coverage "
                         "reaches WHEN (0.4) or after WHEN seconds (20s); repeatable")
@@ -100,7 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--foxglove", type=port, nargs="?", const=8766, default=None, metavar="PORT",
                    help="serve the run live to Foxglove (WebSocket, ROS 2 CDR: /map, poses, paths, /tf, coverage) "
                         "on 127.0.0.1:PORT (default 8766)")
-    u.add_argument("--run", default="", help="run name (default: a fresh unique one)")
+    add_options(u, WorldSettings, ["run"], run={"required": False, "default": "",
+                                                "help": "run name (default: a fresh unique one)"})
     add_endpoints_argument(u, "--listen", "endpoints for the embedded router (default tcp/127.0.0.1:<free port>)",
                            default=[])
     add_endpoints_argument(u, "--connect", "use an existing Zenoh router instead", default=[])
@@ -116,8 +118,6 @@ def build_parser() -> argparse.ArgumentParser:
     w.set_defaults(func=lambda a: _module_main("fleet.world_node", a))
 
     r = sub.add_parser("robot", help="run one robot process (multi-host fleets)", formatter_class=fmt)
-    from fleet.robot_node import add_robot_arguments
-
     add_robot_arguments(r)
     r.set_defaults(func=lambda a: _module_main("fleet.robot_node", a))
 
@@ -133,10 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
     j = sub.add_parser("join", help="start an extra robot into a running fleet", formatter_class=fmt)
     add_fleet_locator(j)
     add_policy_arguments(j)
-    j.add_argument("--robot", type=nonnegative_int, help="robot id (default: the next free one)")
-    j.add_argument("--start", type=parse_cell, help="start cell R,C (default: a known free cell)")
-    j.add_argument("--speed", type=nonnegative_float, default=0.0, help="cells per second (0: as fast as possible)")
-    j.add_argument("--seed", type=nonnegative_int, default=0)
+    add_options(j, RobotSettings, ["robot", "start", "speed", "seed"],
+                robot={"required": False, "default": None, "help": "robot id (default: the next free one)"},
+                start={"help": "start cell R,C (default: a known free cell)"})
     j.set_defaults(func=cmd_join)
 
     t = sub.add_parser("train", help="train MADDPG or DDPG actors (in process, or --distributed over Zenoh)",
@@ -405,11 +404,10 @@ def cmd_join(args: argparse.Namespace) -> int:
         if raw is not None:
             used |= set(msg.decode(raw, msg.Status).alive)
         rid = max(used, default=-1) + 1
-    argv = option_words(weights=args.weights, run=run, connect=list(connect), robot=rid, policy=args.policy, join=True,
-                        min_frontier=args.min_frontier, redecide_distance=args.redecide_distance, speed=args.speed,
-                        seed=args.seed, start=None if args.start is None else f"{args.start[0]},{args.start[1]}")
+    robot = settings_from(RobotSettings, args, [*POLICY_OPTIONS, "start", "speed", "seed"], run=run, robot=rid,
+                          join=True)
     print(f"fleet: robot {rid} joining run {run}", file=sys.stderr)
-    return robot_main(argv)
+    return robot_main([*settings_argv(robot), *option_words(connect=list(connect))])
 
 
 def cmd_up(args: argparse.Namespace) -> int:
@@ -435,20 +433,14 @@ def cmd_up(args: argparse.Namespace) -> int:
             raise MapError(f"--starts gives {len(args.starts)} cells for {args.robots} robots")
         check_starts(truth, list(args.starts))
     out = args.out or Path("runs") / f"{truth.name}-{args.policy}-s{args.seed}-up"
-    world_args = option_words(map=args.map, seed=args.seed, clock=args.clock, sensor_range=args.sensor_range,
-                              fusion_period=args.fusion_period, comm_range=args.comm_range, drop_rate=args.drop_rate,
-                              target_coverage=args.target_coverage, max_steps=args.max_steps, tick=args.tick,
-                              starts=_cells(args.starts), keep_largest=args.keep_largest, no_plot=args.no_plot)
-    if args.rosbag is not None:
+    world = settings_from(WorldSettings, args, [*RUN_OPTIONS, "clock", "tick_s", *ROSBAG_OPTIONS])
+    if world.rosbag is not None:
         from fleet.world_node import check_bag_path
 
-        bag = args.rosbag.resolve()  # the world process may run elsewhere one day; here it shares our folder
-        check_bag_path(bag)  # fail here, before spawning anything
-        world_args += option_words(rosbag=bag, rosbag_every=args.rosbag_every,
-                                   rosbag_path_every=args.rosbag_path_every, rosbag_dt=args.rosbag_dt)
-    robot_args = option_words(min_frontier=args.min_frontier, redecide_distance=args.redecide_distance,
-                              weights=args.weights)
-    launch = Launch(robots=args.robots, policy=args.policy, out=out, world_args=world_args, robot_args=robot_args,
+        world.rosbag = world.rosbag.resolve()  # the world process may run elsewhere one day; here it shares our folder
+        check_bag_path(world.rosbag)  # fail here, before spawning anything
+    launch = Launch(robots=args.robots, policy=args.policy, out=out, world=world,
+                    robot=settings_from(RobotSettings, args, POLICY_OPTIONS),
                     speeds=args.speeds, run=args.run, listen=args.listen, connect=args.connect, kills=kills,
                     quiet=args.quiet, timeout_s=args.timeout, dashboard_port=args.dashboard, link=link,
                     partitions=partitions, link_seed=args.seed, foxglove_port=args.foxglove, map=str(args.map))

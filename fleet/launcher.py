@@ -22,14 +22,15 @@ import subprocess
 import sys
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from urllib.parse import quote
 
 from fleet import messages as msg
 from fleet import report
 from fleet.link import MECHANISM, LinkSpec, Partition
-from fleet.options import TOKEN_ENV, option_words
+from fleet.options import TOKEN_ENV, option_words, settings_argv
+from fleet.settings import RobotSettings, WorldSettings
 from fleet.spawn import python_module, reap, spawn
 from fleet.transport import Node, free_port, make_config
 
@@ -119,8 +120,8 @@ class Launch:
     robots: int
     policy: str
     out: Path
-    world_args: list[str]
-    robot_args: list[str] = field(default_factory=list)
+    world: WorldSettings = field(default_factory=WorldSettings)  # its run, robots, out and policy: the launch's
+    robot: RobotSettings = field(default_factory=RobotSettings)  # every robot's; its run, id, policy, speed: ours
     speeds: list[float] = field(default_factory=list)
     run: str = ""
     listen: list[str] = field(default_factory=list)
@@ -140,6 +141,15 @@ class Launch:
         return self.link is not None or bool(self.partitions)
     foxglove_port: int | None = None  # serve the run live to Foxglove (fleet.live) on 127.0.0.1:PORT
     map: str = ""  # the run's --map (the Foxglove server reads its resolution and origin)
+
+    def world_settings(self, run: str) -> WorldSettings:
+        """The world process's settings in run ``run``: ``world`` with this launch's robots, folder and policy."""
+        return replace(self.world, run=run, robots=self.robots, out=self.out, policy=self.policy)
+
+    def robot_settings(self, run: str, robot: int) -> RobotSettings:
+        """Robot ``robot``'s settings in run ``run``: ``robot`` with its id, the policy and its speed."""
+        speed = self.speeds[robot % len(self.speeds)] if self.speeds else 0.0
+        return replace(self.robot, run=run, robot=robot, policy=self.policy, speed=speed)
 
 
 class Fleet:
@@ -204,15 +214,13 @@ class Fleet:
         # With a link spec the robots connect to a relay each, which forwards to the world's port.
         proto = la.link.transport if la.link is not None else "tcp"
         world_ep = f"{proto}/127.0.0.1:{free_port()}"
-        self.world_cmd = python_module("fleet.world_node", *option_words(
-            run=self.run, listen=[world_ep], connect=self.endpoints, robots=la.robots, out=la.out,
-            policy_name=la.policy), *la.world_args)
+        self.world_cmd = python_module("fleet.world_node", *settings_argv(la.world_settings(self.run)),
+                                       *option_words(listen=[world_ep], connect=self.endpoints))
         self.world = self.spawn("world", self.world_cmd)
         for u in range(la.robots):
-            speed = la.speeds[u % len(la.speeds)] if la.speeds else 0.0
             ep = self.spawn_relay(u, proto, world_ep) if la.relayed else world_ep
-            self.spawn(f"robot-{u}", python_module("fleet.robot_node", *option_words(
-                run=self.run, connect=[ep], robot=u, policy=la.policy, speed=speed), *la.robot_args), robot=u)
+            self.spawn(f"robot-{u}", python_module("fleet.robot_node", *settings_argv(la.robot_settings(self.run, u)),
+                                                   *option_words(connect=[ep])), robot=u)
         if fox is not None:
             from fleet.live import ready_key
 

@@ -25,7 +25,6 @@ from typing import Any, TypeVar
 
 from agents.observation import DIRECTION_WEIGHT, EGO_SCALES, OBS_KINDS
 from world.grid import Cell
-from world.sensor import DEFAULT_RANGE
 
 TOKEN_ENV = "FLEET_TOKEN"  # the dashboard's kill/add token: the environment keeps it out of ps listings
 
@@ -376,58 +375,6 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
 
 DEFAULT_MAP = "office"  # the map of a run given none
 NOISE_RATE = 0.1  # the paper's; agents.maddpg.Config.noise_rate (not imported here: it needs torch)
-
-
-def add_run_arguments(p: argparse.ArgumentParser) -> None:
-    """Options shared by every command that runs an exploration."""
-    p.add_argument("--map", default=DEFAULT_MAP,
-                   help="a map file (.yaml map_server, .pgm, .png) or a bundled map name (see 'fleet maps')")
-    p.add_argument("--robots", type=positive_int, default=2, help="number of robots")
-    p.add_argument("--starts", type=parse_cell, nargs="+", action=Many, metavar="R,C",
-                   help="start cells (row,col), one per robot; default: drawn from the free cells by the seed")
-    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed for the start cells")
-    p.add_argument("--out", type=Path, help="output folder (default runs/<map>-<policy>-s<seed>)")
-    p.add_argument("--sensor-range", type=positive_int, default=DEFAULT_RANGE, help="sensor range in cells")
-    p.add_argument("--fusion-period", type=nonnegative_int, default=1, help="steps between map fusions (0: never)")
-    p.add_argument("--comm-range", type=nonnegative_float, default=0.0,
-                   help="degraded links: robots farther apart (cells) exchange no maps (0: unlimited)")
-    p.add_argument("--drop-rate", type=probability, default=0.0,
-                   help="degraded links: probability that a robot's link fails for one fusion round")
-    p.add_argument("--target-coverage", type=positive_float, default=0.98, help="coverage that ends the run")
-    p.add_argument("--max-steps", type=nonnegative_int, default=0, help="step limit (0: derived from the map size)")
-    p.add_argument("--keep-largest", action="store_true",
-                   help="if free space is not connected, keep its largest component")
-    p.add_argument("--no-plot", action="store_true", help="skip map.png and coverage.png")
-
-
-def add_world_arguments(p: argparse.ArgumentParser) -> None:
-    """Options of the world-simulator process (``fleet world``)."""
-    add_run_arguments(p)
-    p.add_argument("--run", required=True, help="run name (the key-expression prefix fleet/<run>/)")
-    add_zenoh_arguments(p)
-    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-    p.add_argument("--tick", type=positive_float, default=0.02, help="realtime: seconds per world step")
-    p.add_argument("--startup-timeout", type=positive_float, default=120.0, help="seconds to wait for the robots")
-    p.add_argument("--policy-name", default="", help="policy name for the results (informational)")
-    p.add_argument("--state-every", type=nonnegative_int, default=25,
-                   help="steps between saves of the world's state to OUT/world_state.npz (0: never)")
-    p.add_argument("--state-interval", type=nonnegative_float, default=0.5,
-                   help="and at least this many seconds between two saves (the first comes after --state-every steps)")
-    p.add_argument("--resume", type=Path, default=None,
-                   help="continue a run from a saved world state (after the world process died)")
-    add_rosbag_arguments(p, "what the world completes each step (a resumed world: BAG.1, BAG.2, ...)")
-
-
-def add_rosbag_arguments(p: argparse.ArgumentParser, what: str = "the run") -> None:
-    """``--rosbag`` and its periods (``fleet explore``, ``fleet up``, ``fleet world``)."""
-    p.add_argument("--rosbag", type=Path, metavar="BAG",
-                   help=f"also record {what} live as a ROS 2 bag folder (MCAP; see fleet/rosbag.py for the topics)")
-    p.add_argument("--rosbag-every", type=positive_int, default=10, metavar="N",
-                   help="with --rosbag: steps between /map messages (poses, tf, coverage every step)")
-    p.add_argument("--rosbag-path-every", type=positive_int, default=100, metavar="N",
-                   help="with --rosbag: steps between path messages (each holds the whole path so far)")
-    p.add_argument("--rosbag-dt", type=positive_float, default=0.1, metavar="SECONDS",
-                   help="with --rosbag: seconds per step (step k is stamped k * dt)")
 
 
 def add_watch_arguments(p: argparse.ArgumentParser) -> None:

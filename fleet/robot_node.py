@@ -27,16 +27,10 @@ from pathlib import Path
 import numpy as np
 
 from agents.brain import Brain
-from agents.policies import DEFAULT_POLICY, POLICIES, Observation, make_policy
+from agents.policies import Observation, make_policy
 from fleet import messages as msg
-from fleet.options import (
-    add_zenoh_arguments,
-    nonnegative_float,
-    nonnegative_int,
-    parse_cell,
-    positive_float,
-    positive_int,
-)
+from fleet.options import settings_from
+from fleet.settings import RobotSettings, add_robot_arguments
 from fleet.transport import Item, Node, config_from_args
 from world.grid import UNKNOWN, Cell
 
@@ -63,7 +57,8 @@ class RobotNode:
 
     def __init__(self, node: Node, run: str, robot: int, policy: str, *, start: Cell | None = None,
                  speed: float = 0.0, min_frontier: int = 5, redecide_distance: float = 0.0,
-                 world_timeout_s: float = 60.0, join: bool = False, seed: int = 0, weights: str | None = None) -> None:
+                 world_timeout_s: float = 60.0, join: bool = False, seed: int = 0,
+                 weights: str | None = None) -> None:
         self.node, self.run, self.robot = node, run, robot
         self.brain = Brain(make_policy(policy, min_frontier_size=min_frontier, robot=robot, weights=weights),
                            redecide_distance)
@@ -255,28 +250,12 @@ class RobotNode:
                     self.rejected += 1
 
 
-def add_robot_arguments(p: argparse.ArgumentParser) -> None:
-    """Options of one robot process (``fleet robot``; ``fleet up`` and ``fleet join`` write them)."""
-    p.add_argument("--run", required=True, help="run name (the key-expression prefix fleet/<run>/)")
-    p.add_argument("--robot", type=nonnegative_int, required=True, help="this robot's id")
-    p.add_argument("--policy", default=DEFAULT_POLICY, choices=sorted(POLICIES))
-    add_zenoh_arguments(p)
-    p.add_argument("--start", type=parse_cell, help="start cell R,C")
-    p.add_argument("--speed", type=nonnegative_float, default=0.0,
-                   help="cells per second (0: as fast as the world allows)")
-    p.add_argument("--min-frontier", type=positive_int, default=5)
-    p.add_argument("--redecide-distance", type=nonnegative_float, default=0.0)
-    p.add_argument("--world-timeout", type=positive_float, default=60.0, help="seconds to wait for a vanished world")
-    p.add_argument("--join", action="store_true", help="join a running fleet: fetch the fused map first")
-    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed for a joining robot's start cell")
-    p.add_argument("--weights", help="learned policies: folder of actor_<u>.npz files (or one file)")
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="fleet-robot", description="One robot process of a fleet.")
     add_robot_arguments(p)
     a = p.parse_args(argv)
-    msg.check_run_name(a.run)
+    s = settings_from(RobotSettings, a)
+    msg.check_run_name(s.run)
     try:
         node = Node(config_from_args(a, "client" if a.connect else "peer"))
     except ConnectionError as exc:
@@ -284,9 +263,9 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM leaves like Ctrl-C
     try:
-        robot = RobotNode(node, a.run, a.robot, a.policy, start=a.start, speed=a.speed,
-                          min_frontier=a.min_frontier, redecide_distance=a.redecide_distance,
-                          world_timeout_s=a.world_timeout, join=a.join, seed=a.seed, weights=a.weights)
+        robot = RobotNode(node, s.run, s.robot, s.policy, start=s.start, speed=s.speed,
+                          min_frontier=s.min_frontier, redecide_distance=s.redecide_distance,
+                          world_timeout_s=s.world_timeout_s, join=s.join, seed=s.seed, weights=s.weights)
         code = robot.loop()
         print(json.dumps({"robot_stats": robot.stats()}), flush=True)
         return code

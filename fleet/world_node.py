@@ -49,51 +49,15 @@ import numpy as np
 from agents.explore import default_max_steps
 from fleet import messages as msg
 from fleet import report
-from fleet.options import add_world_arguments
+from fleet.options import settings_from
 from fleet.rosbag import BagError, WorldRecorder, next_bag, open_map
+from fleet.settings import WorldSettings, add_world_arguments
 from fleet.transport import Item, Node, config_from_args
 from world.grid import Cell, is_valid_move
 from world.maps import MapError, random_starts
-from world.sensor import DEFAULT_RANGE
-from world.sim import InvalidMove, World, WorldConfig
+from world.sim import InvalidMove, World
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class WorldSettings:
-    """Everything the world process needs to know about a run."""
-
-    run: str
-    map: str
-    robots: int
-    out: Path
-    starts: list[Cell] | None = None
-    seed: int = 0
-    clock: str = "lockstep"
-    sensor_range: int = DEFAULT_RANGE
-    fusion_period: int = 1
-    comm_range: float = 0.0
-    drop_rate: float = 0.0
-    target_coverage: float = 0.98
-    max_steps: int = 0
-    tick_s: float = 0.02
-    startup_timeout_s: float = 60.0
-    action_timeout_s: float = 30.0
-    keep_largest: bool = False
-    plot: bool = True
-    policy: str = ""
-    state_every: int = 25  # steps between state saves (0: never)
-    state_interval_s: float = 0.5  # and at least this long between two saves (the first comes after state_every steps)
-    resume: Path | None = None
-    rejoin_grace_s: float = 10.0  # after a restart: how long robots have to show they are still alive
-    rosbag: Path | None = None  # record the run into this bag folder (fleet.rosbag.WorldRecorder)
-    rosbag_every: int = 10  # steps between /map messages
-    rosbag_path_every: int = 100  # steps between path messages
-    rosbag_dt: float = 0.1  # seconds per step in the bag's stamps
-
-    def world_config(self) -> WorldConfig:
-        return WorldConfig(self.sensor_range, self.fusion_period, self.comm_range, self.drop_rate, self.seed)
 
 
 @dataclass
@@ -783,18 +747,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def world_settings(args: argparse.Namespace) -> WorldSettings:
-    """The settings that :func:`fleet.options.add_world_arguments`' options give."""
-    msg_run = args.run
-    out = args.out or Path("runs") / f"{msg_run}"
-    return WorldSettings(run=msg_run, map=args.map, robots=args.robots, out=out, starts=args.starts, seed=args.seed,
-                         clock=args.clock, sensor_range=args.sensor_range, fusion_period=args.fusion_period,
-                         comm_range=args.comm_range, drop_rate=args.drop_rate,
-                         target_coverage=args.target_coverage, max_steps=args.max_steps, tick_s=args.tick,
-                         startup_timeout_s=args.startup_timeout, keep_largest=args.keep_largest,
-                         plot=not args.no_plot, policy=args.policy_name, state_every=args.state_every,
-                         state_interval_s=args.state_interval, resume=args.resume, rosbag=args.rosbag,
-                         rosbag_every=args.rosbag_every, rosbag_path_every=args.rosbag_path_every,
-                         rosbag_dt=args.rosbag_dt)
+    """The settings that :func:`fleet.settings.add_world_arguments`' options give."""
+    return settings_from(WorldSettings, args)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -297,11 +297,10 @@ def test_a_robot_that_dies_at_start_up_stops_the_run(tmp_path: Path) -> None:
 def test_a_world_that_dies_at_start_up_stops_the_run(tmp_path: Path) -> None:
     """The world's own parser refuses a negative step limit even when a launcher generated it."""
     from fleet.launcher import ChildFailed, Launch, up
-    from fleet.options import option_words
+    from fleet.settings import WorldSettings
 
     out = tmp_path / "wd"
-    launch = Launch(robots=2, policy="greedy", out=out, world_args=option_words(map="office", max_steps=-1),
-                    quiet=True)
+    launch = Launch(robots=2, policy="greedy", out=out, world=WorldSettings(map="office", max_steps=-1), quiet=True)
     with pytest.raises(ChildFailed) as failed:
         up(launch)
     text = str(failed.value)
