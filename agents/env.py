@@ -37,7 +37,7 @@ Built on the world simulator and the navigation stack, as in the seed paper:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import gymnasium
@@ -45,31 +45,53 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from agents.navigation import Surveyor
-from agents.observation import DIRECTION_WEIGHT, EGO_SCALES, ObsSpec, encode_map, frontier_for
+from agents.observation import DIRECTION_WEIGHT, EGO_SCALES, OBS_KINDS, ObsSpec, encode_map, frontier_for
 from world.grid import Cell
 from world.maps import GroundTruth, jittered_starts, random_starts
 from world.sim import InvalidMove, World, WorldConfig
 from world.splits import load_maps
 
+NOISE_RATE = 0.1  # the paper's exploration noise: an actor's action plus this times pi times N(0, 1)
+
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """Settings of the learning environment."""
+    """Settings of the learning environment.
 
-    n_robots: int = 2
-    obs: str = "pooled"  # observation kind: "pooled" (the paper's) or "egocentric" (agents.observation.ObsSpec)
-    obs_size: int = 24  # cells a side of the pooled grid, or of each egocentric scale
-    obs_scales: tuple[int, ...] = EGO_SCALES  # egocentric only: map cells per observation cell at each scale
+    A field's metadata is the option that ``fleet train`` and its arenas declare for it (its help text; a
+    ``check`` on the number; see :func:`fleet.options.add_options`); fields without are not options.
+    """
+
+    n_robots: int = field(default=2, metadata={"help": None, "check": "positive"})
+    obs: str = field(default="pooled", metadata={
+        "help": "what an actor observes: 'pooled', the whole local map pooled plus the robot's location (the "
+                "paper's), or 'egocentric', robot-centred crops at --obs-scales (the same meaning on any map)",
+        "choices": OBS_KINDS})  # agents.observation.ObsSpec
+    obs_size: int = field(default=24, metadata={
+        "help": "observation size: cells a side of the pooled map, or of each egocentric scale", "check": "positive"})
+    obs_scales: tuple[int, ...] = field(default=EGO_SCALES, metadata={
+        "help": "egocentric: map cells a side per observation cell, one crop per scale", "check": "positive",
+        "metavar": "S"})
     sensor_range: int = 35
-    max_steps: int = 100
-    max_moves: int = 10
+    max_steps: int = field(default=100, metadata={"help": "decisions per episode before truncation",
+                                                   "check": "positive"})
+    max_moves: int = field(default=10, metadata={"help": "cells moved per decision at most", "check": "positive"})
     target_coverage: float = 0.98
-    penalty: float = 1.0
+    penalty: float = field(default=1.0, metadata={
+        "help": "reward, Eq. (3): weight of the overlap penalty p (cells another robot had explored / d)",
+        "check": "nonnegative"})
     min_frontier: int = 5
-    direction_weight: float = DIRECTION_WEIGHT
-    info_weight: float = 0.0  # the rule's information term (agents.observation.select_frontier)
-    starts: tuple[Cell, ...] | None = None
-    start_jitter: int = 0  # with fixed starts: each episode moves each start to a free cell this close
+    direction_weight: float = field(default=DIRECTION_WEIGHT, metadata={
+        "help": "action -> frontier rule: path cost (cells) per radian between the action and a frontier's bearing "
+                "(0: always the nearest frontier)", "check": "nonnegative"})
+    info_weight: float = field(default=0.0, metadata={  # the rule's information term (observation.select_frontier)
+        "help": "action -> frontier rule: path cost (cells) per unknown cell within the sensor range of a frontier "
+                "(the cost-function baseline uses 0.02; 0: direction and path cost only)", "check": "nonnegative"})
+    starts: tuple[Cell, ...] | None = field(default=None, metadata={
+        "help": "fixed start cells (default: random)", "metavar": "R,C"})
+    start_jitter: int = field(default=0, metadata={
+        "help": "with --starts: each training episode moves each start to a free cell this many cells close (a "
+                "policy that does not depend on the exact start cells)", "check": "nonnegative"})
 
 
 def plan_path(known: np.ndarray, pose: Cell, action: float, min_frontier: int = 5,

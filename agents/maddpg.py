@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from agents.actor_numpy import NumpyActor
-from agents.env import ExplorationEnv
+from agents.env import NOISE_RATE, ExplorationEnv
 from agents.explore import ExploreConfig, Explorer
 from agents.networks import Actors, Critics
 from agents.policies.learned import Learned
@@ -56,7 +56,7 @@ class Config:
     lr_critic: float = 5e-5
     gamma: float = 0.95
     tau: float = 0.6
-    noise_rate: float = 0.1
+    noise_rate: float = NOISE_RATE
     buffer_size: int = 3000
     batch_size: int = 50
     utd: float = 0.25  # gradient updates per environment transition (the paper: 1)

@@ -25,15 +25,26 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 
-from agents.env import EnvConfig, ExplorationEnv
-from agents.observation import DIRECTION_WEIGHT, EGO_SCALES
+from agents.env import NOISE_RATE, EnvConfig, ExplorationEnv
 from fleet import messages as msg
-from fleet.options import add_endpoints_argument, add_training_arguments, nonnegative_int, option_words, positive_float
+from fleet.options import (
+    add_endpoints_argument,
+    add_options,
+    like,
+    nonnegative_float,
+    nonnegative_int,
+    opt,
+    option_words,
+    parse_cell,
+    positive_float,
+    positive_int,
+    settings_from,
+)
 from fleet.spawn import python_module, reap, spawn
 from fleet.transport import Item, Node, free_port, make_config
 from world.grid import Cell
@@ -48,42 +59,56 @@ class ArenaStopped(Exception):
 
 
 @dataclass
-class ArenaSettings:
+class TrainingSettings:
+    """What a trainer and its arenas must agree on (``fleet train``'s environment options; the trainer writes
+    them on each arena's command line). The environment's own options are :class:`agents.env.EnvConfig`'s."""
+
+    run: str = field(default="train", metadata=opt("distributed: the run name (key prefix fleet/<run>/)"))
+    maps: list[str] = field(default_factory=lambda: ["generated"], metadata=opt(
+        "map files or bundled names, a folder of .yaml maps, 'generated' (seeded 250x250 layouts) or "
+        "'generated-varied' (the same seeds at their own sizes, 100-400 a side)", flag="--map"))
+    generated: int = field(default=20, metadata=opt("how many generated maps 'generated' means", type=positive_int))
+    robots: int = like(EnvConfig, "n_robots")
+    starts: tuple[Cell, ...] | None = like(EnvConfig, "starts", type=parse_cell)
+    seed: int = field(default=0, metadata=opt(type=nonnegative_int))
+    obs: str = like(EnvConfig, "obs")
+    obs_size: int = like(EnvConfig, "obs_size")
+    obs_scales: tuple[int, ...] = like(EnvConfig, "obs_scales")
+    max_steps: int = like(EnvConfig, "max_steps")
+    max_moves: int = like(EnvConfig, "max_moves")
+    direction_weight: float = like(EnvConfig, "direction_weight")
+    info_weight: float = like(EnvConfig, "info_weight")
+    penalty: float = like(EnvConfig, "penalty")
+    start_jitter: int = like(EnvConfig, "start_jitter")
+    noise_rate: float = field(default=NOISE_RATE, metadata=opt(
+        "exploration noise: the action plus this times pi times a standard normal", type=nonnegative_float))
+
+    def env_config(self) -> EnvConfig:
+        """The learning environment: every :class:`~agents.env.EnvConfig` field these settings hold."""
+        held = {f.name for f in fields(EnvConfig)} & {f.name for f in fields(self)}
+        return EnvConfig(n_robots=self.robots, **{name: getattr(self, name) for name in held})
+
+
+@dataclass
+class ArenaSettings(TrainingSettings):
     """What one arena needs; :func:`main` builds it from the command line."""
 
-    run: str
-    arena: int
-    maps: list[str] = field(default_factory=lambda: ["generated"])
-    generated: int = 20
-    robots: int = 2
-    starts: list[Cell] | None = None
-    seed: int = 0
-    obs_size: int = 24
-    max_steps: int = 100
-    max_moves: int = 10
-    direction_weight: float = DIRECTION_WEIGHT
-    penalty: float = 1.0
-    start_jitter: int = 0
-    info_weight: float = 0.0
-    noise_rate: float = 0.1
-    trainer_timeout_s: float = 120.0
+    arena: int | None = field(default=None, metadata=opt("this arena's id (default: random)", type=nonnegative_int))
+    trainer_timeout_s: float = field(default=120.0, metadata=opt(
+        "seconds to wait for a vanished trainer before stopping", flag="--trainer-timeout", type=positive_float))
     startup_timeout_s: float = 60.0
     plan_timeout_s: float = 60.0
     max_lead: int = 10  # transitions an arena may be ahead of the trainer's acknowledgement
     ack_timeout_s: float = 10.0
-    obs: str = "pooled"  # the observation kind and egocentric scales (agents.observation.ObsSpec)
-    obs_scales: tuple[int, ...] = EGO_SCALES
 
     @property
     def arena_run(self) -> str:
         return msg.check_run_name(f"{self.run}-a{self.arena}")
 
-    def env_config(self) -> EnvConfig:
-        return EnvConfig(n_robots=self.robots, obs=self.obs, obs_size=self.obs_size,
-                         obs_scales=tuple(self.obs_scales), max_steps=self.max_steps,
-                         max_moves=self.max_moves, direction_weight=self.direction_weight, penalty=self.penalty,
-                         starts=tuple(self.starts) if self.starts else None,
-                         start_jitter=self.start_jitter, info_weight=self.info_weight)
+
+def add_training_arguments(p: argparse.ArgumentParser) -> None:
+    """The environment options that a trainer and its arenas share (they must agree on them)."""
+    add_options(p, TrainingSettings)
 
 
 class Arena:
@@ -266,20 +291,18 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="fleet arena", description="One training arena: a world and its robots.")
     add_arena_arguments(p)
     a = p.parse_args(argv)
-    arena_id = a.arena if a.arena is not None else secrets.randbelow(2**31)
-    s = ArenaSettings(msg.check_run_name(a.run), arena_id, a.map, a.generated, a.robots,
-                      list(a.starts) if a.starts else None, a.seed, a.obs_size, a.max_steps, a.max_moves,
-                      a.direction_weight, a.penalty, a.start_jitter, a.info_weight, a.noise_rate,
-                      trainer_timeout_s=a.trainer_timeout, obs=a.obs, obs_scales=tuple(a.obs_scales))
+    s = settings_from(ArenaSettings, a)
+    s.run = msg.check_run_name(s.run)
+    if s.arena is None:
+        s.arena = secrets.randbelow(2**31)
     return run_arena(s, a.connect, a.logs)
 
 
 def add_arena_arguments(p: argparse.ArgumentParser) -> None:
     add_training_arguments(p)
-    p.add_argument("--arena", type=nonnegative_int, default=None, help="this arena's id (default: random)")
+    add_options(p, ArenaSettings, ["arena"])
     add_endpoints_argument(p, "--connect", "the trainer's Zenoh endpoints", required=True)
-    p.add_argument("--trainer-timeout", type=positive_float, default=120.0,
-                   help="seconds to wait for a vanished trainer before stopping")
+    add_options(p, ArenaSettings, ["trainer_timeout_s"])
     p.add_argument("--logs", type=Path, default=None, help="folder for the robots' logs (default: discard)")
 
 

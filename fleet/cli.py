@@ -16,17 +16,17 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.env import NOISE_RATE as NOISE_RATE  # re-exported (tests check it against agents.maddpg)
 from agents.explore import ExploreConfig, Explorer
 from agents.observation import ObsSpec
 from agents.policies import make_policy
 from fleet import report
-from fleet.options import NOISE_RATE as NOISE_RATE  # re-exported (tests check it against agents.maddpg)
+from fleet.arena import TrainingSettings, add_arena_arguments, add_training_arguments
 from fleet.options import (
     TOKEN_ENV,
     Many,
     add_endpoints_argument,
     add_options,
-    add_training_arguments,
     add_verbosity_arguments,
     add_watch_arguments,
     nonnegative_float,
@@ -158,8 +158,6 @@ def build_parser() -> argparse.ArgumentParser:
 
     ar = sub.add_parser("arena", help="one training arena (a world and its robots) joining a trainer",
                         formatter_class=fmt)
-    from fleet.arena import add_arena_arguments
-
     add_arena_arguments(ar)
     ar.set_defaults(func=lambda args: _module_main("fleet.arena", args))
 
@@ -251,17 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def training_arguments(args: argparse.Namespace) -> list[str]:
-    """:func:`add_training_arguments`'s values as command-line words, for spawning arenas."""
-    return option_words(map=list(args.map), generated=args.generated, robots=args.robots, seed=args.seed,
-                        obs=args.obs, obs_size=args.obs_size, obs_scales=list(args.obs_scales),
-                        max_steps=args.max_steps, max_moves=args.max_moves,
-                        direction_weight=args.direction_weight, penalty=args.penalty, start_jitter=args.start_jitter,
-                        info_weight=args.info_weight, noise_rate=args.noise_rate, starts=_cells(args.starts))
-
-
-def _cells(cells: list[tuple[int, int]] | None) -> list[str] | None:
-    """Cells as ``R,C`` words for a child's command line (None stays None)."""
-    return None if not cells else [f"{r},{c}" for r, c in cells]
+    """:func:`add_training_arguments`' values as command-line words, for spawning arenas."""
+    return settings_argv(settings_from(TrainingSettings, args))
 
 
 def add_learner_arguments(p: argparse.ArgumentParser) -> None:
@@ -460,7 +449,7 @@ def cmd_up(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from agents.actor_numpy import NumpyActor
-    from agents.env import EnvConfig, ExplorationEnv
+    from agents.env import ExplorationEnv
     from agents.maddpg import CheckpointError, Config, resolve_device, train
     from agents.scorer import ScorerConfig
     from agents.scorer import train as train_scorer
@@ -476,11 +465,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.starts:
         for truth in maps:
             check_starts(truth, list(args.starts))
-    env_cfg = EnvConfig(n_robots=args.robots, obs=args.obs, obs_size=args.obs_size,
-                        obs_scales=tuple(args.obs_scales), max_steps=args.max_steps,
-                        max_moves=args.max_moves, direction_weight=args.direction_weight, penalty=args.penalty,
-                        info_weight=args.info_weight, starts=tuple(args.starts) if args.starts else None,
-                        start_jitter=args.start_jitter)
+    training = settings_from(TrainingSettings, args)
+    env_cfg = training.env_config()
     # Fixed starts: evaluation moves them up to EVAL_JITTER cells (as Table I's seeds 1-4 do), so the
     # best checkpoint (out/best) is not picked on the very episode it will be tested on.
     eval_env = ExplorationEnv(maps, replace(env_cfg, start_jitter=EVAL_JITTER), seed=args.seed + 1)
@@ -539,7 +525,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM: checkpoint, stop the arenas
             listen = args.listen or [f"tcp/127.0.0.1:{free_port()}"]
             summary = serve({"cfg": cfg, "eval_env": eval_env, "run": args.run, "out": out, "resume": args.resume},
-                            listen, [], args.arenas, training_arguments(args), progress)
+                            listen, [], args.arenas, settings_argv(training), progress)
             episodes, transitions, updates = summary["episodes"], summary["transitions"], summary["updates"]
             done = (f"{summary['transitions']} transitions ({summary['transitions_per_s']:.1f}/s), "
                     f"{summary['updates']} updates ({summary['updates_per_s']:.1f}/s)")

@@ -23,7 +23,6 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
-from agents.observation import DIRECTION_WEIGHT, EGO_SCALES, OBS_KINDS
 from world.grid import Cell
 
 TOKEN_ENV = "FLEET_TOKEN"  # the dashboard's kill/add token: the environment keeps it out of ps listings
@@ -374,7 +373,6 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
 
 
 DEFAULT_MAP = "office"  # the map of a run given none
-NOISE_RATE = 0.1  # the paper's; agents.maddpg.Config.noise_rate (not imported here: it needs torch)
 
 
 def add_watch_arguments(p: argparse.ArgumentParser) -> None:
@@ -389,38 +387,3 @@ def add_watch_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--foxglove", type=port, nargs="?", const=8766, default=None, metavar="PORT",
                    help="also serve the run live to Foxglove (WebSocket, ROS 2 CDR) on HOST:PORT (default 8766)")
     p.add_argument("--map", default=None, help="with --foxglove: the run's map, for its resolution and origin")
-
-
-def add_training_arguments(p: argparse.ArgumentParser) -> None:
-    """The environment options that a trainer and its arenas share (they must agree on them)."""
-    p.add_argument("--run", default="train", help="distributed: the run name (key prefix fleet/<run>/)")
-    p.add_argument("--map", nargs="+", action=Many, default=["generated"],
-                   help="map files or bundled names, a folder of .yaml maps, 'generated' (seeded 250x250 layouts) or "
-                        "'generated-varied' (the same seeds at their own sizes, 100-400 a side)")
-    p.add_argument("--generated", type=positive_int, default=20, help="how many generated maps 'generated' means")
-    p.add_argument("--robots", type=positive_int, default=2)
-    p.add_argument("--starts", type=parse_cell, nargs="+", action=Many, metavar="R,C",
-                   help="fixed start cells (default: random)")
-    p.add_argument("--seed", type=nonnegative_int, default=0)
-    p.add_argument("--obs", choices=OBS_KINDS, default="pooled",
-                   help="what an actor observes: 'pooled', the whole local map pooled plus the robot's location (the "
-                        "paper's), or 'egocentric', robot-centred crops at --obs-scales (the same meaning on any map)")
-    p.add_argument("--obs-size", type=positive_int, default=24,
-                   help="observation size: cells a side of the pooled map, or of each egocentric scale")
-    p.add_argument("--obs-scales", type=positive_int, nargs="+", action=Many, default=list(EGO_SCALES),
-                   metavar="S", help="egocentric: map cells a side per observation cell, one crop per scale")
-    p.add_argument("--max-steps", type=positive_int, default=100, help="decisions per episode before truncation")
-    p.add_argument("--max-moves", type=positive_int, default=10, help="cells moved per decision at most")
-    p.add_argument("--direction-weight", type=nonnegative_float, default=DIRECTION_WEIGHT,
-                   help="action -> frontier rule: path cost (cells) per radian between the action and a frontier's "
-                        "bearing (0: always the nearest frontier)")
-    p.add_argument("--info-weight", type=nonnegative_float, default=0.0,
-                   help="action -> frontier rule: path cost (cells) per unknown cell within the sensor range of a "
-                        "frontier (the cost-function baseline uses 0.02; 0: direction and path cost only)")
-    p.add_argument("--penalty", type=nonnegative_float, default=1.0,
-                   help="reward, Eq. (3): weight of the overlap penalty p (cells another robot had explored / d)")
-    p.add_argument("--start-jitter", type=nonnegative_int, default=0,
-                   help="with --starts: each training episode moves each start to a free cell this many cells close "
-                        "(a policy that does not depend on the exact start cells)")
-    p.add_argument("--noise-rate", type=nonnegative_float, default=NOISE_RATE,
-                   help="exploration noise: the action plus this times pi times a standard normal")

@@ -244,7 +244,8 @@ def serve(tn_args: dict, listen: list[str], connect: list[str], arenas: int, are
           progress: Callable[[int, dict], None] | None = None, say: Callable[[str], None] | None = None) -> dict:
     """Open the trainer's Zenoh router, spawn ``arenas`` local arenas, train; the summary.
 
-    ``tn_args`` are :class:`TrainerNode`'s arguments (cfg, eval_env, run, out, ...).
+    ``tn_args`` are :class:`TrainerNode`'s arguments (cfg, eval_env, run, out, ...); ``arena_args`` the arenas'
+    command line (:class:`fleet.arena.TrainingSettings`, the same run among them).
     Arenas on other hosts join with ``fleet arena --connect`` at any time. ``say`` tells what started
     (default: the ``fleet.trainer`` logger, as ``fleet: ...``).
     """
@@ -257,8 +258,8 @@ def serve(tn_args: dict, listen: list[str], connect: list[str], arenas: int, are
         logs.mkdir(parents=True, exist_ok=True)
         endpoints = [ep.replace("0.0.0.0", "127.0.0.1") for ep in listen]
         for k in range(arenas):
-            procs.append(spawn(python_module("fleet.arena", *option_words(run=tn.run, arena=k, connect=endpoints,
-                                                                          logs=logs), *arena_args),
+            procs.append(spawn(python_module("fleet.arena", *option_words(arena=k, connect=endpoints, logs=logs),
+                                             *arena_args),
                                logs / f"arena{k}.log"))
         say(f"trainer on {' '.join(listen)} (run {tn.run}); {arenas} local arena(s), pids {[p.pid for p in procs]}")
 

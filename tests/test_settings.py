@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from agents.env import EnvConfig
+from fleet.arena import ArenaSettings, TrainingSettings, add_arena_arguments, add_training_arguments
 from fleet.cli import build_parser
 from fleet.options import option_words, options, settings_argv, settings_from
 from fleet.settings import (
@@ -41,14 +43,23 @@ ROBOTS = [
     RobotSettings(run="-r", robot=3, policy="greedy", start=(4, 5), speed=1.5, min_frontier=2, redecide_distance=3.0,
                   world_timeout_s=9.0, join=True, seed=7, weights="-w"),
 ]
-CASES = [(s, add_world_arguments) for s in WORLDS] + [(s, add_robot_arguments) for s in ROBOTS]
+TRAININGS = [
+    TrainingSettings(),
+    TrainingSettings(run="-t", maps=["-a.yaml", "room"], generated=3, robots=4, starts=((1, 2), (3, 4)), seed=5,
+                     obs="egocentric", obs_size=8, obs_scales=(1, 2), max_steps=7, max_moves=3, direction_weight=4.0,
+                     info_weight=0.02, penalty=2.5, start_jitter=3, noise_rate=0.2),
+]
+ARENAS = [ArenaSettings(arena=0), ArenaSettings(run="r", maps=["office"], arena=7, trainer_timeout_s=5.0)]
+CASES = ([(s, add_world_arguments) for s in WORLDS] + [(s, add_robot_arguments) for s in ROBOTS]
+         + [(s, add_training_arguments) for s in TRAININGS] + [(s, add_arena_arguments) for s in ARENAS])
 
 
 @pytest.mark.parametrize("every", [False, True])
 @pytest.mark.parametrize(("settings", "add"), CASES, ids=[f"{type(s).__name__}{i}" for i, (s, _) in enumerate(CASES)])
 def test_settings_parse_back_from_their_command_line(settings: object, add: Callable, every: bool) -> None:
-    argv = settings_argv(settings, every=every)
-    assert settings_from(type(settings), parser(add).parse_args([*argv, "--connect=tcp/127.0.0.1:1"])) == settings
+    p = parser(add)
+    zenoh = ["--connect=tcp/127.0.0.1:1"] if any(a.dest == "connect" for a in p._actions) else []
+    assert settings_from(type(settings), p.parse_args([*settings_argv(settings, every=every), *zenoh])) == settings
 
 
 def test_only_what_differs_from_the_default_is_written() -> None:
@@ -59,8 +70,9 @@ def test_only_what_differs_from_the_default_is_written() -> None:
 
 def test_every_option_of_a_process_comes_from_its_settings() -> None:
     """Apart from its Zenoh endpoints, a child process's parser declares exactly its settings' options."""
-    for settings, add in ((WorldSettings, add_world_arguments), (RobotSettings, add_robot_arguments)):
-        declared = {a.dest for a in parser(add)._actions} - {"help", "connect", "listen"}
+    for settings, add in ((WorldSettings, add_world_arguments), (RobotSettings, add_robot_arguments),
+                          (TrainingSettings, add_training_arguments), (ArenaSettings, add_arena_arguments)):
+        declared = {a.dest for a in parser(add)._actions} - {"help", "connect", "listen", "logs"}
         assert declared == {o.dest for o in options(settings).values()}
 
 
@@ -92,3 +104,29 @@ def test_what_fleet_up_launches_is_what_the_user_asked_for() -> None:
 def test_a_value_the_command_line_cannot_say_is_refused() -> None:
     with pytest.raises(ValueError, match="--run"):
         settings_argv(RobotSettings(run=None))  # type: ignore[arg-type]
+
+
+def test_what_fleet_train_gives_its_arenas_is_its_environment() -> None:
+    """fleet train's options -> the arenas' command line -> the same training settings and environment."""
+    from fleet.cli import training_arguments
+
+    args = build_parser().parse_args(
+        ["train", "--map", "room", "office", "--robots", "3", "--starts", "3,4", "5,6", "7,8", "--seed", "2",
+         "--obs", "egocentric", "--obs-scales", "1", "8", "--max-moves", "4", "--penalty", "2.5", "--info-weight",
+         "0.02", "--start-jitter", "3", "--noise-rate", "0.2", "--run", "t1", "--episodes", "5"])
+    training = settings_from(TrainingSettings, args)
+    arena = settings_from(ArenaSettings, parser(add_arena_arguments).parse_args(
+        [*training_arguments(args), *option_words(arena=1, connect=["tcp/127.0.0.1:1"])]))
+    assert arena == ArenaSettings(**vars(training), arena=1)
+    assert arena.env_config() == training.env_config() == EnvConfig(
+        n_robots=3, obs="egocentric", obs_scales=(1, 8), max_moves=4, penalty=2.5, info_weight=0.02,
+        starts=((3, 4), (5, 6), (7, 8)), start_jitter=3)
+    assert (arena.run, arena.maps, arena.seed, arena.noise_rate) == ("t1", ["room", "office"], 2, 0.2)
+
+
+def test_the_training_options_default_to_the_environments() -> None:
+    """One default per setting: the command line's is agents.env.EnvConfig's (and the learner's noise rate)."""
+    from agents.env import NOISE_RATE
+
+    assert TrainingSettings().env_config() == EnvConfig()
+    assert TrainingSettings().noise_rate == NOISE_RATE
