@@ -43,8 +43,10 @@ from fleet.options import (
     parse_cell,
     positive_float,
     positive_int,
+    settings_argv,
     settings_from,
 )
+from fleet.settings import TrainRobotSettings
 from fleet.spawn import python_module, reap, spawn
 from fleet.transport import Item, Node, free_port, make_config
 from world.grid import Cell
@@ -323,8 +325,8 @@ def run_arena(s: ArenaSettings, connect: list[str], logs: Path | None) -> int:
             logs.mkdir(parents=True, exist_ok=True)
         for u in range(s.robots):
             robots.append(spawn(
-                python_module("fleet.train_robot", *option_words(run=s.run, arena_run=s.arena_run, robot=u,
-                                                                 connect=[local], seed=s.seed * 7919 + arena_id)),
+                python_module("fleet.train_robot", *settings_argv(TrainRobotSettings(
+                    s.run, s.arena_run, u, seed=s.seed * 7919 + arena_id)), *option_words(connect=[local])),
                 None if logs is None else logs / f"arena{arena_id}-robot{u}.log"))
         log.info(f"fleet arena {arena_id}: {s.robots} robots (pids {[r.pid for r in robots]}), "
                  f"trainer at {' '.join(connect)}")

@@ -17,6 +17,7 @@ from pathlib import Path
 from agents.policies import DEFAULT_POLICY, POLICIES
 from fleet.options import (
     DEFAULT_MAP,
+    add_endpoints_argument,
     add_options,
     add_zenoh_arguments,
     like,
@@ -156,3 +157,21 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(p)
     add_options(p, RobotSettings, ["start", "speed", "min_frontier", "redecide_distance", "world_timeout_s", "join",
                                    "seed", "weights"])
+
+
+@dataclass
+class TrainRobotSettings:
+    """What one robot process of a training arena needs (:mod:`fleet.train_robot`; its arena writes them)."""
+
+    run: str = field(default="", metadata=opt("the training run's name", required=True))
+    arena_run: str = field(default="", metadata=opt("the arena's own run name", required=True))
+    robot: int = field(default=0, metadata=opt(None, type=nonnegative_int, required=True))
+    seed: int = field(default=0, metadata=opt(None, type=nonnegative_int))
+    world_timeout_s: float = field(default=30.0, metadata=opt(None, flag="--world-timeout", type=positive_float))
+
+
+def add_train_robot_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of a training arena's robot process; its Zenoh endpoints are the arena's router."""
+    add_options(p, TrainRobotSettings, ["run", "arena_run", "robot"])
+    add_endpoints_argument(p, "--connect", "Zenoh endpoints of the arena", required=True)
+    add_options(p, TrainRobotSettings, ["seed", "world_timeout_s"])

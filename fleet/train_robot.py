@@ -25,7 +25,8 @@ from agents.actor_numpy import NumpyActor
 from agents.env import plan_path
 from agents.observation import ObsSpec
 from fleet import messages as msg
-from fleet.options import add_endpoints_argument, nonnegative_int, positive_float
+from fleet.options import settings_from
+from fleet.settings import TrainRobotSettings, add_train_robot_arguments
 from fleet.transport import Node, config_from_args
 from world.grid import UNKNOWN
 
@@ -137,23 +138,19 @@ class TrainingRobot:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="fleet-train-robot", description="One robot process of a training arena.")
-    p.add_argument("--run", required=True, help="the training run's name")
-    p.add_argument("--arena-run", required=True, help="the arena's own run name")
-    p.add_argument("--robot", type=nonnegative_int, required=True)
-    add_endpoints_argument(p, "--connect", "Zenoh endpoints of the arena", required=True)
-    p.add_argument("--seed", type=nonnegative_int, default=0)
-    p.add_argument("--world-timeout", type=positive_float, default=30.0)
+    add_train_robot_arguments(p)
     a = p.parse_args(argv)
+    s = settings_from(TrainRobotSettings, a)
     try:
         node = Node(config_from_args(a, "client"), block=True)
     except ConnectionError as exc:
-        log.error(f"robot {a.robot}: {exc}")
+        log.error(f"robot {s.robot}: {exc}")
         return 3
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM leaves like Ctrl-C
     try:
-        robot = TrainingRobot(node, a.run, a.arena_run, a.robot, a.seed, a.world_timeout)
+        robot = TrainingRobot(node, s.run, s.arena_run, s.robot, s.seed, s.world_timeout_s)
         code = robot.loop()
-        print(json.dumps({"robot": a.robot, "decisions": robot.decisions, "weights_version": robot.version,
+        print(json.dumps({"robot": s.robot, "decisions": robot.decisions, "weights_version": robot.version,
                           "rejected": robot.rejected}), flush=True)
         return code
     except KeyboardInterrupt:

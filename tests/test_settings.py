@@ -18,8 +18,10 @@ from fleet.settings import (
     ROSBAG_OPTIONS,
     RUN_OPTIONS,
     RobotSettings,
+    TrainRobotSettings,
     WorldSettings,
     add_robot_arguments,
+    add_train_robot_arguments,
     add_world_arguments,
 )
 
@@ -50,8 +52,10 @@ TRAININGS = [
                      info_weight=0.02, penalty=2.5, start_jitter=3, noise_rate=0.2),
 ]
 ARENAS = [ArenaSettings(arena=0), ArenaSettings(run="r", maps=["office"], arena=7, trainer_timeout_s=5.0)]
+TRAIN_ROBOTS = [TrainRobotSettings("t", "t-a1", 0), TrainRobotSettings("-t", "-t-a1", 2, seed=9, world_timeout_s=3.0)]
 CASES = ([(s, add_world_arguments) for s in WORLDS] + [(s, add_robot_arguments) for s in ROBOTS]
-         + [(s, add_training_arguments) for s in TRAININGS] + [(s, add_arena_arguments) for s in ARENAS])
+         + [(s, add_training_arguments) for s in TRAININGS] + [(s, add_arena_arguments) for s in ARENAS]
+         + [(s, add_train_robot_arguments) for s in TRAIN_ROBOTS])
 
 
 @pytest.mark.parametrize("every", [False, True])
@@ -71,7 +75,8 @@ def test_only_what_differs_from_the_default_is_written() -> None:
 def test_every_option_of_a_process_comes_from_its_settings() -> None:
     """Apart from its Zenoh endpoints, a child process's parser declares exactly its settings' options."""
     for settings, add in ((WorldSettings, add_world_arguments), (RobotSettings, add_robot_arguments),
-                          (TrainingSettings, add_training_arguments), (ArenaSettings, add_arena_arguments)):
+                          (TrainingSettings, add_training_arguments), (ArenaSettings, add_arena_arguments),
+                          (TrainRobotSettings, add_train_robot_arguments)):
         declared = {a.dest for a in parser(add)._actions} - {"help", "connect", "listen", "logs"}
         assert declared == {o.dest for o in options(settings).values()}
 
