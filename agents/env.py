@@ -51,8 +51,6 @@ from world.maps import GroundTruth, jittered_starts, random_starts
 from world.sim import InvalidMove, World, WorldConfig
 from world.splits import load_maps
 
-NOISE_RATE = 0.1  # the paper's exploration noise: an actor's action plus this times pi times N(0, 1)
-
 
 @dataclass(frozen=True)
 class EnvConfig:

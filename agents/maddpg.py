@@ -28,7 +28,8 @@ import numpy as np
 import torch
 
 from agents.actor_numpy import NumpyActor
-from agents.env import NOISE_RATE, ExplorationEnv
+from agents.config import Config
+from agents.env import ExplorationEnv
 from agents.explore import ExploreConfig, Explorer
 from agents.networks import Actors, Critics
 from agents.policies.learned import Learned
@@ -37,53 +38,6 @@ from world.sim import World, WorldConfig
 
 SWITCH_INTERVAL_S = 0.0005  # CPython's thread switch interval while the learner thread runs beside the environments
 CHECKPOINT_FORMAT = "fleet-maddpg-checkpoint-v2"  # v2: every robot's networks in one module
-
-
-@dataclass
-class Config:
-    """Training hyperparameters; defaults are the paper's (Section IV-C) where it gives them.
-
-    The paper updates once per transition from one environment (Algorithm 1): that is
-    :meth:`paper`. The defaults step ``envs`` = 8 environments together (one batched
-    actor call for all of them, transitions stored in blocks) and make one update of
-    ``batch_size`` = 50 every 4 transitions (``utd`` = 0.25, updates per transition):
-    about 4x less gradient work per transition, which is what bounds training speed here.
-    """
-
-    algo: str = "maddpg"  # or "ddpg"
-    episodes: int = 1000
-    lr_actor: float = 5e-5
-    lr_critic: float = 5e-5
-    gamma: float = 0.95
-    tau: float = 0.6
-    noise_rate: float = NOISE_RATE
-    buffer_size: int = 3000
-    batch_size: int = 50
-    utd: float = 0.25  # gradient updates per environment transition (the paper: 1)
-    envs: int = 8  # environments stepped together (vectorised; the paper: 1); their episodes interleave
-    eval_every: int = 10
-    eval_episodes: int = 5  # per evaluation; with fixed starts the evaluation jitters them (see fleet train)
-    hidden: tuple[int, ...] = (128, 64)
-    seed: int = 0
-    torch_threads: int = 1
-    device: str = "cpu"  # "cpu", "cuda" or "auto" (cuda when present)
-    overlap: bool = True  # run a step's updates on a second thread while the environments step (same results)
-
-    ALGOS = ("maddpg", "ddpg")  # what this config trains (not a field: agents.scorer.ScorerConfig trains "scorer")
-
-    @classmethod
-    def paper(cls, **overrides) -> Config:
-        """The paper's schedule: one environment, one update per transition (with its other defaults)."""
-        return cls(**{"utd": 1.0, "envs": 1, **overrides})
-
-    def __post_init__(self) -> None:
-        if self.algo not in self.ALGOS:
-            raise ValueError(f"algo must be {' or '.join(self.ALGOS)}, got {self.algo!r}")
-        if not self.utd > 0 or self.batch_size < 1 or self.envs < 1:
-            raise ValueError("utd must be > 0, batch_size and envs >= 1")
-        if self.device not in ("cpu", "cuda", "auto"):
-            raise ValueError(f"device must be cpu, cuda or auto, got {self.device!r}")
-        self.hidden = tuple(self.hidden)
 
 
 def resolve_device(name: str) -> torch.device:

@@ -37,20 +37,20 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
-from agents.candidates import FEATURES, K_MAX, N_FEATURES, Candidates, observe
+from agents.candidates import FEATURES, N_FEATURES, Candidates, observe
+from agents.config import ScorerConfig
 from agents.env import ExplorationEnv
 from agents.explore import ExploreConfig, Explorer
 from agents.frontiers import disk_cells, is_frontier
 from agents.maddpg import (
     CheckpointError,
-    Config,
     TrainLog,
     load_checkpoint,
     log_episodes,
@@ -71,56 +71,6 @@ from world.sim import World, WorldConfig
 CHECKPOINT_FORMAT = "fleet-scorer-checkpoint-v1"
 TRAIN_FIELDS = ["episode", "env", "reward", "coverage", "d98", "overlap", "steps", "transitions", "updates",
                 "critic_loss", "actor_loss", "eval_coverage", "eval_d98", "eval_overlap", "eval_short", "wall_s"]
-
-
-@dataclass
-class ScorerConfig(Config):
-    """:class:`agents.maddpg.Config` with the scorer's own settings and defaults (ours, not the paper's)."""
-
-    algo: str = "scorer"
-    lr_actor: float = 3e-4
-    lr_critic: float = 1e-3
-    tau: float = 0.05
-    batch_size: int = 64
-    buffer_size: int = 20000
-    temperature: float = 0.5  # softmax temperature of the relaxed choice (and of exploration sampling)
-    reward_scale: float = 0.1  # rewards (cells per cell travelled) times this, for the critic's targets
-    scorer_hidden: int = 64
-    k_max: int = K_MAX
-    prior: str = "none"  # "cost_function": score = the (tuned) cost function's trade-off on the features + the
-    # network's; "cost_function@untuned": its constructor's weights instead of agents/policies/tuned.json's
-    decide: str = "step"  # "step": re-decide every environment step; "goal": as deployed robots do
-    reward: str = "gain"  # "gain": the environment's per-robot reward; "team": travel + coverage shaping
-    progress_weight: float = 100.0  # reward="team": k of the coverage potential
-    teacher: str = "critic"  # "critic": CTDE critics (this module); "rollout": agents.scorer_rollout
-    rollout_candidates: int = 3  # teacher="rollout": the prior's best candidates rolled out per label
-    label_prob: float = 0.01  # teacher="rollout": chance that a decision is labelled
-    rollout_tau: float = 25.0  # teacher="rollout": cells of team distance per unit of the target's logits
-    rollout_steps: int = 20  # teacher="rollout": minibatch steps after each run
-
-    PRIORS = ("none", "cost_function", "cost_function@untuned")
-    DECIDE = ("step", "goal")
-    TEACHERS = ("critic", "rollout")
-    REWARDS = ("gain", "team")
-
-    ALGOS = ("scorer",)
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if not self.temperature > 0 or self.k_max < 1 or self.scorer_hidden < 1:
-            raise ValueError("temperature must be > 0, k_max and scorer_hidden >= 1")
-        if self.prior not in self.PRIORS:
-            raise ValueError(f"prior must be one of {', '.join(self.PRIORS)}, got {self.prior!r}")
-        if self.decide not in self.DECIDE or self.reward not in self.REWARDS:
-            raise ValueError(f"decide must be one of {', '.join(self.DECIDE)} and reward one of "
-                             f"{', '.join(self.REWARDS)}, got {self.decide!r}, {self.reward!r}")
-        if not self.progress_weight >= 0:
-            raise ValueError("progress_weight must be >= 0")
-        if self.teacher not in self.TEACHERS:
-            raise ValueError(f"teacher must be one of {', '.join(self.TEACHERS)}, got {self.teacher!r}")
-        if self.rollout_candidates < 2 or not 0 < self.label_prob <= 1 or not self.rollout_tau > 0 \
-                or self.rollout_steps < 1:
-            raise ValueError("rollout_candidates >= 2, 0 < label_prob <= 1, rollout_tau > 0, rollout_steps >= 1")
 
 
 def cost_function_prior(sensor_range: int = DEFAULT_RANGE, params: dict | None = None,

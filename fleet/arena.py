@@ -30,13 +30,13 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.env import NOISE_RATE, EnvConfig, ExplorationEnv
+from agents.config import Config
+from agents.env import EnvConfig, ExplorationEnv
 from fleet import messages as msg
 from fleet.options import (
     add_endpoints_argument,
     add_options,
     like,
-    nonnegative_float,
     nonnegative_int,
     opt,
     option_words,
@@ -82,8 +82,7 @@ class TrainingSettings:
     info_weight: float = like(EnvConfig, "info_weight")
     penalty: float = like(EnvConfig, "penalty")
     start_jitter: int = like(EnvConfig, "start_jitter")
-    noise_rate: float = field(default=NOISE_RATE, metadata=opt(
-        "exploration noise: the action plus this times pi times a standard normal", type=nonnegative_float))
+    noise_rate: float = like(Config, "noise_rate")  # the actors' exploration, as the learner's
 
     def env_config(self) -> EnvConfig:
         """The learning environment: every :class:`~agents.env.EnvConfig` field these settings hold."""

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.env import NOISE_RATE as NOISE_RATE  # re-exported (tests check it against agents.maddpg)
+from agents.config import NOISE_RATE as NOISE_RATE  # re-exported (tests check it against agents.maddpg)
+from agents.config import Config, ScorerConfig
 from agents.explore import ExploreConfig, Explorer
 from agents.observation import ObsSpec
 from agents.policies import make_policy
@@ -31,11 +32,11 @@ from fleet.options import (
     add_watch_arguments,
     nonnegative_float,
     nonnegative_int,
+    option_values,
     option_words,
     port,
     positive_float,
     positive_int,
-    probability,
     settings_argv,
     settings_from,
     setup_logging,
@@ -253,63 +254,40 @@ def training_arguments(args: argparse.Namespace) -> list[str]:
     return settings_argv(settings_from(TrainingSettings, args))
 
 
+# The learner's options (agents.config): the scorer's own, the schedule, and the hyperparameters whose default
+# depends on the algorithm and --paper (given as None: the config's own default).
+SCORER_OPTIONS = ("temperature", "prior", "decide", "reward", "progress_weight", "teacher", "rollout_candidates",
+                  "label_prob", "rollout_tau", "rollout_steps")
+SCHEDULE_OPTIONS = ("episodes", "eval_every", "eval_episodes")
+HYPER_OPTIONS = ("gamma", "tau", "lr_actor", "lr_critic", "utd", "batch_size", "envs")
+RUNTIME_OPTIONS = ("device", "torch_threads", "overlap")
+
+
 def add_learner_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--algo", choices=["maddpg", "ddpg", "scorer"], default="maddpg",
-                   help="scorer: the attention frontier scorer (agents/scorer.py; in process only)")
-    p.add_argument("--temperature", type=positive_float,
-                   help="scorer: softmax temperature of the relaxed choice and of exploration (default 0.5)")
-    p.add_argument("--prior", choices=["none", "cost_function", "cost_function@untuned"],
-                   help="scorer: a fixed linear score the network corrects; cost_function: the (tuned) cost "
-                        "function's trade-off on the candidate features, @untuned: with its constructor's "
-                        "weights (default none)")
-    p.add_argument("--decide", choices=["step", "goal"],
-                   help="scorer: re-decide every environment step, or only on reaching the goal or losing it as "
-                        "a frontier, as deployed robots do (default step)")
-    p.add_argument("--reward", choices=["gain", "team"],
-                   help="scorer: gain: the environment's per-robot reward (the paper's); team: the team's travel "
-                        "with coverage shaping, one reward for all robots (default gain)")
-    p.add_argument("--progress-weight", type=positive_float,
-                   help="scorer, --reward team: weight of the coverage potential (default 100)")
-    p.add_argument("--teacher", choices=["critic", "rollout"],
-                   help="scorer: critic: CTDE critics on the step reward; rollout: each labelled decision's "
-                        "best candidates rolled out to the target coverage with the prior (agents/scorer_rollout.py; "
-                        "default critic)")
-    p.add_argument("--rollout-candidates", type=positive_int,
-                   help="scorer, --teacher rollout: the prior's best candidates rolled out per label (default 3)")
-    p.add_argument("--label-prob", type=probability,
-                   help="scorer, --teacher rollout: chance that a decision is labelled (default 0.01)")
-    p.add_argument("--rollout-tau", type=positive_float,
-                   help="scorer, --teacher rollout: cells of team distance per unit of the target's logits "
-                        "(default 25)")
-    p.add_argument("--rollout-steps", type=positive_int,
-                   help="scorer, --teacher rollout: minibatch steps after each run (default 20)")
-    p.add_argument("--episodes", type=positive_int, default=1000)
-    p.add_argument("--eval-every", type=positive_int, default=10, help="episodes between evaluations and checkpoints")
-    p.add_argument("--eval-episodes", type=positive_int, default=5,
-                   help="noise-free runs per evaluation (the best evaluation's actors are kept in OUT/best)")
-    # Hyperparameters: None means agents.maddpg.Config's default, the paper's (0.95, 0.6, 5e-5, 5e-5).
-    p.add_argument("--gamma", type=probability, help="discount of the return (default: the paper's 0.95)")
-    p.add_argument("--tau", type=probability, help="soft target update as in Algorithm 1: "
-                   "target = tau * online + (1 - tau) * target (default: the paper's 0.6)")
-    p.add_argument("--lr-actor", type=positive_float, help="actor learning rate (default: the paper's 5e-5)")
-    p.add_argument("--lr-critic", type=positive_float, help="critic learning rate (default: the paper's 5e-5)")
-    p.add_argument("--utd", type=positive_float, help="gradient updates per transition (default 0.25; the paper: 1)")
-    p.add_argument("--batch-size", type=positive_int, help="transitions per update (default: the paper's 50)")
-    p.add_argument("--envs", type=positive_int,
-                   help="in process: environments stepped together (default 8; the paper: 1)")
+    """``fleet train``'s and ``fleet trainer``'s learner options, from :mod:`agents.config`'s fields."""
+    add_options(p, Config, ["algo"], algo={"choices": [*Config.ALGOS, *ScorerConfig.ALGOS]})
+    add_options(p, ScorerConfig, SCORER_OPTIONS, **{name: {"default": None} for name in SCORER_OPTIONS})
+    add_options(p, Config, SCHEDULE_OPTIONS)
+    add_options(p, Config, HYPER_OPTIONS, **{name: {"default": None} for name in HYPER_OPTIONS})
     p.add_argument("--paper", action="store_true",
                    help="the paper's schedule: one environment, one update per transition (--envs 1 --utd 1)")
-    p.add_argument("--device", choices=["cpu", "cuda", "auto"], default="cpu",
-                   help="where the networks learn (auto: cuda when a GPU is present)")
-    p.add_argument("--torch-threads", type=positive_int, default=1,
-                   help="torch's threads (1: the other core steps the environments meanwhile)")
-    p.add_argument("--no-overlap", action="store_true",
-                   help="run the updates between environment steps instead of beside them (same results, slower)")
+    add_options(p, Config, RUNTIME_OPTIONS)
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/train-<algo>-s<seed>)")
     p.add_argument("--resume", type=Path, help="a checkpoint.pt to continue from")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true",
                    help="print episodes, transitions, updates, wall seconds and transitions/s as the last line")
+
+
+def learner_config(args: argparse.Namespace) -> Config:
+    """The learner's settings (an :class:`agents.config.Config`) that ``fleet train``'s options give; an option not
+    given keeps the algorithm's own default (``--paper``: the paper's schedule). ValueError if they do not fit."""
+    scorer = args.algo == "scorer"
+    given = option_values(Config, args, ["algo", "noise_rate", *SCHEDULE_OPTIONS, *HYPER_OPTIONS, *RUNTIME_OPTIONS])
+    if scorer:  # the scorer's own options; the other learners have none of them
+        given |= option_values(ScorerConfig, args, SCORER_OPTIONS)
+    kind = ScorerConfig if scorer else Config
+    return (kind.paper if args.paper else kind)(seed=args.seed, **{k: v for k, v in given.items() if v is not None})
 
 
 def add_fleet_locator(p: argparse.ArgumentParser) -> None:
@@ -450,8 +428,7 @@ def cmd_up(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     from agents.actor_numpy import NumpyActor
     from agents.env import ExplorationEnv
-    from agents.maddpg import CheckpointError, Config, resolve_device, train
-    from agents.scorer import ScorerConfig
+    from agents.maddpg import CheckpointError, resolve_device, train
     from agents.scorer import train as train_scorer
     from agents.scorer_numpy import NumpyScorer
     from agents.scorer_rollout import train as train_rollout
@@ -470,23 +447,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     # Fixed starts: evaluation moves them up to EVAL_JITTER cells (as Table I's seeds 1-4 do), so the
     # best checkpoint (out/best) is not picked on the very episode it will be tested on.
     eval_env = ExplorationEnv(maps, replace(env_cfg, start_jitter=EVAL_JITTER), seed=args.seed + 1)
-    hyper = {k: getattr(args, k) for k in ("gamma", "tau", "lr_actor", "lr_critic", "utd", "batch_size", "envs")
-             if getattr(args, k) is not None}
     scorer = args.algo == "scorer"
     if scorer and getattr(args, "distributed", False):
         print("fleet train: error: --algo scorer trains in process only (no --distributed, no fleet trainer)",
               file=sys.stderr)
         return 2
-    for k in ("temperature", "prior", "decide", "reward", "progress_weight", "teacher", "rollout_candidates",
-              "label_prob", "rollout_tau", "rollout_steps"):
-        if scorer and getattr(args, k) is not None:
-            hyper[k] = getattr(args, k)
-    kind = ScorerConfig if scorer else Config
-    make = kind.paper if args.paper else kind
     try:
-        cfg = make(algo=args.algo, episodes=args.episodes, seed=args.seed, eval_every=args.eval_every,
-                   eval_episodes=args.eval_episodes, noise_rate=args.noise_rate, device=args.device,
-                   torch_threads=args.torch_threads, overlap=not args.no_overlap, **hyper)
+        cfg = learner_config(args)
         resolve_device(cfg.device)
     except (ValueError, RuntimeError) as exc:
         print(f"fleet train: error: {exc}", file=sys.stderr)

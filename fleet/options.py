@@ -287,13 +287,16 @@ def add_options(p: argparse.ArgumentParser | argparse._ArgumentGroup, cls: type,
         p.add_argument(o.flag, **{**o.kwargs, **overrides.get(name, {})})
 
 
+def option_values(cls: type, args: argparse.Namespace, names: Sequence[str] | None = None) -> dict[str, Any]:
+    """``cls``'s field values that the parsed options give (those of ``names``, default every one ``args`` has)."""
+    parsed = vars(args)
+    return {o.name: o.value(parsed[o.dest]) for o in options(cls).values()
+            if (names is None or o.name in names) and o.dest in parsed}
+
+
 def settings_from(cls: type[T], args: argparse.Namespace, names: Sequence[str] | None = None, **values: Any) -> T:
     """A ``cls`` from the parsed options (those of ``names``, default every one ``args`` has) and ``values``."""
-    opts = options(cls)
-    parsed = vars(args)
-    kw = {o.name: o.value(parsed[o.dest]) for o in opts.values()
-          if (names is None or o.name in names) and o.dest in parsed}
-    return cls(**{**kw, **values})
+    return cls(**{**option_values(cls, args, names), **values})
 
 
 def settings_argv(settings: object, names: Sequence[str] | None = None, *, every: bool = False) -> list[str]:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from agents.config import Config, ScorerConfig
 from agents.env import EnvConfig
 from fleet.arena import ArenaSettings, TrainingSettings, add_arena_arguments, add_training_arguments
 from fleet.cli import build_parser
@@ -131,7 +132,28 @@ def test_what_fleet_train_gives_its_arenas_is_its_environment() -> None:
 
 def test_the_training_options_default_to_the_environments() -> None:
     """One default per setting: the command line's is agents.env.EnvConfig's (and the learner's noise rate)."""
-    from agents.env import NOISE_RATE
+    from agents.config import NOISE_RATE
 
     assert TrainingSettings().env_config() == EnvConfig()
     assert TrainingSettings().noise_rate == NOISE_RATE
+
+
+LEARNERS = [
+    ([], Config()),
+    (["--seed", "2", "--episodes", "7", "--gamma", "0.9", "--no-overlap", "--device", "auto", "--noise-rate", "0.2"],
+     Config(seed=2, episodes=7, gamma=0.9, overlap=False, device="auto", noise_rate=0.2)),
+    (["--algo", "ddpg", "--paper", "--temperature", "0.3", "--batch-size", "9"],  # a scorer option: not ddpg's
+     Config.paper(algo="ddpg", batch_size=9)),
+    (["--algo", "scorer", "--lr-actor", "1e-4", "--tau", "0.5", "--temperature", "0.3", "--teacher", "rollout",
+      "--eval-every", "3"],
+     ScorerConfig(lr_actor=1e-4, tau=0.5, temperature=0.3, teacher="rollout", eval_every=3)),
+    (["--algo", "scorer", "--paper"], ScorerConfig.paper()),
+]
+
+
+@pytest.mark.parametrize(("argv", "config"), LEARNERS, ids=[" ".join(a) or "defaults" for a, _ in LEARNERS])
+def test_the_learner_gets_what_fleet_train_was_told(argv: list[str], config: Config) -> None:
+    """An option given sets its field; one not given keeps the algorithm's own default (the scorer has its own)."""
+    from fleet.cli import learner_config
+
+    assert learner_config(build_parser().parse_args(["train", *argv])) == config
