@@ -24,12 +24,12 @@ from agents.policies import make_policy
 from fleet import report
 from fleet.arena import TrainingSettings, add_arena_arguments, add_training_arguments
 from fleet.options import (
+    DT,
     TOKEN_ENV,
     Many,
     add_endpoints_argument,
     add_options,
     add_verbosity_arguments,
-    add_watch_arguments,
     nonnegative_float,
     nonnegative_int,
     option_values,
@@ -47,12 +47,14 @@ from fleet.settings import (
     POLICY_OPTIONS,
     ROSBAG_OPTIONS,
     RUN_OPTIONS,
+    LiveSettings,
     RobotSettings,
     WorldSettings,
     add_policy_arguments,
     add_robot_arguments,
     add_rosbag_arguments,
     add_run_arguments,
+    add_watch_arguments,
     add_world_arguments,
 )
 from world.maps import MapError, bundled_maps, check_starts, load_map, random_starts
@@ -222,7 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=fmt)
     x.add_argument("dir", type=Path, help="the output folder of fleet explore / fleet up")
     x.add_argument("--rosbag", type=Path, required=True, metavar="BAG", help="the bag folder to write (must not exist)")
-    x.add_argument("--dt", type=positive_float, default=0.1, metavar="SECONDS", help="seconds per step (k -> k * dt)")
+    x.add_argument("--dt", type=positive_float, default=DT, metavar="SECONDS", help="seconds per step (k -> k * dt)")
     x.add_argument("--every", type=nonnegative_int, default=0, metavar="N",
                    help="steps between path messages (0: about 50 per robot over the run)")
     x.add_argument("--map-every", type=nonnegative_int, default=0, metavar="N",
@@ -241,7 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
                            "fleet on the same router)", default=[], metavar="ENDPOINT")
     ro.add_argument("--map", default=None, help="the run's map, for its resolution and origin")
     ro.add_argument("--domain", type=nonnegative_int, default=0, help="ROS_DOMAIN_ID of the topics")
-    ro.add_argument("--dt", type=positive_float, default=0.1, metavar="SECONDS", help="seconds per step (k -> k * dt)")
+    ro.add_argument("--dt", type=positive_float, default=DT, metavar="SECONDS", help="seconds per step (k -> k * dt)")
     ro.set_defaults(func=cmd_ros2)
 
     m = sub.add_parser("maps", help="list the bundled maps")
@@ -627,8 +629,8 @@ def cmd_ros2(args: argparse.Namespace) -> int:
         run, fleet_connect = args.run, args.fleet_connect or args.connect
     else:
         raise MapError("say which fleet: --fleet DIR, or --run NAME [--fleet-connect ENDPOINT]")
-    return live_main(option_words(run=run, connect=list(fleet_connect), map=args.map, ros2=list(args.connect),
-                                  domain=args.domain, dt=args.dt))
+    return live_main(settings_argv(LiveSettings(run=run, connect=list(fleet_connect), map=args.map,
+                                                ros2=list(args.connect), domain=args.domain, dt=args.dt)))
 
 
 def cmd_explore(args: argparse.Namespace) -> int:

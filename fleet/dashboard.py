@@ -35,7 +35,8 @@ from aiohttp import WSMsgType, web
 
 from fleet import messages as msg
 from fleet.feed import Feed
-from fleet.options import TOKEN_ENV, add_watch_arguments, option_words
+from fleet.options import TOKEN_ENV, option_words
+from fleet.settings import add_watch_arguments
 from fleet.spawn import python_module, spawn, terminate
 from fleet.transport import Node, config_from_args
 

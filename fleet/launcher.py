@@ -28,9 +28,9 @@ from urllib.parse import quote
 
 from fleet import messages as msg
 from fleet import report
-from fleet.link import MECHANISM, LinkSpec, Partition
+from fleet.link import MECHANISM, LinkSettings, LinkSpec, Partition
 from fleet.options import TOKEN_ENV, option_words, settings_argv
-from fleet.settings import RobotSettings, WorldSettings
+from fleet.settings import LiveSettings, RobotSettings, WatchSettings, WorldSettings
 from fleet.spawn import python_module, reap, spawn
 from fleet.transport import Node, free_port, make_config
 
@@ -196,8 +196,8 @@ class Fleet:
         # The dashboard starts first: one that cannot serve stops the run before it begins.
         if la.dashboard_port is not None:
             token = os.environ.get(TOKEN_ENV) or secrets.token_urlsafe(12)
-            dash = self.spawn("dashboard", python_module("fleet.dashboard", *option_words(
-                run=self.run, connect=self.endpoints, port=la.dashboard_port)), env={TOKEN_ENV: token})
+            dash = self.spawn("dashboard", python_module("fleet.dashboard", *settings_argv(WatchSettings(
+                run=self.run, connect=self.endpoints, port=la.dashboard_port))), env={TOKEN_ENV: token})
             self.await_dashboard(dash, la.dashboard_port)
             print(f"fleet: dashboard on http://127.0.0.1:{la.dashboard_port}/?token={quote(token, safe='')} "
                   f"(the token guards kill and add)", file=sys.stderr, flush=True)
@@ -205,9 +205,9 @@ class Fleet:
         # begin stepping than it takes to serve, so it misses nothing and adds no start-up time.
         fox = None
         if la.foxglove_port is not None:
-            fox = self.spawn("foxglove", python_module("fleet.live", *option_words(
+            fox = self.spawn("foxglove", python_module("fleet.live", *settings_argv(LiveSettings(
                 run=self.run, connect=self.endpoints, map=la.map or None, foxglove=la.foxglove_port,
-                until_done=True)))
+                until_done=True))))
         # The world listens on a port of its own and the robots connect to it directly: one
         # hop per message instead of two through the router. The world also joins the
         # launcher's router, through which the launcher and 'fleet kill/join' reach the run.
@@ -234,8 +234,8 @@ class Fleet:
         ep = f"{proto}/127.0.0.1:{free_port()}"
         spec = self.launch.link or LinkSpec()
         cut = any(p.robot == robot and p.cut for p in self.launch.partitions)
-        self.relays[robot] = self.spawn(f"link-{robot}", python_module("fleet.link", *option_words(
-            listen=ep, to=world_ep, spec=spec.text(), seed=self.launch.link_seed * 1009 + robot, cut=cut)))
+        self.relays[robot] = self.spawn(f"link-{robot}", python_module("fleet.link", *settings_argv(LinkSettings(
+            listen=ep, to=world_ep, spec=spec.text(), seed=self.launch.link_seed * 1009 + robot, cut=cut))))
         return ep
 
     def partition_step(self, running: float) -> None:

@@ -35,7 +35,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from decimal import Decimal
 
-from fleet.options import nonnegative_int
+from fleet.options import add_options, nonnegative_int, opt, settings_from
 
 log = logging.getLogger(__name__)
 
@@ -440,17 +440,25 @@ async def serve(listen: str, to: str, spec: LinkSpec, seed: int, cut: bool) -> S
     return relay.stats
 
 
+@dataclass
+class LinkSettings:
+    """A relay process's options (``python -m fleet.link``; the launcher writes them, one relay per robot)."""
+
+    listen: str = field(default="", metadata=opt("the endpoint the relay listens on, e.g. tcp/127.0.0.1:7448",
+                                                 required=True))
+    to: str = field(default="", metadata=opt("the endpoint it forwards to, e.g. tcp/127.0.0.1:7447", required=True))
+    spec: str = field(default="delay 0ms", metadata=opt(GRAMMAR.replace("%", "%%")))  # argparse formats help with %
+    seed: int = field(default=0, metadata=opt(None, type=nonnegative_int))
+    cut: bool = field(default=False, metadata=opt("SIGUSR1 closes connections instead of stalling them"))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--listen", required=True, help="the endpoint the relay listens on, e.g. tcp/127.0.0.1:7448")
-    p.add_argument("--to", required=True, help="the endpoint it forwards to, e.g. tcp/127.0.0.1:7447")
-    p.add_argument("--spec", default="delay 0ms", help=GRAMMAR)
-    p.add_argument("--seed", type=nonnegative_int, default=0)
-    p.add_argument("--cut", action="store_true", help="SIGUSR1 closes connections instead of stalling them")
-    args = p.parse_args(argv)
+    add_options(p, LinkSettings)
+    s = settings_from(LinkSettings, p.parse_args(argv))
     try:
-        spec = LinkSpec.parse(args.spec)
-        stats = asyncio.run(serve(args.listen, args.to, spec, args.seed, args.cut))
+        spec = LinkSpec.parse(s.spec)
+        stats = asyncio.run(serve(s.listen, s.to, spec, s.seed, s.cut))
     except ValueError as exc:
         log.error(f"link: error: {exc}")
         return 2

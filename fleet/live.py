@@ -55,8 +55,9 @@ import zenoh
 
 from fleet import messages as msg
 from fleet.feed import Feed
-from fleet.options import nonnegative_int, positive_float
+from fleet.options import add_options
 from fleet.rosbag import DT, RosMessages, typestore
+from fleet.settings import LiveSettings
 from fleet.transport import Node, make_config
 from world.maps import MapError
 
@@ -344,18 +345,7 @@ def serve(run: str, connect: list[str], links: Sequence[Link], map_spec: str | N
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Options of the live bridge process (``python -m fleet.live``)."""
-    from fleet.options import add_endpoints_argument, port
-
-    p.add_argument("--run", required=True, help="the fleet's run name")
-    add_endpoints_argument(p, "--connect", "the fleet's Zenoh endpoints", required=True)
-    p.add_argument("--map", default=None, help="the run's map (for its resolution and origin only)")
-    p.add_argument("--foxglove", type=port, default=None, metavar="PORT", help="serve Foxglove on this port")
-    p.add_argument("--host", default="127.0.0.1", help="the Foxglove server's address (loopback by default)")
-    add_endpoints_argument(p, "--ros2", "publish rmw_zenoh topics through this Zenoh router (rmw_zenohd), e.g. "
-                           "tcp/HOST:7447", default=[], metavar="ENDPOINT")
-    p.add_argument("--domain", type=nonnegative_int, default=0, help="the ROS domain id of the rmw_zenoh topics")
-    p.add_argument("--dt", type=positive_float, default=DT, help="seconds per step (step k is stamped k * dt)")
-    p.add_argument("--until-done", action="store_true", help="exit once the run has ended")
+    add_options(p, LiveSettings)
 
 
 def main(argv: list[str] | None = None) -> int:

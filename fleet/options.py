@@ -376,17 +376,4 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
 
 
 DEFAULT_MAP = "office"  # the map of a run given none
-
-
-def add_watch_arguments(p: argparse.ArgumentParser) -> None:
-    """Options of ``fleet watch`` (the dashboard process)."""
-    p.add_argument("--run", required=True, help="the fleet's run name")
-    add_endpoints_argument(p, "--connect", "the fleet's Zenoh endpoints", required=True)
-    p.add_argument("--host", default="127.0.0.1", help="address to serve on (loopback by default)")
-    p.add_argument("--port", type=port, default=8765)
-    p.add_argument("--token", default=None,
-                   help=f"the kill/add token (default: ${TOKEN_ENV}, which keeps it out of ps listings, else a fresh "
-                        "random one)")
-    p.add_argument("--foxglove", type=port, nargs="?", const=8766, default=None, metavar="PORT",
-                   help="also serve the run live to Foxglove (WebSocket, ROS 2 CDR) on HOST:PORT (default 8766)")
-    p.add_argument("--map", default=None, help="with --foxglove: the run's map, for its resolution and origin")
+DT = 0.1  # seconds per step in ROS stamps (bags and live topics): step k is stamped k * DT

@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from fleet.options import DT
 from world.grid import FREE, OCCUPIED, UNKNOWN, Cell
 from world.maps import MAX_SIDE, GroundTruth, MapError, check_connected, load_map
 
@@ -50,7 +51,6 @@ if TYPE_CHECKING:
     from world.sim import World
 
 DISTRO = "ros2_jazzy"  # rosbags.typesys.Stores.ROS2_JAZZY: the types and RIHS01 hashes the bags carry
-DT = 0.1  # seconds per step
 BAG_PREFIX = "bag:"
 MAP_TOPIC = "/map"
 GRID = "nav_msgs/msg/OccupancyGrid"

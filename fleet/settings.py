@@ -5,7 +5,8 @@ their command lines (:func:`fleet.options.settings_from`); ``fleet up``, ``fleet
 build them from theirs and write the child's command line back from them
 (:func:`fleet.options.settings_argv`); ``fleet explore`` and ``fleet up`` declare the same run and policy
 options from the same fields. Only what crosses a process boundary is here; the training settings that a
-trainer and its arenas share are :class:`fleet.arena.TrainingSettings`.
+trainer and its arenas share are :class:`fleet.arena.TrainingSettings`, a link relay's
+:class:`fleet.link.LinkSettings`.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from pathlib import Path
 from agents.policies import DEFAULT_POLICY, POLICIES
 from fleet.options import (
     DEFAULT_MAP,
+    DT,
+    TOKEN_ENV,
     add_endpoints_argument,
     add_options,
     add_zenoh_arguments,
@@ -29,6 +32,7 @@ from fleet.options import (
     positive_int,
     probability,
 )
+from fleet.options import port as tcp_port  # a field below is called port
 from world.grid import Cell
 from world.sensor import DEFAULT_RANGE
 from world.sim import WorldConfig
@@ -93,7 +97,7 @@ class WorldSettings:
     rosbag_path_every: int = field(default=100, metadata=opt(
         "with --rosbag: steps between path messages (each holds the whole path so far)", type=positive_int,
         metavar="N"))
-    rosbag_dt: float = field(default=0.1, metadata=opt(
+    rosbag_dt: float = field(default=DT, metadata=opt(
         "with --rosbag: seconds per step (step k is stamped k * dt)", type=positive_float, metavar="SECONDS"))
 
     def __post_init__(self) -> None:
@@ -175,3 +179,41 @@ def add_train_robot_arguments(p: argparse.ArgumentParser) -> None:
     add_options(p, TrainRobotSettings, ["run", "arena_run", "robot"])
     add_endpoints_argument(p, "--connect", "Zenoh endpoints of the arena", required=True)
     add_options(p, TrainRobotSettings, ["seed", "world_timeout_s"])
+
+
+@dataclass
+class WatchSettings:
+    """A dashboard process's options (``fleet watch``; ``fleet up --dashboard`` writes them)."""
+
+    run: str = field(default="", metadata=opt("the fleet's run name", required=True))
+    connect: list[str] = field(default_factory=list, metadata=opt("the fleet's Zenoh endpoints", required=True))
+    host: str = field(default="127.0.0.1", metadata=opt("address to serve on (loopback by default)"))
+    port: int = field(default=8765, metadata=opt(None, type=tcp_port))
+    token: str | None = field(default=None, metadata=opt(
+        f"the kill/add token (default: ${TOKEN_ENV}, which keeps it out of ps listings, else a fresh random one)"))
+    foxglove: int | None = field(default=None, metadata=opt(
+        "also serve the run live to Foxglove (WebSocket, ROS 2 CDR) on HOST:PORT (default 8766)", type=tcp_port,
+        nargs="?", const=8766, metavar="PORT"))
+    map: str | None = field(default=None, metadata=opt("with --foxglove: the run's map, for its resolution and origin"))
+
+
+def add_watch_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``fleet watch`` (the dashboard process)."""
+    add_options(p, WatchSettings)
+
+
+@dataclass
+class LiveSettings:
+    """A live bridge process's options (:mod:`fleet.live`; ``fleet up --foxglove`` and ``fleet ros2`` write them)."""
+
+    run: str = like(WatchSettings, "run")
+    connect: list[str] = like(WatchSettings, "connect")
+    map: str | None = field(default=None, metadata=opt("the run's map (for its resolution and origin only)"))
+    foxglove: int | None = field(default=None, metadata=opt("serve Foxglove on this port", type=tcp_port,
+                                                            metavar="PORT"))
+    host: str = field(default="127.0.0.1", metadata=opt("the Foxglove server's address (loopback by default)"))
+    ros2: list[str] = field(default_factory=list, metadata=opt(
+        "publish rmw_zenoh topics through this Zenoh router (rmw_zenohd), e.g. tcp/HOST:7447", metavar="ENDPOINT"))
+    domain: int = field(default=0, metadata=opt("the ROS domain id of the rmw_zenoh topics", type=nonnegative_int))
+    dt: float = field(default=DT, metadata=opt("seconds per step (step k is stamped k * dt)", type=positive_float))
+    until_done: bool = field(default=False, metadata=opt("exit once the run has ended"))

@@ -13,16 +13,21 @@ from agents.config import Config, ScorerConfig
 from agents.env import EnvConfig
 from fleet.arena import ArenaSettings, TrainingSettings, add_arena_arguments, add_training_arguments
 from fleet.cli import build_parser
-from fleet.options import option_words, options, settings_argv, settings_from
+from fleet.link import LinkSettings
+from fleet.live import add_arguments as add_live_arguments
+from fleet.options import add_options, option_words, options, settings_argv, settings_from
 from fleet.settings import (
     POLICY_OPTIONS,
     ROSBAG_OPTIONS,
     RUN_OPTIONS,
+    LiveSettings,
     RobotSettings,
     TrainRobotSettings,
+    WatchSettings,
     WorldSettings,
     add_robot_arguments,
     add_train_robot_arguments,
+    add_watch_arguments,
     add_world_arguments,
 )
 
@@ -53,17 +58,27 @@ TRAININGS = [
                      info_weight=0.02, penalty=2.5, start_jitter=3, noise_rate=0.2),
 ]
 ARENAS = [ArenaSettings(arena=0), ArenaSettings(run="r", maps=["office"], arena=7, trainer_timeout_s=5.0)]
+WATCHES = [WatchSettings(run="r", connect=["tcp/127.0.0.1:1"]),
+           WatchSettings(run="-r", connect=["a", "b"], host="0.0.0.0", port=1, token="-t", foxglove=2, map="room")]
+LIVES = [LiveSettings(run="r", connect=["a"], foxglove=1),
+         LiveSettings(run="-r", connect=["a", "b"], map="m", host="h", ros2=["c", "d"], domain=3, dt=0.5,
+                      until_done=True)]
+LINKS = [LinkSettings(listen="tcp/127.0.0.1:1", to="tcp/127.0.0.1:2"),
+         LinkSettings(listen="udp/a:1", to="udp/b:2", spec="delay 5ms loss 5%", seed=3, cut=True)]
 TRAIN_ROBOTS = [TrainRobotSettings("t", "t-a1", 0), TrainRobotSettings("-t", "-t-a1", 2, seed=9, world_timeout_s=3.0)]
 CASES = ([(s, add_world_arguments) for s in WORLDS] + [(s, add_robot_arguments) for s in ROBOTS]
          + [(s, add_training_arguments) for s in TRAININGS] + [(s, add_arena_arguments) for s in ARENAS]
-         + [(s, add_train_robot_arguments) for s in TRAIN_ROBOTS])
+         + [(s, add_train_robot_arguments) for s in TRAIN_ROBOTS] + [(s, add_watch_arguments) for s in WATCHES]
+         + [(s, add_live_arguments) for s in LIVES]
+         + [(s, lambda p: add_options(p, LinkSettings)) for s in LINKS])
 
 
 @pytest.mark.parametrize("every", [False, True])
 @pytest.mark.parametrize(("settings", "add"), CASES, ids=[f"{type(s).__name__}{i}" for i, (s, _) in enumerate(CASES)])
 def test_settings_parse_back_from_their_command_line(settings: object, add: Callable, every: bool) -> None:
     p = parser(add)
-    zenoh = ["--connect=tcp/127.0.0.1:1"] if any(a.dest == "connect" for a in p._actions) else []
+    zenoh = [] if "connect" in {o.name for o in options(type(settings)).values()} or \
+        not any(a.dest == "connect" for a in p._actions) else ["--connect=tcp/127.0.0.1:1"]
     assert settings_from(type(settings), p.parse_args([*settings_argv(settings, every=every), *zenoh])) == settings
 
 
@@ -74,12 +89,14 @@ def test_only_what_differs_from_the_default_is_written() -> None:
 
 
 def test_every_option_of_a_process_comes_from_its_settings() -> None:
-    """Apart from its Zenoh endpoints, a child process's parser declares exactly its settings' options."""
+    """Apart from its Zenoh endpoints (and an arena's log folder), a process's parser declares exactly its settings'
+    options."""
     for settings, add in ((WorldSettings, add_world_arguments), (RobotSettings, add_robot_arguments),
                           (TrainingSettings, add_training_arguments), (ArenaSettings, add_arena_arguments),
-                          (TrainRobotSettings, add_train_robot_arguments)):
-        declared = {a.dest for a in parser(add)._actions} - {"help", "connect", "listen", "logs"}
-        assert declared == {o.dest for o in options(settings).values()}
+                          (TrainRobotSettings, add_train_robot_arguments), (WatchSettings, add_watch_arguments),
+                          (LiveSettings, add_live_arguments)):
+        declared, held = {a.dest for a in parser(add)._actions}, {o.dest for o in options(settings).values()}
+        assert held <= declared and declared - held <= {"help", "connect", "listen", "logs"}
 
 
 def test_what_fleet_up_launches_is_what_the_user_asked_for() -> None:
