@@ -25,6 +25,7 @@ from fleet import report
 from fleet.arena import TrainingSettings, add_arena_arguments, add_training_arguments
 from fleet.options import (
     DT,
+    FOXGLOVE_PORT,
     TOKEN_ENV,
     Many,
     add_endpoints_argument,
@@ -49,6 +50,7 @@ from fleet.settings import (
     RUN_OPTIONS,
     LiveSettings,
     RobotSettings,
+    WatchSettings,
     WorldSettings,
     add_policy_arguments,
     add_robot_arguments,
@@ -98,12 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--partition", action="append", default=[], metavar="ID@WHEN:SECONDS",
                    help="stall robot ID's link WHEN seconds into the run for SECONDS, then heal it "
                         "(ID@WHEN:SECONDS:cut closes its connections instead); repeatable")
-    u.add_argument("--dashboard", type=port, nargs="?", const=8765, default=None, metavar="PORT",
-                   help="serve a live web dashboard on 127.0.0.1:PORT (default 8765); the token that guards kill "
-                        f"and add is ${TOKEN_ENV} if set, else a fresh random one")
-    u.add_argument("--foxglove", type=port, nargs="?", const=8766, default=None, metavar="PORT",
+    u.add_argument("--dashboard", type=port, nargs="?", const=WatchSettings.port, default=None, metavar="PORT",
+                   help=f"serve a live web dashboard on 127.0.0.1:PORT (default {WatchSettings.port}); the token that "
+                        f"guards kill and add is ${TOKEN_ENV} if set, else a fresh random one")
+    u.add_argument("--foxglove", type=port, nargs="?", const=FOXGLOVE_PORT, default=None, metavar="PORT",
                    help="serve the run live to Foxglove (WebSocket, ROS 2 CDR: /map, poses, paths, /tf, coverage) "
-                        "on 127.0.0.1:PORT (default 8766)")
+                        f"on 127.0.0.1:PORT (default {FOXGLOVE_PORT})")
     add_options(u, WorldSettings, ["run"], run={"required": False, "default": "",
                                                 "help": "run name (default: a fresh unique one)"})
     add_endpoints_argument(u, "--listen", "endpoints for the embedded router (default tcp/127.0.0.1:<free port>)",
@@ -237,8 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      "does (for ROS 2 nodes behind an rmw_zenohd router)", formatter_class=fmt)
     add_endpoints_argument(ro, "--connect", "the rmw_zenohd router, e.g. tcp/ROS_HOST:7447", required=True,
                            metavar="ENDPOINT")
-    ro.add_argument("--fleet", type=Path, help="the output folder of a running 'fleet up' (reads fleet.json)")
-    ro.add_argument("--run", default="", help="run name (instead of --fleet)")
+    add_fleet_locator(ro, connect=False)
     add_endpoints_argument(ro, "--fleet-connect", "the fleet's Zenoh endpoints (with --run; default: --connect, a "
                            "fleet on the same router)", default=[], metavar="ENDPOINT")
     ro.add_argument("--map", default=None, help="the run's map, for its resolution and origin")
@@ -292,10 +293,13 @@ def learner_config(args: argparse.Namespace) -> Config:
     return (kind.paper if args.paper else kind)(seed=args.seed, **{k: v for k, v in given.items() if v is not None})
 
 
-def add_fleet_locator(p: argparse.ArgumentParser) -> None:
+def add_fleet_locator(p: argparse.ArgumentParser, connect: bool = True) -> None:
+    """Which running fleet a command talks to: its output folder, or its run name and Zenoh endpoints (``connect``:
+    declare ``--connect`` for them; fleet ros2 has its own)."""
     p.add_argument("--fleet", type=Path, help="the output folder of a running 'fleet up' (reads fleet.json)")
     p.add_argument("--run", default="", help="run name (instead of --fleet)")
-    add_endpoints_argument(p, "--connect", "Zenoh endpoints (instead of --fleet)", default=[])
+    if connect:
+        add_endpoints_argument(p, "--connect", "Zenoh endpoints (instead of --fleet)", default=[])
 
 
 def locate(args: argparse.Namespace) -> tuple[str, list[str]]:

@@ -377,3 +377,4 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
 
 DEFAULT_MAP = "office"  # the map of a run given none
 DT = 0.1  # seconds per step in ROS stamps (bags and live topics): step k is stamped k * DT
+FOXGLOVE_PORT = 8766  # a Foxglove server's port when --foxglove names none

@@ -19,6 +19,7 @@ from agents.policies import DEFAULT_POLICY, POLICIES
 from fleet.options import (
     DEFAULT_MAP,
     DT,
+    FOXGLOVE_PORT,
     TOKEN_ENV,
     add_endpoints_argument,
     add_options,
@@ -192,8 +193,8 @@ class WatchSettings:
     token: str | None = field(default=None, metadata=opt(
         f"the kill/add token (default: ${TOKEN_ENV}, which keeps it out of ps listings, else a fresh random one)"))
     foxglove: int | None = field(default=None, metadata=opt(
-        "also serve the run live to Foxglove (WebSocket, ROS 2 CDR) on HOST:PORT (default 8766)", type=tcp_port,
-        nargs="?", const=8766, metavar="PORT"))
+        f"also serve the run live to Foxglove (WebSocket, ROS 2 CDR) on HOST:PORT (default {FOXGLOVE_PORT})",
+        type=tcp_port, nargs="?", const=FOXGLOVE_PORT, metavar="PORT"))
     map: str | None = field(default=None, metadata=opt("with --foxglove: the run's map, for its resolution and origin"))
 
 
