@@ -169,7 +169,7 @@ class Fleet:
         self.logs = launch.out / "logs"
         self.logs.mkdir(parents=True, exist_ok=True)
         self.kills: list[dict] = []
-        self.world_cmd: list[str] = []
+        self.world_ep = ""  # the endpoint the world process listens on (the robots connect to it)
         self.restarts: list[dict] = []
         self.stopping = False  # the launcher asked the world to end the run
         self.relays: dict[int, Child] = {}  # robot id -> its link relay
@@ -213,10 +213,8 @@ class Fleet:
         # launcher's router, through which the launcher and 'fleet kill/join' reach the run.
         # With a link spec the robots connect to a relay each, which forwards to the world's port.
         proto = la.link.transport if la.link is not None else "tcp"
-        world_ep = f"{proto}/127.0.0.1:{free_port()}"
-        self.world_cmd = python_module("fleet.world_node", *settings_argv(la.world_settings(self.run)),
-                                       *option_words(listen=[world_ep], connect=self.endpoints))
-        self.world = self.spawn("world", self.world_cmd)
+        self.world_ep = world_ep = f"{proto}/127.0.0.1:{free_port()}"
+        self.world = self.spawn("world", self.world_command())
         for u in range(la.robots):
             ep = self.spawn_relay(u, proto, world_ep) if la.relayed else world_ep
             self.spawn(f"robot-{u}", python_module("fleet.robot_node", *settings_argv(la.robot_settings(self.run, u)),
@@ -228,6 +226,12 @@ class Fleet:
             print(f"fleet: Foxglove live on ws://127.0.0.1:{la.foxglove_port} (Foxglove: Open connection, "
                   f"Foxglove WebSocket)", file=sys.stderr, flush=True)
         self.write_info()
+
+    def world_command(self, resume: Path | None = None) -> list[str]:
+        """The world process's command line (``resume``: a restart from this saved state)."""
+        world = replace(self.launch.world_settings(self.run), resume=resume)
+        return python_module("fleet.world_node", *settings_argv(world),
+                             *option_words(listen=[self.world_ep], connect=self.endpoints))
 
     def spawn_relay(self, robot: int, proto: str, world_ep: str) -> str:
         """Start robot ``robot``'s link relay to ``world_ep``; the endpoint the robot connects to instead."""
@@ -324,7 +328,7 @@ class Fleet:
             return False
         self.restarts.append({"pid": self.world.proc.pid, "signal": signal.Signals(-rc).name, "coverage": coverage,
                               "elapsed_s": elapsed})
-        self.world = self.spawn(f"world-{len(self.restarts)}", [*self.world_cmd, *option_words(resume=state)])
+        self.world = self.spawn(f"world-{len(self.restarts)}", self.world_command(resume=state))
         self.say(f"world process died ({signal.Signals(-rc).name}); restarted from {state} "
                  f"(pid {self.world.proc.pid})")
         self.write_info()
