@@ -17,47 +17,54 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.config import NOISE_RATE as NOISE_RATE  # re-exported (tests check it against agents.maddpg)
+from agents.config import Config, ScorerConfig
 from agents.explore import ExploreConfig, Explorer
 from agents.observation import ObsSpec
-from agents.policies import DEFAULT_POLICY, POLICIES, make_policy
+from agents.policies import make_policy
 from fleet import report
-from fleet.options import NOISE_RATE as NOISE_RATE  # re-exported (tests check it against agents.maddpg)
+from fleet.arena import TrainingSettings, add_arena_arguments, add_training_arguments
 from fleet.options import (
+    DT,
+    FOXGLOVE_PORT,
     TOKEN_ENV,
     Many,
     add_endpoints_argument,
-    add_rosbag_arguments,
-    add_run_arguments,
-    add_training_arguments,
+    add_options,
     add_verbosity_arguments,
-    add_watch_arguments,
-    add_world_arguments,
     nonnegative_float,
     nonnegative_int,
+    option_values,
     option_words,
-    parse_cell,
     port,
     positive_float,
     positive_int,
-    probability,
+    settings_argv,
+    settings_from,
     setup_logging,
     verbosity,
 )
 from fleet.rosbag import open_map
+from fleet.settings import (
+    POLICY_OPTIONS,
+    ROSBAG_OPTIONS,
+    RUN_OPTIONS,
+    LiveSettings,
+    RobotSettings,
+    WatchSettings,
+    WorldSettings,
+    add_policy_arguments,
+    add_robot_arguments,
+    add_rosbag_arguments,
+    add_run_arguments,
+    add_watch_arguments,
+    add_world_arguments,
+)
 from world.maps import MapError, bundled_maps, check_starts, load_map, random_starts
 from world.sim import World, WorldConfig
 from world.splits import load_maps
 
 EVAL_JITTER = 5  # cells: training evaluations move fixed starts this far, as Table I's seeds 1-4 do
-
-
-def add_policy_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--policy", default=DEFAULT_POLICY, choices=sorted(POLICIES),
-                   help=f"exploration policy (default {DEFAULT_POLICY})")
-    p.add_argument("--min-frontier", type=positive_int, default=5, help="minimum frontier cluster size")
-    p.add_argument("--redecide-distance", type=nonnegative_float, default=0.0,
-                   help="also re-decide after this many cells of travel (0: off)")
-    p.add_argument("--weights", type=Path, help="learned policies: a folder of actor_<u>.npz files (or one file)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -81,11 +88,10 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=fmt)
     add_run_arguments(u)
     add_policy_arguments(u)
-    u.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep",
-                   help="lockstep: deterministic, same result as 'fleet explore'; realtime: robots run free")
+    add_options(u, WorldSettings, ["clock"])
     u.add_argument("--speeds", type=nonnegative_float, nargs="+", action=Many, default=[],
                    help="realtime: cells per second of each robot (cycled); default as fast as possible")
-    u.add_argument("--tick", type=positive_float, default=0.02, help="realtime: seconds per world step")
+    add_options(u, WorldSettings, ["tick_s"])
     u.add_argument("--kill", action="append", default=[], metavar="ID@WHEN",
                    help="SIGKILL robot ID (or the world: world@0.5, restarted from its saved state) when coverage "
                         "reaches WHEN (0.4) or after WHEN seconds (20s); repeatable")
@@ -95,13 +101,14 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--partition", action="append", default=[], metavar="ID@WHEN:SECONDS",
                    help="stall robot ID's link WHEN seconds into the run for SECONDS, then heal it "
                         "(ID@WHEN:SECONDS:cut closes its connections instead); repeatable")
-    u.add_argument("--dashboard", type=port, nargs="?", const=8765, default=None, metavar="PORT",
-                   help="serve a live web dashboard on 127.0.0.1:PORT (default 8765); the token that guards kill "
-                        f"and add is ${TOKEN_ENV} if set, else a fresh random one")
-    u.add_argument("--foxglove", type=port, nargs="?", const=8766, default=None, metavar="PORT",
+    u.add_argument("--dashboard", type=port, nargs="?", const=WatchSettings.port, default=None, metavar="PORT",
+                   help=f"serve a live web dashboard on 127.0.0.1:PORT (default {WatchSettings.port}); the token that "
+                        f"guards kill and add is ${TOKEN_ENV} if set, else a fresh random one")
+    u.add_argument("--foxglove", type=port, nargs="?", const=FOXGLOVE_PORT, default=None, metavar="PORT",
                    help="serve the run live to Foxglove (WebSocket, ROS 2 CDR: /map, poses, paths, /tf, coverage) "
-                        "on 127.0.0.1:PORT (default 8766)")
-    u.add_argument("--run", default="", help="run name (default: a fresh unique one)")
+                        f"on 127.0.0.1:PORT (default {FOXGLOVE_PORT})")
+    add_options(u, WorldSettings, ["run"], run={"required": False, "default": "",
+                                                "help": "run name (default: a fresh unique one)"})
     add_endpoints_argument(u, "--listen", "endpoints for the embedded router (default tcp/127.0.0.1:<free port>)",
                            default=[])
     add_endpoints_argument(u, "--connect", "use an existing Zenoh router instead", default=[])
@@ -117,8 +124,6 @@ def build_parser() -> argparse.ArgumentParser:
     w.set_defaults(func=lambda a: _module_main("fleet.world_node", a))
 
     r = sub.add_parser("robot", help="run one robot process (multi-host fleets)", formatter_class=fmt)
-    from fleet.robot_node import add_robot_arguments
-
     add_robot_arguments(r)
     r.set_defaults(func=lambda a: _module_main("fleet.robot_node", a))
 
@@ -134,10 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
     j = sub.add_parser("join", help="start an extra robot into a running fleet", formatter_class=fmt)
     add_fleet_locator(j)
     add_policy_arguments(j)
-    j.add_argument("--robot", type=nonnegative_int, help="robot id (default: the next free one)")
-    j.add_argument("--start", type=parse_cell, help="start cell R,C (default: a known free cell)")
-    j.add_argument("--speed", type=nonnegative_float, default=0.0, help="cells per second (0: as fast as possible)")
-    j.add_argument("--seed", type=nonnegative_int, default=0)
+    add_options(j, RobotSettings, ["robot", "start", "speed", "seed"],
+                robot={"required": False, "default": None, "help": "robot id (default: the next free one)"},
+                start={"help": "start cell R,C (default: a known free cell)"})
     j.set_defaults(func=cmd_join)
 
     t = sub.add_parser("train", help="train MADDPG or DDPG actors (in process, or --distributed over Zenoh)",
@@ -160,8 +164,6 @@ def build_parser() -> argparse.ArgumentParser:
 
     ar = sub.add_parser("arena", help="one training arena (a world and its robots) joining a trainer",
                         formatter_class=fmt)
-    from fleet.arena import add_arena_arguments
-
     add_arena_arguments(ar)
     ar.set_defaults(func=lambda args: _module_main("fleet.arena", args))
 
@@ -225,7 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=fmt)
     x.add_argument("dir", type=Path, help="the output folder of fleet explore / fleet up")
     x.add_argument("--rosbag", type=Path, required=True, metavar="BAG", help="the bag folder to write (must not exist)")
-    x.add_argument("--dt", type=positive_float, default=0.1, metavar="SECONDS", help="seconds per step (k -> k * dt)")
+    x.add_argument("--dt", type=positive_float, default=DT, metavar="SECONDS", help="seconds per step (k -> k * dt)")
     x.add_argument("--every", type=nonnegative_int, default=0, metavar="N",
                    help="steps between path messages (0: about 50 per robot over the run)")
     x.add_argument("--map-every", type=nonnegative_int, default=0, metavar="N",
@@ -238,13 +240,12 @@ def build_parser() -> argparse.ArgumentParser:
                                      "does (for ROS 2 nodes behind an rmw_zenohd router)", formatter_class=fmt)
     add_endpoints_argument(ro, "--connect", "the rmw_zenohd router, e.g. tcp/ROS_HOST:7447", required=True,
                            metavar="ENDPOINT")
-    ro.add_argument("--fleet", type=Path, help="the output folder of a running 'fleet up' (reads fleet.json)")
-    ro.add_argument("--run", default="", help="run name (instead of --fleet)")
+    add_fleet_locator(ro, connect=False)
     add_endpoints_argument(ro, "--fleet-connect", "the fleet's Zenoh endpoints (with --run; default: --connect, a "
                            "fleet on the same router)", default=[], metavar="ENDPOINT")
     ro.add_argument("--map", default=None, help="the run's map, for its resolution and origin")
     ro.add_argument("--domain", type=nonnegative_int, default=0, help="ROS_DOMAIN_ID of the topics")
-    ro.add_argument("--dt", type=positive_float, default=0.1, metavar="SECONDS", help="seconds per step (k -> k * dt)")
+    ro.add_argument("--dt", type=positive_float, default=DT, metavar="SECONDS", help="seconds per step (k -> k * dt)")
     ro.set_defaults(func=cmd_ros2)
 
     m = sub.add_parser("maps", help="list the bundled maps")
@@ -253,75 +254,28 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def training_arguments(args: argparse.Namespace) -> list[str]:
-    """:func:`add_training_arguments`'s values as command-line words, for spawning arenas."""
-    return option_words(map=list(args.map), generated=args.generated, robots=args.robots, seed=args.seed,
-                        obs=args.obs, obs_size=args.obs_size, obs_scales=list(args.obs_scales),
-                        max_steps=args.max_steps, max_moves=args.max_moves,
-                        direction_weight=args.direction_weight, penalty=args.penalty, start_jitter=args.start_jitter,
-                        info_weight=args.info_weight, noise_rate=args.noise_rate, starts=_cells(args.starts))
+    """:func:`add_training_arguments`' values as command-line words, for spawning arenas."""
+    return settings_argv(settings_from(TrainingSettings, args))
 
 
-def _cells(cells: list[tuple[int, int]] | None) -> list[str] | None:
-    """Cells as ``R,C`` words for a child's command line (None stays None)."""
-    return None if not cells else [f"{r},{c}" for r, c in cells]
+# The learner's options (agents.config): the scorer's own, the schedule, and the hyperparameters whose default
+# depends on the algorithm and --paper (given as None: the config's own default).
+SCORER_OPTIONS = ("temperature", "prior", "decide", "reward", "progress_weight", "teacher", "rollout_candidates",
+                  "label_prob", "rollout_tau", "rollout_steps", "select_on")
+SCHEDULE_OPTIONS = ("episodes", "eval_every", "eval_episodes")
+HYPER_OPTIONS = ("gamma", "tau", "lr_actor", "lr_critic", "utd", "batch_size", "envs")
+RUNTIME_OPTIONS = ("device", "torch_threads", "overlap")
 
 
 def add_learner_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--algo", choices=["maddpg", "ddpg", "scorer"], default="maddpg",
-                   help="scorer: the attention frontier scorer (agents/scorer.py; in process only)")
-    p.add_argument("--temperature", type=positive_float,
-                   help="scorer: softmax temperature of the relaxed choice and of exploration (default 0.5)")
-    p.add_argument("--prior", choices=["none", "cost_function", "cost_function@untuned"],
-                   help="scorer: a fixed linear score the network corrects; cost_function: the (tuned) cost "
-                        "function's trade-off on the candidate features, @untuned: with its constructor's "
-                        "weights (default none)")
-    p.add_argument("--decide", choices=["step", "goal"],
-                   help="scorer: re-decide every environment step, or only on reaching the goal or losing it as "
-                        "a frontier, as deployed robots do (default step)")
-    p.add_argument("--reward", choices=["gain", "team"],
-                   help="scorer: gain: the environment's per-robot reward (the paper's); team: the team's travel "
-                        "with coverage shaping, one reward for all robots (default gain)")
-    p.add_argument("--progress-weight", type=positive_float,
-                   help="scorer, --reward team: weight of the coverage potential (default 100)")
-    p.add_argument("--teacher", choices=["critic", "rollout"],
-                   help="scorer: critic: CTDE critics on the step reward; rollout: each labelled decision's "
-                        "best candidates rolled out to the target coverage with the prior (agents/scorer_rollout.py; "
-                        "default critic)")
-    p.add_argument("--rollout-candidates", type=positive_int,
-                   help="scorer, --teacher rollout: the prior's best candidates rolled out per label (default 3)")
-    p.add_argument("--label-prob", type=probability,
-                   help="scorer, --teacher rollout: chance that a decision is labelled (default 0.01)")
-    p.add_argument("--rollout-tau", type=positive_float,
-                   help="scorer, --teacher rollout: cells of team distance per unit of the target's logits "
-                        "(default 25)")
-    p.add_argument("--rollout-steps", type=positive_int,
-                   help="scorer, --teacher rollout: minibatch steps after each run (default 20)")
-    p.add_argument("--select-on", choices=("train", "validation"),
-                   help="scorer: pick out/best by evaluations on the training maps' draws, or on the validation "
-                        "maps of world.splits (2 and 4 robots, --eval-episodes start seeds each; the test maps "
-                        "stay unseen) (default train)")
-    p.add_argument("--episodes", type=positive_int, default=1000)
-    p.add_argument("--eval-every", type=positive_int, default=10, help="episodes between evaluations and checkpoints")
-    p.add_argument("--eval-episodes", type=positive_int, default=5,
-                   help="noise-free runs per evaluation (the best evaluation's actors are kept in OUT/best)")
-    # Hyperparameters: None means agents.maddpg.Config's default, the paper's (0.95, 0.6, 5e-5, 5e-5).
-    p.add_argument("--gamma", type=probability, help="discount of the return (default: the paper's 0.95)")
-    p.add_argument("--tau", type=probability, help="soft target update as in Algorithm 1: "
-                   "target = tau * online + (1 - tau) * target (default: the paper's 0.6)")
-    p.add_argument("--lr-actor", type=positive_float, help="actor learning rate (default: the paper's 5e-5)")
-    p.add_argument("--lr-critic", type=positive_float, help="critic learning rate (default: the paper's 5e-5)")
-    p.add_argument("--utd", type=positive_float, help="gradient updates per transition (default 0.25; the paper: 1)")
-    p.add_argument("--batch-size", type=positive_int, help="transitions per update (default: the paper's 50)")
-    p.add_argument("--envs", type=positive_int,
-                   help="in process: environments stepped together (default 8; the paper: 1)")
+    """``fleet train``'s and ``fleet trainer``'s learner options, from :mod:`agents.config`'s fields."""
+    add_options(p, Config, ["algo"], algo={"choices": [*Config.ALGOS, *ScorerConfig.ALGOS]})
+    add_options(p, ScorerConfig, SCORER_OPTIONS, **{name: {"default": None} for name in SCORER_OPTIONS})
+    add_options(p, Config, SCHEDULE_OPTIONS)
+    add_options(p, Config, HYPER_OPTIONS, **{name: {"default": None} for name in HYPER_OPTIONS})
     p.add_argument("--paper", action="store_true",
                    help="the paper's schedule: one environment, one update per transition (--envs 1 --utd 1)")
-    p.add_argument("--device", choices=["cpu", "cuda", "auto"], default="cpu",
-                   help="where the networks learn (auto: cuda when a GPU is present)")
-    p.add_argument("--torch-threads", type=positive_int, default=1,
-                   help="torch's threads (1: the other core steps the environments meanwhile)")
-    p.add_argument("--no-overlap", action="store_true",
-                   help="run the updates between environment steps instead of beside them (same results, slower)")
+    add_options(p, Config, RUNTIME_OPTIONS)
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/train-<algo>-s<seed>)")
     p.add_argument("--resume", type=Path, help="a checkpoint.pt to continue from")
     p.add_argument("--quiet", action="store_true")
@@ -329,10 +283,24 @@ def add_learner_arguments(p: argparse.ArgumentParser) -> None:
                    help="print episodes, transitions, updates, wall seconds and transitions/s as the last line")
 
 
-def add_fleet_locator(p: argparse.ArgumentParser) -> None:
+def learner_config(args: argparse.Namespace) -> Config:
+    """The learner's settings (an :class:`agents.config.Config`) that ``fleet train``'s options give; an option not
+    given keeps the algorithm's own default (``--paper``: the paper's schedule). ValueError if they do not fit."""
+    scorer = args.algo == "scorer"
+    given = option_values(Config, args, ["algo", "noise_rate", *SCHEDULE_OPTIONS, *HYPER_OPTIONS, *RUNTIME_OPTIONS])
+    if scorer:  # the scorer's own options; the other learners have none of them
+        given |= option_values(ScorerConfig, args, SCORER_OPTIONS)
+    kind = ScorerConfig if scorer else Config
+    return (kind.paper if args.paper else kind)(seed=args.seed, **{k: v for k, v in given.items() if v is not None})
+
+
+def add_fleet_locator(p: argparse.ArgumentParser, connect: bool = True) -> None:
+    """Which running fleet a command talks to: its output folder, or its run name and Zenoh endpoints (``connect``:
+    declare ``--connect`` for them; fleet ros2 has its own)."""
     p.add_argument("--fleet", type=Path, help="the output folder of a running 'fleet up' (reads fleet.json)")
     p.add_argument("--run", default="", help="run name (instead of --fleet)")
-    add_endpoints_argument(p, "--connect", "Zenoh endpoints (instead of --fleet)", default=[])
+    if connect:
+        add_endpoints_argument(p, "--connect", "Zenoh endpoints (instead of --fleet)", default=[])
 
 
 def locate(args: argparse.Namespace) -> tuple[str, list[str]]:
@@ -410,11 +378,10 @@ def cmd_join(args: argparse.Namespace) -> int:
         if raw is not None:
             used |= set(msg.decode(raw, msg.Status).alive)
         rid = max(used, default=-1) + 1
-    argv = option_words(weights=args.weights, run=run, connect=list(connect), robot=rid, policy=args.policy, join=True,
-                        min_frontier=args.min_frontier, redecide_distance=args.redecide_distance, speed=args.speed,
-                        seed=args.seed, start=None if args.start is None else f"{args.start[0]},{args.start[1]}")
+    robot = settings_from(RobotSettings, args, [*POLICY_OPTIONS, "start", "speed", "seed"], run=run, robot=rid,
+                          join=True)
     print(f"fleet: robot {rid} joining run {run}", file=sys.stderr)
-    return robot_main(argv)
+    return robot_main([*settings_argv(robot), *option_words(connect=list(connect))])
 
 
 def cmd_up(args: argparse.Namespace) -> int:
@@ -440,20 +407,14 @@ def cmd_up(args: argparse.Namespace) -> int:
             raise MapError(f"--starts gives {len(args.starts)} cells for {args.robots} robots")
         check_starts(truth, list(args.starts))
     out = args.out or Path("runs") / f"{truth.name}-{args.policy}-s{args.seed}-up"
-    world_args = option_words(map=args.map, seed=args.seed, clock=args.clock, sensor_range=args.sensor_range,
-                              fusion_period=args.fusion_period, comm_range=args.comm_range, drop_rate=args.drop_rate,
-                              target_coverage=args.target_coverage, max_steps=args.max_steps, tick=args.tick,
-                              starts=_cells(args.starts), keep_largest=args.keep_largest, no_plot=args.no_plot)
-    if args.rosbag is not None:
+    world = settings_from(WorldSettings, args, [*RUN_OPTIONS, "clock", "tick_s", *ROSBAG_OPTIONS])
+    if world.rosbag is not None:
         from fleet.world_core import check_bag_path
 
-        bag = args.rosbag.resolve()  # the world process may run elsewhere one day; here it shares our folder
-        check_bag_path(bag)  # fail here, before spawning anything
-        world_args += option_words(rosbag=bag, rosbag_every=args.rosbag_every,
-                                   rosbag_path_every=args.rosbag_path_every, rosbag_dt=args.rosbag_dt)
-    robot_args = option_words(min_frontier=args.min_frontier, redecide_distance=args.redecide_distance,
-                              weights=args.weights)
-    launch = Launch(robots=args.robots, policy=args.policy, out=out, world_args=world_args, robot_args=robot_args,
+        world.rosbag = world.rosbag.resolve()  # the world process may run elsewhere one day; here it shares our folder
+        check_bag_path(world.rosbag)  # fail here, before spawning anything
+    launch = Launch(robots=args.robots, policy=args.policy, out=out, world=world,
+                    robot=settings_from(RobotSettings, args, POLICY_OPTIONS),
                     speeds=args.speeds, run=args.run, listen=args.listen, connect=args.connect, kills=kills,
                     quiet=args.quiet, timeout_s=args.timeout, dashboard_port=args.dashboard, link=link,
                     partitions=partitions, link_seed=args.seed, foxglove_port=args.foxglove, map=str(args.map))
@@ -473,9 +434,8 @@ def cmd_up(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from agents.actor_numpy import NumpyActor
-    from agents.env import EnvConfig, ExplorationEnv
-    from agents.maddpg import CheckpointError, Config, resolve_device, train
-    from agents.scorer import ScorerConfig
+    from agents.env import ExplorationEnv
+    from agents.maddpg import CheckpointError, resolve_device, train
     from agents.scorer import train as train_scorer
     from agents.scorer_numpy import NumpyScorer
     from agents.scorer_rollout import train as train_rollout
@@ -489,31 +449,18 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.starts:
         for truth in maps:
             check_starts(truth, list(args.starts))
-    env_cfg = EnvConfig(n_robots=args.robots, obs=args.obs, obs_size=args.obs_size,
-                        obs_scales=tuple(args.obs_scales), max_steps=args.max_steps,
-                        max_moves=args.max_moves, direction_weight=args.direction_weight, penalty=args.penalty,
-                        info_weight=args.info_weight, starts=tuple(args.starts) if args.starts else None,
-                        start_jitter=args.start_jitter)
+    training = settings_from(TrainingSettings, args)
+    env_cfg = training.env_config()
     # Fixed starts: evaluation moves them up to EVAL_JITTER cells (as Table I's seeds 1-4 do), so the
     # best checkpoint (out/best) is not picked on the very episode it will be tested on.
     eval_env = ExplorationEnv(maps, replace(env_cfg, start_jitter=EVAL_JITTER), seed=args.seed + 1)
-    hyper = {k: getattr(args, k) for k in ("gamma", "tau", "lr_actor", "lr_critic", "utd", "batch_size", "envs")
-             if getattr(args, k) is not None}
     scorer = args.algo == "scorer"
     if scorer and getattr(args, "distributed", False):
         print("fleet train: error: --algo scorer trains in process only (no --distributed, no fleet trainer)",
               file=sys.stderr)
         return 2
-    for k in ("temperature", "prior", "decide", "reward", "progress_weight", "teacher", "rollout_candidates",
-              "label_prob", "rollout_tau", "rollout_steps", "select_on"):
-        if scorer and getattr(args, k) is not None:
-            hyper[k] = getattr(args, k)
-    kind = ScorerConfig if scorer else Config
-    make = kind.paper if args.paper else kind
     try:
-        cfg = make(algo=args.algo, episodes=args.episodes, seed=args.seed, eval_every=args.eval_every,
-                   eval_episodes=args.eval_episodes, noise_rate=args.noise_rate, device=args.device,
-                   torch_threads=args.torch_threads, overlap=not args.no_overlap, **hyper)
+        cfg = learner_config(args)
         resolve_device(cfg.device)
     except (ValueError, RuntimeError) as exc:
         print(f"fleet train: error: {exc}", file=sys.stderr)
@@ -552,7 +499,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM: checkpoint, stop the arenas
             listen = args.listen or [f"tcp/127.0.0.1:{free_port()}"]
             summary = serve({"cfg": cfg, "eval_env": eval_env, "run": args.run, "out": out, "resume": args.resume},
-                            listen, [], args.arenas, training_arguments(args), progress)
+                            listen, [], args.arenas, settings_argv(training), progress)
             episodes, transitions, updates = summary["episodes"], summary["transitions"], summary["updates"]
             done = (f"{summary['transitions']} transitions ({summary['transitions_per_s']:.1f}/s), "
                     f"{summary['updates']} updates ({summary['updates_per_s']:.1f}/s)")
@@ -699,8 +646,8 @@ def cmd_ros2(args: argparse.Namespace) -> int:
         run, fleet_connect = args.run, args.fleet_connect or args.connect
     else:
         raise MapError("say which fleet: --fleet DIR, or --run NAME [--fleet-connect ENDPOINT]")
-    return live_main(option_words(run=run, connect=list(fleet_connect), map=args.map, ros2=list(args.connect),
-                                  domain=args.domain, dt=args.dt))
+    return live_main(settings_argv(LiveSettings(run=run, connect=list(fleet_connect), map=args.map,
+                                                ros2=list(args.connect), domain=args.domain, dt=args.dt)))
 
 
 def cmd_explore(args: argparse.Namespace) -> int:

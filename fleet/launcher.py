@@ -22,14 +22,15 @@ import subprocess
 import sys
 import time
 import uuid
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from urllib.parse import quote
 
 from fleet import messages as msg
 from fleet import report
-from fleet.link import MECHANISM, LinkSpec, Partition
-from fleet.options import TOKEN_ENV, option_words
+from fleet.link import MECHANISM, LinkSettings, LinkSpec, Partition
+from fleet.options import TOKEN_ENV, option_words, settings_argv
+from fleet.settings import LiveSettings, RobotSettings, WatchSettings, WorldSettings
 from fleet.spawn import python_module, reap, spawn
 from fleet.transport import LINK_TLS_ENV, Node, free_port, make_config
 
@@ -119,8 +120,8 @@ class Launch:
     robots: int
     policy: str
     out: Path
-    world_args: list[str]
-    robot_args: list[str] = field(default_factory=list)
+    world: WorldSettings = field(default_factory=WorldSettings)  # its run, robots, out and policy: the launch's
+    robot: RobotSettings = field(default_factory=RobotSettings)  # every robot's; its run, id, policy, speed: ours
     speeds: list[float] = field(default_factory=list)
     run: str = ""
     listen: list[str] = field(default_factory=list)
@@ -141,6 +142,15 @@ class Launch:
     foxglove_port: int | None = None  # serve the run live to Foxglove (fleet.live) on 127.0.0.1:PORT
     map: str = ""  # the run's --map (the Foxglove server reads its resolution and origin)
 
+    def world_settings(self, run: str) -> WorldSettings:
+        """The world process's settings in run ``run``: ``world`` with this launch's robots, folder and policy."""
+        return replace(self.world, run=run, robots=self.robots, out=self.out, policy=self.policy)
+
+    def robot_settings(self, run: str, robot: int) -> RobotSettings:
+        """Robot ``robot``'s settings in run ``run``: ``robot`` with its id, the policy and its speed."""
+        speed = self.speeds[robot % len(self.speeds)] if self.speeds else 0.0
+        return replace(self.robot, run=run, robot=robot, policy=self.policy, speed=speed)
+
 
 class Fleet:
     """One run's processes on this host and the Zenoh session the launcher watches them with."""
@@ -159,7 +169,7 @@ class Fleet:
         self.logs = launch.out / "logs"
         self.logs.mkdir(parents=True, exist_ok=True)
         self.kills: list[dict] = []
-        self.world_cmd: list[str] = []
+        self.world_ep = ""  # the endpoint the world process listens on (the robots connect to it)
         self.world_env: dict[str, str] | None = None  # what the world's environment adds (restarts too)
         self.restarts: list[dict] = []
         self.stopping = False  # the launcher asked the world to end the run
@@ -187,8 +197,8 @@ class Fleet:
         # The dashboard starts first: one that cannot serve stops the run before it begins.
         if la.dashboard_port is not None:
             token = os.environ.get(TOKEN_ENV) or secrets.token_urlsafe(12)
-            dash = self.spawn("dashboard", python_module("fleet.dashboard", *option_words(
-                run=self.run, connect=self.endpoints, port=la.dashboard_port)), env={TOKEN_ENV: token})
+            dash = self.spawn("dashboard", python_module("fleet.dashboard", *settings_argv(WatchSettings(
+                run=self.run, connect=self.endpoints, port=la.dashboard_port))), env={TOKEN_ENV: token})
             self.await_dashboard(dash, la.dashboard_port)
             print(f"fleet: dashboard on http://127.0.0.1:{la.dashboard_port}/?token={quote(token, safe='')} "
                   f"(the token guards kill and add)", file=sys.stderr, flush=True)
@@ -196,27 +206,22 @@ class Fleet:
         # begin stepping than it takes to serve, so it misses nothing and adds no start-up time.
         fox = None
         if la.foxglove_port is not None:
-            fox = self.spawn("foxglove", python_module("fleet.live", *option_words(
+            fox = self.spawn("foxglove", python_module("fleet.live", *settings_argv(LiveSettings(
                 run=self.run, connect=self.endpoints, map=la.map or None, foxglove=la.foxglove_port,
-                until_done=True)))
+                until_done=True))))
         # The world listens on a port of its own and the robots connect to it directly: one
         # hop per message instead of two through the router. The world also joins the
         # launcher's router, through which the launcher and 'fleet kill/join' reach the run.
         # With a link spec the robots connect to a relay each, which forwards to the world's port.
         proto = la.link.transport if la.link is not None else "tcp"
-        world_ep = f"{proto}/127.0.0.1:{free_port()}"
+        self.world_ep = world_ep = f"{proto}/127.0.0.1:{free_port()}"
         env = self.link_tls() if proto == "quic" else None
-        self.world_cmd = python_module("fleet.world_node", *option_words(
-            run=self.run, listen=[world_ep], connect=self.endpoints, robots=la.robots, out=la.out,
-            policy_name=la.policy), *la.world_args)
         self.world_env = env
-        self.world = self.spawn("world", self.world_cmd, env=env)
+        self.world = self.spawn("world", self.world_command(), env=env)
         for u in range(la.robots):
-            speed = la.speeds[u % len(la.speeds)] if la.speeds else 0.0
             ep = self.spawn_relay(u, proto, world_ep) if la.relayed else world_ep
-            self.spawn(f"robot-{u}", python_module("fleet.robot_node", *option_words(
-                run=self.run, connect=[ep], robot=u, policy=la.policy, speed=speed), *la.robot_args), robot=u,
-                env=env)
+            self.spawn(f"robot-{u}", python_module("fleet.robot_node", *settings_argv(la.robot_settings(self.run, u)),
+                                                   *option_words(connect=[ep])), robot=u, env=env)
         if fox is not None:
             from fleet.live import ready_key
 
@@ -237,13 +242,19 @@ class Fleet:
 
         return {LINK_TLS_ENV: str(make_test_set(self.launch.out / "link-tls", hosts=["127.0.0.1", "localhost"]))}
 
+    def world_command(self, resume: Path | None = None) -> list[str]:
+        """The world process's command line (``resume``: a restart from this saved state)."""
+        world = replace(self.launch.world_settings(self.run), resume=resume)
+        return python_module("fleet.world_node", *settings_argv(world),
+                             *option_words(listen=[self.world_ep], connect=self.endpoints))
+
     def spawn_relay(self, robot: int, proto: str, world_ep: str) -> str:
         """Start robot ``robot``'s link relay to ``world_ep``; the endpoint the robot connects to instead."""
         ep = f"{proto}/127.0.0.1:{free_port()}"
         spec = self.launch.link or LinkSpec()
         cut = any(p.robot == robot and p.cut for p in self.launch.partitions)
-        self.relays[robot] = self.spawn(f"link-{robot}", python_module("fleet.link", *option_words(
-            listen=ep, to=world_ep, spec=spec.text(), seed=self.launch.link_seed * 1009 + robot, cut=cut)))
+        self.relays[robot] = self.spawn(f"link-{robot}", python_module("fleet.link", *settings_argv(LinkSettings(
+            listen=ep, to=world_ep, spec=spec.text(), seed=self.launch.link_seed * 1009 + robot, cut=cut))))
         return ep
 
     def partition_step(self, running: float) -> None:
@@ -345,8 +356,7 @@ class Fleet:
             return False
         self.restarts.append({"pid": self.world.proc.pid, "signal": signal.Signals(-rc).name, "coverage": coverage,
                               "elapsed_s": elapsed})
-        self.world = self.spawn(f"world-{len(self.restarts)}", [*self.world_cmd, *option_words(resume=state)],
-                                env=self.world_env)
+        self.world = self.spawn(f"world-{len(self.restarts)}", self.world_command(resume=state), env=self.world_env)
         self.say(f"world process died ({signal.Signals(-rc).name}); restarted from {state} "
                  f"(pid {self.world.proc.pid})")
         self.write_info()

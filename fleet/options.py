@@ -2,25 +2,28 @@
 
 Value types for argparse (a bad number exits 2 with a clear message instead of starting a
 run that cannot work), the :class:`Many` list action, and :func:`option_words`, which
-writes the command lines of child processes; and the option groups that a process and the
-``fleet`` CLI share (a world's, a dashboard's, a trainer's and its arenas'), so that a process
-module never imports the CLI. It sits at the bottom of ``fleet/``: it imports nothing else
-from the package.
+writes the command lines of child processes; settings dataclasses as options
+(:func:`add_options`, :func:`settings_from`, :func:`settings_argv`: a field's default, help and
+value type are written once, on the field, and the parser, the settings a process builds from
+it and the command line a parent writes for it all follow from that); and the option groups
+that a process and the ``fleet`` CLI share, so that a process module never imports the CLI. It
+sits at the bottom of ``fleet/``: it imports nothing else from the package.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import math
 import sys
-from collections.abc import Sequence
+import types
+import typing
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
-from agents.observation import DIRECTION_WEIGHT, EGO_SCALES, OBS_KINDS
 from world.grid import Cell
-from world.sensor import DEFAULT_RANGE
 
 TOKEN_ENV = "FLEET_TOKEN"  # the dashboard's kill/add token: the environment keeps it out of ps listings
 
@@ -32,6 +35,12 @@ def parse_cell(text: str) -> Cell:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected ROW,COL (two integers), got {text!r}") from None
     return r, c
+
+
+def format_cell(cell: Cell) -> str:
+    """(60, 60) -> ``"60,60"``: the inverse of :func:`parse_cell`, for a child's command line."""
+    r, c = cell
+    return f"{r},{c}"
 
 
 def _int(text: str) -> int:
@@ -138,6 +147,170 @@ def option_words(**options: object) -> list[str]:
     return words
 
 
+# ---------------------------------------------------------------- settings dataclasses as options
+#
+# A field is a command-line option when its metadata has a "help" key (None: an option without help
+# text). The metadata is a plain dict, so agents/ can declare its own settings without importing fleet/.
+# Keys: "help"; "flag" (default --<field-name>); "type" (a value type above; Path fields get Path);
+# "check" ("positive", "nonnegative" or "probability": the value type for the field's int or float);
+# "negate" (a bool field true by default, given as a --no-... flag); anything else goes to add_argument
+# (choices, metavar, required, ...). A list or tuple field takes one or more values (Many).
+
+T = TypeVar("T")
+
+_CHECKS: dict[tuple[str, type], Callable[[str], Any]] = {
+    ("positive", int): positive_int, ("positive", float): positive_float,
+    ("nonnegative", int): nonnegative_int, ("nonnegative", float): nonnegative_float,
+    ("probability", float): probability,
+}
+_SHOW: dict[Callable[[str], Any], Callable[[Any], str]] = {parse_cell: format_cell}  # a value type's inverse
+_OWN_KEYS = {"help", "flag", "type", "check", "negate"}
+
+
+def opt(help: str | None = None, **spec: Any) -> dict[str, Any]:
+    """A settings field's option metadata: ``field(default=..., metadata=opt("help text", ...))``."""
+    return {"help": help, **spec}
+
+
+def like(cls: type, name: str, **spec: Any) -> Any:
+    """A field with the default and option metadata of ``cls``'s field ``name`` (``spec`` adds or replaces
+    metadata keys): one declaration for a setting that two dataclasses hold."""
+    f = next(f for f in dataclasses.fields(cls) if f.name == name)
+    meta = {**f.metadata, **spec}
+    if f.default_factory is not dataclasses.MISSING:
+        return dataclasses.field(default_factory=f.default_factory, metadata=meta)
+    return dataclasses.field(default=f.default, metadata=meta)
+
+
+@dataclasses.dataclass(frozen=True)
+class Option:
+    """One settings field as a command-line option: what :func:`add_options` declares and
+    :func:`settings_argv` writes."""
+
+    name: str  # the field
+    flag: str
+    dest: str  # the parsed Namespace's attribute (from the flag, as argparse names it)
+    kwargs: dict[str, Any]  # for add_argument
+    default: Any  # the parser's default, as the field holds it
+    many: bool
+    negate: bool
+    tuple_: bool  # the field holds a tuple (the parser gives a list)
+    show: Callable[[Any], str]
+
+    def value(self, parsed: Any) -> Any:
+        """The field's value for what the parser gave."""
+        if self.negate:
+            return not parsed
+        if self.many and parsed is not None:
+            return tuple(parsed) if self.tuple_ else list(parsed)
+        return parsed
+
+    def words(self, value: Any, every: bool = False) -> list[str]:
+        """``value`` as command-line words that parse back to it (none for the default, unless ``every``)."""
+        required = self.kwargs.get("required", False)
+        if value == self.default and not every and not required:
+            return []
+        if self.kwargs.get("action") == "store_true":
+            return [self.flag] if value != self.negate else []  # the flag off is the parser's default
+        if value is None or (self.many and not value):
+            if value == self.default and not required:
+                return []
+            raise ValueError(f"{self.flag}: {value!r} cannot be written as a command line")
+        if self.many:
+            return [f"{self.flag}={self.show(v)}" for v in value]
+        return [f"{self.flag}={self.show(value)}"]
+
+
+def _unwrap(hint: Any) -> Any:
+    """``X | None`` -> ``X``."""
+    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return args[0] if len(args) == 1 else hint
+    return hint
+
+
+def options(cls: type) -> dict[str, Option]:
+    """The option fields of settings dataclass ``cls``, in field order."""
+    hints = typing.get_type_hints(cls)
+    out: dict[str, Option] = {}
+    for f in dataclasses.fields(cls):
+        if "help" not in f.metadata:
+            continue
+        meta = f.metadata
+        hint = _unwrap(hints[f.name])
+        origin, args = typing.get_origin(hint), typing.get_args(hint)
+        many = origin is list or (origin is tuple and len(args) == 2 and args[1] is Ellipsis)  # not a Cell
+        item = args[0] if many else hint
+        default: Any = None
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        kwargs = {k: v for k, v in meta.items() if k not in _OWN_KEYS}
+        kwargs["help"] = meta["help"]
+        flag = meta.get("flag", "--" + f.name.replace("_", "-"))
+        negate = bool(meta.get("negate"))
+        if item is bool:
+            kwargs["action"] = "store_true"
+            if negate != (default is True):
+                raise TypeError(f"{cls.__name__}.{f.name}: a bool option is false by default, or negated")
+        else:
+            value_type = meta.get("type")
+            if value_type is None and "check" in meta:
+                value_type = _CHECKS[meta["check"], item]
+            if value_type is None and item is Path:
+                value_type = Path
+            if value_type is None and item in (int, float):
+                raise TypeError(f"{cls.__name__}.{f.name}: a number needs a checked type ('check' or 'type')")
+            if value_type is not None:
+                kwargs["type"] = value_type
+            kwargs["default"] = None if meta.get("required") else list(default) if many and default is not None \
+                else default
+            if many:
+                kwargs.update(nargs="+", action=Many)
+        show = _SHOW.get(kwargs.get("type"), str)
+        out[f.name] = Option(f.name, flag, flag[2:].replace("-", "_"), kwargs, default, many, negate,
+                             many and origin is tuple, show)
+    return out
+
+
+def add_options(p: argparse.ArgumentParser | argparse._ArgumentGroup, cls: type,
+                names: Sequence[str] | None = None, **overrides: dict[str, Any]) -> None:
+    """Declare ``cls``'s option fields on ``p`` (``names``: these, in this order; default all in field order).
+
+    ``overrides`` maps a field to ``add_argument`` keywords that differ in this command (its help, default or
+    ``required``); a child process's own parser takes none, so :func:`settings_argv` writes what it reads.
+    """
+    opts = options(cls)
+    for name in names if names is not None else list(opts):
+        o = opts[name]
+        p.add_argument(o.flag, **{**o.kwargs, **overrides.get(name, {})})
+
+
+def option_values(cls: type, args: argparse.Namespace, names: Sequence[str] | None = None) -> dict[str, Any]:
+    """``cls``'s field values that the parsed options give (those of ``names``, default every one ``args`` has)."""
+    parsed = vars(args)
+    return {o.name: o.value(parsed[o.dest]) for o in options(cls).values()
+            if (names is None or o.name in names) and o.dest in parsed}
+
+
+def settings_from(cls: type[T], args: argparse.Namespace, names: Sequence[str] | None = None, **values: Any) -> T:
+    """A ``cls`` from the parsed options (those of ``names``, default every one ``args`` has) and ``values``."""
+    return cls(**{**option_values(cls, args, names), **values})
+
+
+def settings_argv(settings: object, names: Sequence[str] | None = None, *, every: bool = False) -> list[str]:
+    """``settings``' option fields (those of ``names``, default all) as command-line words for a child process.
+
+    Only values that differ from the default are written, unless ``every``; the child's parser (declared with
+    :func:`add_options`) and :func:`settings_from` give the same settings back. Every value is written as
+    ``--name=value``, as :func:`option_words` does, so a value that starts with '-' stays a value.
+    """
+    opts = options(type(settings))
+    return [w for name in (names if names is not None else list(opts))
+            for w in opts[name].words(getattr(settings, name), every)]
+
+
 class _Stderr(logging.Handler):
     """Plain lines on whatever ``sys.stderr`` is when a record comes (pytest's capture too)."""
 
@@ -203,105 +376,5 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
 
 
 DEFAULT_MAP = "office"  # the map of a run given none
-NOISE_RATE = 0.1  # the paper's; agents.maddpg.Config.noise_rate (not imported here: it needs torch)
-
-
-def add_run_arguments(p: argparse.ArgumentParser) -> None:
-    """Options shared by every command that runs an exploration."""
-    p.add_argument("--map", default=DEFAULT_MAP,
-                   help="a map file (.yaml map_server, .pgm, .png) or a bundled map name (see 'fleet maps')")
-    p.add_argument("--robots", type=positive_int, default=2, help="number of robots")
-    p.add_argument("--starts", type=parse_cell, nargs="+", action=Many, metavar="R,C",
-                   help="start cells (row,col), one per robot; default: drawn from the free cells by the seed")
-    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed for the start cells")
-    p.add_argument("--out", type=Path, help="output folder (default runs/<map>-<policy>-s<seed>)")
-    p.add_argument("--sensor-range", type=positive_int, default=DEFAULT_RANGE, help="sensor range in cells")
-    p.add_argument("--fusion-period", type=nonnegative_int, default=1, help="steps between map fusions (0: never)")
-    p.add_argument("--comm-range", type=nonnegative_float, default=0.0,
-                   help="degraded links: robots farther apart (cells) exchange no maps (0: unlimited)")
-    p.add_argument("--drop-rate", type=probability, default=0.0,
-                   help="degraded links: probability that a robot's link fails for one fusion round")
-    p.add_argument("--target-coverage", type=positive_float, default=0.98, help="coverage that ends the run")
-    p.add_argument("--max-steps", type=nonnegative_int, default=0, help="step limit (0: derived from the map size)")
-    p.add_argument("--keep-largest", action="store_true",
-                   help="if free space is not connected, keep its largest component")
-    p.add_argument("--no-plot", action="store_true", help="skip map.png and coverage.png")
-
-
-def add_world_arguments(p: argparse.ArgumentParser) -> None:
-    """Options of the world-simulator process (``fleet world``)."""
-    add_run_arguments(p)
-    p.add_argument("--run", required=True, help="run name (the key-expression prefix fleet/<run>/)")
-    add_zenoh_arguments(p)
-    p.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
-    p.add_argument("--tick", type=positive_float, default=0.02, help="realtime: seconds per world step")
-    p.add_argument("--startup-timeout", type=positive_float, default=120.0, help="seconds to wait for the robots")
-    p.add_argument("--policy-name", default="", help="policy name for the results (informational)")
-    p.add_argument("--state-every", type=nonnegative_int, default=25,
-                   help="steps between saves of the world's state to OUT/world_state.npz (0: never)")
-    p.add_argument("--state-interval", type=nonnegative_float, default=0.5,
-                   help="and at least this many seconds between two saves (the first comes after --state-every steps)")
-    p.add_argument("--resume", type=Path, default=None,
-                   help="continue a run from a saved world state (after the world process died)")
-    add_rosbag_arguments(p, "what the world completes each step (a resumed world: BAG.1, BAG.2, ...)")
-
-
-def add_rosbag_arguments(p: argparse.ArgumentParser, what: str = "the run") -> None:
-    """``--rosbag`` and its periods (``fleet explore``, ``fleet up``, ``fleet world``)."""
-    p.add_argument("--rosbag", type=Path, metavar="BAG",
-                   help=f"also record {what} live as a ROS 2 bag folder (MCAP; see fleet/rosbag.py for the topics)")
-    p.add_argument("--rosbag-every", type=positive_int, default=10, metavar="N",
-                   help="with --rosbag: steps between /map messages (poses, tf, coverage every step)")
-    p.add_argument("--rosbag-path-every", type=positive_int, default=100, metavar="N",
-                   help="with --rosbag: steps between path messages (each holds the whole path so far)")
-    p.add_argument("--rosbag-dt", type=positive_float, default=0.1, metavar="SECONDS",
-                   help="with --rosbag: seconds per step (step k is stamped k * dt)")
-
-
-def add_watch_arguments(p: argparse.ArgumentParser) -> None:
-    """Options of ``fleet watch`` (the dashboard process)."""
-    p.add_argument("--run", required=True, help="the fleet's run name")
-    add_endpoints_argument(p, "--connect", "the fleet's Zenoh endpoints", required=True)
-    p.add_argument("--host", default="127.0.0.1", help="address to serve on (loopback by default)")
-    p.add_argument("--port", type=port, default=8765)
-    p.add_argument("--token", default=None,
-                   help=f"the kill/add token (default: ${TOKEN_ENV}, which keeps it out of ps listings, else a fresh "
-                        "random one)")
-    p.add_argument("--foxglove", type=port, nargs="?", const=8766, default=None, metavar="PORT",
-                   help="also serve the run live to Foxglove (WebSocket, ROS 2 CDR) on HOST:PORT (default 8766)")
-    p.add_argument("--map", default=None, help="with --foxglove: the run's map, for its resolution and origin")
-
-
-def add_training_arguments(p: argparse.ArgumentParser) -> None:
-    """The environment options that a trainer and its arenas share (they must agree on them)."""
-    p.add_argument("--run", default="train", help="distributed: the run name (key prefix fleet/<run>/)")
-    p.add_argument("--map", nargs="+", action=Many, default=["generated"],
-                   help="map files or bundled names, a folder of .yaml maps, 'generated' (seeded 250x250 layouts) or "
-                        "'generated-varied' (the same seeds at their own sizes, 100-400 a side)")
-    p.add_argument("--generated", type=positive_int, default=20, help="how many generated maps 'generated' means")
-    p.add_argument("--robots", type=positive_int, default=2)
-    p.add_argument("--starts", type=parse_cell, nargs="+", action=Many, metavar="R,C",
-                   help="fixed start cells (default: random)")
-    p.add_argument("--seed", type=nonnegative_int, default=0)
-    p.add_argument("--obs", choices=OBS_KINDS, default="pooled",
-                   help="what an actor observes: 'pooled', the whole local map pooled plus the robot's location (the "
-                        "paper's), or 'egocentric', robot-centred crops at --obs-scales (the same meaning on any map)")
-    p.add_argument("--obs-size", type=positive_int, default=24,
-                   help="observation size: cells a side of the pooled map, or of each egocentric scale")
-    p.add_argument("--obs-scales", type=positive_int, nargs="+", action=Many, default=list(EGO_SCALES),
-                   metavar="S", help="egocentric: map cells a side per observation cell, one crop per scale")
-    p.add_argument("--max-steps", type=positive_int, default=100, help="decisions per episode before truncation")
-    p.add_argument("--max-moves", type=positive_int, default=10, help="cells moved per decision at most")
-    p.add_argument("--direction-weight", type=nonnegative_float, default=DIRECTION_WEIGHT,
-                   help="action -> frontier rule: path cost (cells) per radian between the action and a frontier's "
-                        "bearing (0: always the nearest frontier)")
-    p.add_argument("--info-weight", type=nonnegative_float, default=0.0,
-                   help="action -> frontier rule: path cost (cells) per unknown cell within the sensor range of a "
-                        "frontier (the cost-function baseline uses 0.02; 0: direction and path cost only)")
-    p.add_argument("--penalty", type=nonnegative_float, default=1.0,
-                   help="reward, Eq. (3): weight of the overlap penalty p (cells another robot had explored / d)")
-    p.add_argument("--start-jitter", type=nonnegative_int, default=0,
-                   help="with --starts: each training episode moves each start to a free cell this many cells close "
-                        "(a policy that does not depend on the exact start cells)")
-    p.add_argument("--noise-rate", type=nonnegative_float, default=NOISE_RATE,
-                   help="exploration noise: the action plus this times pi times a standard normal")
+DT = 0.1  # seconds per step in ROS stamps (bags and live topics): step k is stamped k * DT
+FOXGLOVE_PORT = 8766  # a Foxglove server's port when --foxglove names none

@@ -13,7 +13,6 @@ import logging
 import time
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from threading import RLock
 
@@ -24,51 +23,14 @@ from fleet import messages as msg
 from fleet import report
 from fleet.membership import Member, Membership, within
 from fleet.rosbag import BagError, WorldRecorder, next_bag, open_map
+from fleet.settings import WorldSettings
 from fleet.transport import Item, Node
 from fleet.world_state import StateSaver, read_state
 from world.grid import Cell, is_valid_move
 from world.maps import MapError, random_starts
-from world.sensor import DEFAULT_RANGE
-from world.sim import InvalidMove, World, WorldConfig
+from world.sim import InvalidMove, World
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class WorldSettings:
-    """Everything the world process needs to know about a run."""
-
-    run: str
-    map: str
-    robots: int
-    out: Path
-    starts: list[Cell] | None = None
-    seed: int = 0
-    clock: str = "lockstep"
-    sensor_range: int = DEFAULT_RANGE
-    fusion_period: int = 1
-    comm_range: float = 0.0
-    drop_rate: float = 0.0
-    target_coverage: float = 0.98
-    max_steps: int = 0
-    tick_s: float = 0.02
-    startup_timeout_s: float = 60.0
-    action_timeout_s: float = 30.0
-    keep_largest: bool = False
-    plot: bool = True
-    policy: str = ""
-    state_every: int = 25  # steps between state saves (0: never)
-    state_interval_s: float = 0.5  # and at least this long between two saves (the first comes after state_every steps)
-    resume: Path | None = None
-    rejoin_grace_s: float = 10.0  # after a restart: how long robots have to show they are still alive
-    rosbag: Path | None = None  # record the run into this bag folder (fleet.rosbag.WorldRecorder)
-    rosbag_every: int = 10  # steps between /map messages
-    rosbag_path_every: int = 100  # steps between path messages
-    rosbag_dt: float = 0.1  # seconds per step in the bag's stamps
-
-    def world_config(self) -> WorldConfig:
-        """The simulator's settings for this run."""
-        return WorldConfig(self.sensor_range, self.fusion_period, self.comm_range, self.drop_rate, self.seed)
 
 
 def check_bag_path(out: Path) -> None:

@@ -31,12 +31,12 @@ import logging
 import signal
 import sys
 import time
-from pathlib import Path
 
 from fleet.clocks import clock_type
-from fleet.options import add_world_arguments
+from fleet.options import settings_from
+from fleet.settings import WorldSettings, add_world_arguments
 from fleet.transport import Node, config_from_args
-from fleet.world_core import WorldCore, WorldSettings
+from fleet.world_core import WorldCore
 from world.maps import MapError
 
 log = logging.getLogger(__name__)
@@ -65,18 +65,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 
 def world_settings(args: argparse.Namespace) -> WorldSettings:
-    """The settings that :func:`fleet.options.add_world_arguments`' options give."""
-    msg_run = args.run
-    out = args.out or Path("runs") / f"{msg_run}"
-    return WorldSettings(run=msg_run, map=args.map, robots=args.robots, out=out, starts=args.starts, seed=args.seed,
-                         clock=args.clock, sensor_range=args.sensor_range, fusion_period=args.fusion_period,
-                         comm_range=args.comm_range, drop_rate=args.drop_rate,
-                         target_coverage=args.target_coverage, max_steps=args.max_steps, tick_s=args.tick,
-                         startup_timeout_s=args.startup_timeout, keep_largest=args.keep_largest,
-                         plot=not args.no_plot, policy=args.policy_name, state_every=args.state_every,
-                         state_interval_s=args.state_interval, resume=args.resume, rosbag=args.rosbag,
-                         rosbag_every=args.rosbag_every, rosbag_path_every=args.rosbag_path_every,
-                         rosbag_dt=args.rosbag_dt)
+    """The settings that :func:`fleet.settings.add_world_arguments`' options give."""
+    return settings_from(WorldSettings, args)
 
 
 def main(argv: list[str] | None = None) -> int:
