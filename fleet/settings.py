@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from agents.policies import DEFAULT_POLICY, POLICIES
 from fleet.options import (
@@ -36,7 +37,9 @@ from fleet.options import (
 from fleet.options import port as tcp_port  # a field below is called port
 from world.grid import Cell
 from world.sensor import DEFAULT_RANGE
-from world.sim import WorldConfig
+
+if TYPE_CHECKING:
+    from world.sim import WorldConfig
 
 ROSBAG_HELP = "also record {} live as a ROS 2 bag folder (MCAP; see fleet/rosbag.py for the topics)"
 
@@ -106,6 +109,10 @@ class WorldSettings:
             self.out = Path("runs") / self.run
 
     def world_config(self) -> WorldConfig:
+        """The simulator's settings for this run (imported here: robot processes read this module and
+        need neither the simulator nor scipy, which it loads)."""
+        from world.sim import WorldConfig
+
         return WorldConfig(self.sensor_range, self.fusion_period, self.comm_range, self.drop_rate, self.seed)
 
 

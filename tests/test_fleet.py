@@ -237,11 +237,12 @@ def test_multi_host_world_and_robots_in_two_namespaces(tmp_path: Path, room_yaml
         assert len({x["pid"] for x in r["robots"]}) == 2
 
 
-def test_robot_process_imports_no_torch() -> None:
-    code = "import sys, fleet.robot_node, agents.policies; print('torch' in sys.modules)"
+def test_robot_process_imports_neither_torch_nor_scipy() -> None:
+    """A robot process stays small: no torch (actors run in numpy) and no scipy (the simulator's)."""
+    code = "import sys, fleet.robot_node, agents.policies; print('torch' in sys.modules, 'scipy' in sys.modules)"
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
-    assert p.stdout.strip() == "False"
+    assert p.stdout.strip() == "False False"
 
 
 @pytest.mark.slow
