@@ -28,7 +28,8 @@
   coverage (``k`` = ``progress_weight``); shaping of this form leaves the best policy unchanged (Ng,
   Harada and Russell, ICML 1999) and gives the critic a signal at every step.
 
-Only in-process training: no distributed arenas.
+Distributed training (``fleet train --algo scorer --distributed``) runs the same steps in arena and robot
+processes (:mod:`agents.scorer_act` holds what both share) and this module's :class:`ScorerTrainer` in the trainer.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ from agents.candidates import FEATURES, N_FEATURES, Candidates, observe
 from agents.config import ScorerConfig
 from agents.env import ExplorationEnv
 from agents.explore import ExploreConfig, Explorer
-from agents.frontiers import disk_cells, is_frontier
+from agents.frontiers import disk_cells
 from agents.maddpg import (
     CheckpointError,
     TrainLog,
@@ -62,6 +63,7 @@ from agents.maddpg import (
 )
 from agents.networks import Linears
 from agents.policies.scorer import Scorer
+from agents.scorer_act import kept_choice, needs_decision, rest_of_path, sample_choice, team_reward
 from agents.scorer_numpy import MASKED, PARAMS, NumpyScorer, param_shapes
 from agents.vector_env import episode_summary
 from world.sensor import DEFAULT_RANGE
@@ -215,9 +217,7 @@ class ScorerTrainer:
         with torch.no_grad():
             s = self.actor(torch.from_numpy(feats).to(self.device), torch.from_numpy(mask).to(self.device))
             s = s.cpu().numpy().astype(np.float64)
-        if explore:
-            s = np.where(mask, s / self.cfg.temperature + self.rng.gumbel(size=s.shape), MASKED)
-        return np.argmax(s, axis=-1)
+        return sample_choice(s, mask, self.cfg.temperature, self.rng) if explore else np.argmax(s, axis=-1)
 
     def update(self) -> dict[str, float]:
         """One step of every robot's critic and of the shared actor, then soft target updates."""
@@ -321,16 +321,13 @@ class Slot:
         w = self.env.world
         if self.cfg.decide == "step":
             return np.ones(w.n, bool)
-        return np.array([p is None or len(p) < 2 or not is_frontier(w.local_map(u), self.claimed[u])
-                         for u, p in enumerate(self.paths)])
+        return np.array([needs_decision(p, w.local_map(u), self.claimed[u]) for u, p in enumerate(self.paths)])
 
     def kept_action(self, u: int) -> np.ndarray:
         """A robot that keeps its goal: the features of the candidate whose goal is nearest to it."""
         c = self.cands[u]
-        if not c.count:
-            return np.zeros(c.features.shape[-1], np.float32)
-        d = np.abs(c.goals[: c.count] - np.asarray(self.claimed[u])).sum(axis=1)
-        return c.features[int(np.argmin(d))]
+        k = kept_choice(c, self.claimed[u])
+        return c.features[k] if k >= 0 else np.zeros(c.features.shape[-1], np.float32)
 
     def step(self, choice: np.ndarray) -> tuple[dict, dict | None]:
         """Every robot drives toward its goal (chosen now if it decides); the transition's arrays and a
@@ -352,11 +349,11 @@ class Slot:
         cov0, dist0 = w.coverage, w.metrics.distance.copy()
         _, rew, term, trunc, _ = env.advance(list(self.paths))
         if cfg.reward == "team":
-            travel = float((w.metrics.distance - dist0).sum()) / (w.n * env.config.max_moves)
-            rewards = np.full(w.n, cfg.progress_weight * (cfg.gamma * w.coverage - cov0) - travel, np.float32)
+            rewards = np.full(w.n, team_reward(float((w.metrics.distance - dist0).sum()), w.n, env.config.max_moves,
+                                               cov0, w.coverage, cfg.gamma, cfg.progress_weight), np.float32)
         else:
             rewards = np.array([rew[a] for a in env.possible_agents], np.float32)
-        self.paths = [None if p is None else _rest(p, w.poses[u]) for u, p in enumerate(self.paths)]
+        self.paths = [None if p is None else rest_of_path(p, w.poses[u]) for u, p in enumerate(self.paths)]
         done, ended = any(term.values()), any(term.values()) or any(trunc.values())
         self.returns += rewards
         next_state = env.state()
@@ -369,12 +366,6 @@ class Slot:
         if ended:
             self.reset()
         return row, summary
-
-
-def _rest(path: np.ndarray, pose: tuple[int, int]) -> np.ndarray | None:
-    """What is left of ``path`` from ``pose`` on (``None`` if the robot left it: a rejected move)."""
-    at = np.flatnonzero((path == np.asarray(pose)).all(axis=1))
-    return path[int(at[0]):] if at.size else None
 
 
 def step_slots(trainer: ScorerTrainer, slots: list[Slot], learn: bool) -> list[dict]:
