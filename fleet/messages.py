@@ -32,7 +32,8 @@ training run's prefix ``fleet/<run>/``:
   episode's last step its summary (:class:`EpisodeEnd`). One key for both on purpose: Zenoh keeps
   the order of one key's samples, not across keys (a small sample on one key can overtake a
   large, fragmented one on another).
-- ``train/weights/<robot>``     trainer -> robots: versioned actor weights
+  With ``--algo scorer`` the steps travel in blocks (:class:`ScorerTransitions`) on the same key.
+- ``train/weights/<robot>``     trainer -> robots: versioned actor weights (:class:`ScorerWeights` for the scorer)
 - ``train/ack``                 trainer -> arenas: the last transition it learned from, per arena
 - ``train/control``             trainer -> arenas: stop
 - ``alive/trainer``, ``alive/arena/<arena>``  liveliness tokens
@@ -55,6 +56,8 @@ from msgspec import Meta, field
 
 from agents.actor_numpy import weights_digest
 from agents.observation import DIRECTION_WEIGHT, ObsSpec
+from agents.scorer_numpy import PARAMS as SCORER_PARAMS
+from agents.scorer_numpy import param_shapes as scorer_param_shapes
 
 SCHEMA_VERSION = 2  # 2: teammates, claims and acks are msgpack maps (1: lists of [id, ...] pairs)
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024
@@ -450,6 +453,64 @@ def _json_like(obj: object, name: str) -> None:
         raise MessageError(f"{name}: a {type(obj).__name__} is not JSON-like", ErrorCode.BAD_FIELD)
 
 
+MAX_CANDIDATES = 256  # a scorer's candidates per decision (k_max)
+MAX_FEATURES = 64  # features per candidate
+MAX_BLOCK = 256  # transitions in one ScorerTransitions message
+Candidates = Annotated[int, Meta(ge=1, le=MAX_CANDIDATES)]
+Features = Annotated[int, Meta(ge=1, le=MAX_FEATURES)]
+
+
+class ScorerAsk(msgspec.Struct, frozen=True, kw_only=True):
+    """What a robot training the frontier scorer needs besides its map: the candidates to build and how to sample.
+
+    ``mates`` are the teammates' poses and ``claimed`` their goals, in robot order (the robot's own left out);
+    ``on_goal``: keep the goal until it is reached or no longer a frontier (``ScorerConfig.decide == "goal"``).
+    """
+
+    k_max: Candidates
+    sensor_range: Bound
+    temperature: Annotated[float, Meta(gt=0.0, le=1e6)]
+    on_goal: bool = False
+    mates: Annotated[list[GridCell], Meta(max_length=MAX_ROBOTS)] = field(default_factory=list)
+    claimed: Annotated[list[GridCell], Meta(max_length=MAX_ROBOTS)] = field(default_factory=list)
+
+
+def _binary(a: np.ndarray, name: str) -> np.ndarray:
+    """A float32 mask that must hold only 0 and 1."""
+    if not np.isin(a, (0.0, 1.0)).all():
+        raise MessageError(f"{name} must hold only 0 and 1", ErrorCode.BAD_FIELD)
+    return a
+
+
+class ScorerChoice(msgspec.Struct, frozen=True, kw_only=True):
+    """A scorer robot's decision: its candidates' features (k, f) and mask (k,) as float32, the index it acts on.
+
+    ``choice`` is the candidate whose features are the action (-1: none, the action is zeros), ``decided``
+    whether it chose now (else it kept ``goal``, its claimed goal, and ``choice`` is the candidate nearest it).
+    """
+
+    choice: Annotated[int, Meta(ge=-1, le=MAX_CANDIDATES - 1)]
+    decided: bool
+    goal: GridCell | None
+    features: np.ndarray
+    mask: np.ndarray
+    k: Annotated[int, Meta(ge=0, le=MAX_CANDIDATES)] = 0
+    f: Annotated[int, Meta(ge=0, le=MAX_FEATURES)] = 0
+
+    def __post_init__(self) -> None:
+        if type(self.features) is _Received:
+            if not (self.k and self.f):
+                raise MessageError("k and f are required", ErrorCode.BAD_FIELD)
+        else:
+            _set(self, "k", int(np.shape(self.features)[0]))
+            _set(self, "f", int(np.shape(self.features)[1]))
+        _set(self, "features", _floats(self.features, (self.k, self.f), "features"))
+        _set(self, "mask", _binary(_floats(self.mask, (self.k,), "mask"), "mask"))
+        if self.choice >= self.k or (self.choice >= 0 and not self.mask[self.choice]):
+            raise MessageError(f"choice {self.choice} is not one of the {int(self.mask.sum())} candidates",
+                               ErrorCode.BAD_FIELD)
+
+
 class Decide(Message, tag="decide"):
     """Arena world -> robot, training mode: what the robot's map gained; choose a direction now.
 
@@ -473,12 +534,16 @@ class Decide(Message, tag="decide"):
     info_weight: Weight = 0.0
     obs: Name = "pooled"  # the observation kind, size and scales to encode with (agents.observation.ObsSpec)
     obs_scales: Scales = ()
+    scorer: ScorerAsk | None = None  # training the frontier scorer: choose a candidate, not a direction
 
     def _check(self, n_cells, shape) -> None:
         _same_shape(self.shape, shape)
         _inside(self.pose, self.shape, "pose")
         _within(self.cells.index, self.shape[0] * self.shape[1], "cells")
         _obs(self.obs, self.obs_size, self.obs_scales)
+        if self.scorer is not None:
+            for c in (*self.scorer.mates, *self.scorer.claimed):
+                _inside(c, self.shape, "teammate or claimed goal")
 
 
 class Plan(Message, tag="plan"):
@@ -493,6 +558,7 @@ class Plan(Message, tag="plan"):
     action: Annotated[float, Meta(ge=-math.pi - 1e-6, le=math.pi + 1e-6)]
     path: np.ndarray
     weights_version: Seq
+    scored: ScorerChoice | None = None  # answering a Decide with ``scorer``
 
     def __post_init__(self) -> None:
         path = self.path
@@ -505,6 +571,8 @@ class Plan(Message, tag="plan"):
 
     def _check(self, n_cells, shape) -> None:
         _within(self.path, n_cells, "path")
+        if self.scored is not None:
+            _inside(self.scored.goal, shape, "goal")
 
 
 _TRANSITION_ARRAYS = ("obs", "state", "actions", "rewards", "next_obs", "next_state")
@@ -629,8 +697,112 @@ class Ack(Message, tag="ack"):
     seqs: Annotated[dict[Seq, Seq], Meta(max_length=MAX_ITEMS)]
 
 
+SCORER_ARRAYS = ("state", "feats", "mask", "action", "rewards", "next_state", "next_feats", "next_mask", "done",
+                 "decided")
+"""The arrays of a :class:`ScorerTransitions` block: the fields of :class:`agents.scorer.ScorerTrainer`'s buffer."""
+
+
+class ScorerTransitions(Message, tag="scorer_transitions"):
+    """Arena world -> trainer: ``m`` consecutive frontier-scorer transitions of one episode (seq ``seq`` on).
+
+    Fixed-width float32 arrays with a leading axis of ``m``: the global state (state_dim), each robot's
+    candidate features (n, k, f) and mask (n, k), the executed candidates' features (n, f), the rewards (n),
+    the same after the step, ``done`` and ``decided`` (n: which robots chose at that state). Masks, ``done``
+    and ``decided`` hold 0 or 1; ``versions`` gives, per transition, the weight version each robot acted with.
+    """
+
+    arena: ArenaId
+    seq: Count
+    episode: Count
+    m: Annotated[int, Meta(ge=1, le=MAX_BLOCK)]
+    n: Annotated[int, Meta(ge=1, le=MAX_ROBOTS)]
+    k: Candidates
+    f: Features
+    state_dim: Dim
+    state: np.ndarray
+    feats: np.ndarray
+    mask: np.ndarray
+    action: np.ndarray
+    rewards: np.ndarray
+    next_state: np.ndarray
+    next_feats: np.ndarray
+    next_mask: np.ndarray
+    done: np.ndarray
+    decided: np.ndarray
+    versions: Annotated[list[Annotated[list[Seq], Meta(max_length=MAX_ROBOTS)]], Meta(max_length=MAX_BLOCK)]
+
+    def __post_init__(self) -> None:
+        m, n, k, f, sd = self.m, self.n, self.k, self.f, self.state_dim
+        shapes = {"state": (m, sd), "feats": (m, n, k, f), "mask": (m, n, k), "action": (m, n, f),
+                  "rewards": (m, n), "done": (m,), "decided": (m, n)}
+        for name in SCORER_ARRAYS:
+            a = _floats(getattr(self, name), shapes[name.removeprefix("next_")], name)
+            _set(self, name, _binary(a, name) if name in ("mask", "next_mask", "done", "decided") else a)
+
+    def _check(self, n_cells, shape) -> None:
+        if len(self.versions) != self.m or any(len(v) != self.n for v in self.versions):
+            raise MessageError("versions must be m lists of one weight version per robot", ErrorCode.BAD_FIELD)
+
+    def rows(self) -> dict[str, np.ndarray]:
+        """The block's arrays by buffer field."""
+        return {name: getattr(self, name) for name in SCORER_ARRAYS}
+
+
+class Tensor(msgspec.Struct, frozen=True, array_like=True):
+    """One float32 array, on the wire ``[shape, little-endian bytes]`` (1 to 4 axes)."""
+
+    shape: Annotated[tuple[Dim, ...], Meta(min_length=1, max_length=4)]
+    data: np.ndarray
+
+    def __post_init__(self) -> None:
+        if type(self.data) is not _Received:
+            _set(self, "shape", tuple(int(s) for s in np.shape(self.data)))
+        _set(self, "data", _floats(self.data, self.shape, "tensor"))
+
+
+class ScorerWeights(Message, tag="scorer_weights"):
+    """Trainer -> robot: the shared frontier scorer (:class:`agents.scorer_numpy.NumpyScorer`'s arrays by name),
+    its optional linear prior, a version and a SHA-256 over both; build one with :func:`scorer_weights_message`."""
+
+    version: Count
+    robot: RobotId
+    params: Annotated[dict[Name, Tensor], Meta(max_length=32)]
+    sha256: Name
+    prior: Annotated[list[Finite], Meta(max_length=MAX_FEATURES)] | None = None
+    k_max: Candidates = 12
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {name: t.data for name, t in self.params.items()}
+
+    def _check(self, n_cells, shape) -> None:
+        if set(self.params) != set(SCORER_PARAMS):
+            raise MessageError(f"a scorer needs the arrays {SCORER_PARAMS}", ErrorCode.BAD_FIELD)
+        f, h = self.params["e1_w"].shape[0], self.params["e1_w"].shape[-1]
+        for name, want in scorer_param_shapes(f, h).items():
+            if self.params[name].shape != want:
+                raise MessageError(f"{name}: shape {list(self.params[name].shape)}, expected {list(want)}",
+                                   ErrorCode.BAD_FIELD)
+        if self.prior is not None and len(self.prior) != f:
+            raise MessageError(f"prior: {len(self.prior)} weights for {f} features", ErrorCode.BAD_FIELD)
+        if _scorer_digest(self.arrays(), self.prior) != self.sha256:
+            raise MessageError("weights do not match their sha256 (corrupt or tampered)", ErrorCode.BAD_CHECKSUM)
+
+
+def _scorer_digest(arrays: dict[str, np.ndarray], prior: list[float] | None) -> str:
+    return weights_digest([arrays[k] for k in SCORER_PARAMS] + ([np.asarray(prior)] if prior is not None else []))
+
+
+def scorer_weights_message(version: int, robot: int, arrays: dict[str, np.ndarray], prior: list[float] | None,
+                           k_max: int) -> ScorerWeights:
+    """A :class:`ScorerWeights` message with its SHA-256 computed."""
+    params = {k: Tensor((1,), np.asarray(arrays[k], np.float32)) for k in SCORER_PARAMS}
+    prior = None if prior is None else [float(w) for w in prior]
+    return ScorerWeights(version, robot, params, _scorer_digest({k: t.data for k, t in params.items()}, prior),
+                         prior, k_max)
+
+
 MESSAGE_TYPES: tuple[type[Message], ...] = (Tick, Action, Hello, Status, Control, MapSnapshot, Result, Decide, Plan,
-                                            Transition, EpisodeEnd, Weights, Ack)
+                                            Transition, EpisodeEnd, Weights, Ack, ScorerTransitions, ScorerWeights)
 """Every message the fleet exchanges."""
 TAGS: dict[type[Message], str] = {t: t.__struct_config__.tag for t in MESSAGE_TYPES}
 """Each message type's ``t`` on the wire."""
