@@ -29,7 +29,7 @@ class Config:
     ALGOS = ("maddpg", "ddpg")  # what this config trains (not a field: ScorerConfig trains "scorer")
 
     algo: str = field(default="maddpg", metadata={  # or "ddpg"
-        "help": "scorer: the attention frontier scorer (agents/scorer.py; in process only)"})
+        "help": "scorer: the attention frontier scorer (agents/scorer.py)"})
     episodes: int = field(default=1000, metadata={"help": None, "check": "positive"})
     lr_actor: float = field(default=5e-5, metadata={
         "help": "actor learning rate (default: the paper's 5e-5)", "check": "positive"})

@@ -11,9 +11,13 @@ Each decision step the world sends every robot a :class:`~fleet.messages.Decide`
 direction their actor chose plus noise, and the path it selects), the world moves
 them along the checked paths (:meth:`agents.env.ExplorationEnv.advance`: the same
 reward as in-process training) and, since it alone holds the global state,
-publishes the transition (o, s, a, r, o', s') to the trainer. While the trainer's
-liveliness token is gone the arena pauses, keeping its robots' last weights; it
-stops cleanly after ``trainer_timeout_s``.
+publishes the transition (o, s, a, r, o', s') to the trainer. Training the frontier scorer
+(``--algo scorer``), the Decide carries the teammates' poses and claimed goals, each Plan the
+robot's candidate features, mask and sampled choice, and the world sends the trainer blocks of
+scorer transitions (:class:`~fleet.messages.ScorerTransitions`: each step's candidates are the next
+step's plans', the last step's the world's own), with the same rewards as :class:`agents.scorer.Slot`.
+While the trainer's liveliness token is gone the arena pauses, keeping its robots' last weights;
+it stops cleanly after ``trainer_timeout_s``.
 """
 
 from __future__ import annotations
@@ -30,8 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.config import Config
+from agents.candidates import N_FEATURES, Candidates, observe
+from agents.config import Config, ScorerConfig
 from agents.env import EnvConfig, ExplorationEnv
+from agents.scorer_act import team_reward
 from fleet import messages as msg
 from fleet.options import (
     add_endpoints_argument,
@@ -95,16 +101,41 @@ class ArenaSettings(TrainingSettings):
     """What one arena needs; :func:`main` builds it from the command line."""
 
     arena: int | None = field(default=None, metadata=opt("this arena's id (default: random)", type=nonnegative_int))
+    algo: str = field(default="maddpg", metadata=opt(
+        "the learner the trainer runs: a direction actor (maddpg, ddpg) or the frontier scorer",
+        choices=[*Config.ALGOS, *ScorerConfig.ALGOS]))
+    temperature: float = like(ScorerConfig, "temperature")
+    decide: str = like(ScorerConfig, "decide")
+    reward: str = like(ScorerConfig, "reward")
+    progress_weight: float = like(ScorerConfig, "progress_weight")
+    gamma: float = like(ScorerConfig, "gamma", help="scorer, --reward team: the discount of the coverage shaping")
+    k_max: int = like(ScorerConfig, "k_max", help="scorer: candidate frontiers per decision", type=positive_int)
     trainer_timeout_s: float = field(default=120.0, metadata=opt(
         "seconds to wait for a vanished trainer before stopping", flag="--trainer-timeout", type=positive_float))
     startup_timeout_s: float = 60.0
     plan_timeout_s: float = 60.0
     max_lead: int = 10  # transitions an arena may be ahead of the trainer's acknowledgement
+    block: int = 8  # scorer transitions per message (at most max_lead)
     ack_timeout_s: float = 10.0
+
+    @property
+    def scorer(self) -> bool:
+        return self.algo == "scorer"
 
     @property
     def arena_run(self) -> str:
         return msg.check_run_name(f"{self.run}-a{self.arena}")
+
+
+SCORER_OPTIONS = ("algo", "temperature", "decide", "reward", "progress_weight", "gamma", "k_max")
+"""The learner's settings an arena applies itself (how its robots sample, what reward it computes)."""
+
+
+def learner_words(cfg: Config) -> list[str]:
+    """An arena's command-line words for the learner ``cfg`` (nothing for a direction actor: the defaults)."""
+    if cfg.algo != "scorer":
+        return []
+    return settings_argv(ArenaSettings(**{k: getattr(cfg, k) for k in SCORER_OPTIONS}), SCORER_OPTIONS)
 
 
 def add_training_arguments(p: argparse.ArgumentParser) -> None:
@@ -133,6 +164,7 @@ class Arena:
         self.acked = -1
         self.ack_timeouts = 0
         self.stop = False
+        self.claimed: list[Cell | None] = []  # scorer: each robot's claimed goal
         arena_run = s.arena_run
         node.subscribe(msg.key(arena_run, "robot", "*", "plan"), "plan")
         node.subscribe(msg.key(s.run, "train", "control"), "control")
@@ -174,6 +206,9 @@ class Arena:
                 if (p.robot != msg.key_id(item.key, "robot/plan") or p.seq != self.decide_seq
                         or p.episode != self.episode):
                     raise msg.MessageError("forged, stale or replayed plan", msg.ErrorCode.STALE)
+                if self.s.scorer and (p.scored is None or (p.scored.k, p.scored.f) != (self.s.k_max, N_FEATURES)):
+                    raise msg.MessageError(f"a scorer plan needs {self.s.k_max} candidates of {N_FEATURES} features",
+                                           msg.ErrorCode.BAD_FIELD)
                 self.plans[p.robot] = p
         except (msg.MessageError, ValueError):
             self.rejected += 1
@@ -221,7 +256,8 @@ class Arena:
                                      msg.Cells(cells, truth[cells]), self.s.obs_size, self.env.config.min_frontier,
                                      self.s.max_moves, self.s.noise_rate * np.pi,
                                      direction_weight=self.s.direction_weight, info_weight=self.s.info_weight,
-                                     obs=self.env.obs_spec.kind, obs_scales=self.env.obs_spec.scales))
+                                     obs=self.env.obs_spec.kind, obs_scales=self.env.obs_spec.scales,
+                                     scorer=self.scorer_ask(u) if self.s.scorer else None))
         deadline = time.monotonic() + self.s.plan_timeout_s
         while len(self.plans) < w.n:
             if self.stop:
@@ -234,10 +270,30 @@ class Arena:
             self.pump(0.05)
         return [self.plans[u] for u in range(w.n)]
 
+    def scorer_ask(self, u: int) -> msg.ScorerAsk:
+        """What robot ``u`` builds its candidates from: its teammates' poses and claimed goals, in robot order."""
+        w, s = self.env.world, self.s
+        return msg.ScorerAsk(k_max=s.k_max, sensor_range=self.env.config.sensor_range, temperature=s.temperature,
+                             on_goal=s.decide == "goal", mates=[w.poses[v] for v in range(w.n) if v != u],
+                             claimed=[g for v, g in enumerate(self.claimed) if v != u and g is not None])
+
     def run_episode(self) -> msg.EpisodeEnd:
+        """One episode (its transitions sent as they come); its summary, sent after its last step."""
         env = self.env
         t0 = time.perf_counter()
         obs_d, _ = env.reset()
+        total = self.scorer_steps() if self.s.scorer else self.actor_steps(obs_d)
+        m = env.world.metrics.summary()
+        end = msg.EpisodeEnd(self.s.arena, self.episode, float(total.mean()), m["coverage"], m["d98"], m["overlap"],
+                             env.steps, time.perf_counter() - t0)
+        self.node.put(msg.key(self.s.run, "train", "transition", self.s.arena), end)  # after its last step
+        self.episode += 1
+        return end
+
+    def actor_steps(self, obs_d: dict) -> np.ndarray:
+        """A direction actor's episode from the observations ``obs_d``, one :class:`~fleet.messages.Transition`
+        a step; each robot's return."""
+        env = self.env
         agents = env.possible_agents
         obs = np.stack([obs_d[a] for a in agents])
         state = env.state()
@@ -260,13 +316,70 @@ class Arena:
             total += r
             obs, state = next_obs, next_state
             if terminated or any(trunc.values()):
-                break
-        m = env.world.metrics.summary()
-        end = msg.EpisodeEnd(self.s.arena, self.episode, float(total.mean()), m["coverage"], m["d98"], m["overlap"],
-                             env.steps, time.perf_counter() - t0)
-        self.node.put(msg.key(self.s.run, "train", "transition", self.s.arena), end)  # after its last step
-        self.episode += 1
-        return end
+                return total
+
+    def scorer_steps(self) -> np.ndarray:
+        """A frontier scorer's episode, as :meth:`agents.scorer.Slot.step` steps it; each robot's return.
+
+        A step's transition waits for the next step's plans (their candidates are its ``next_feats``);
+        transitions go out in blocks of ``block``, the last one at the episode's end.
+        """
+        env, w, s = self.env, self.env.world, self.s
+        self.claimed = [None] * w.n
+        total = np.zeros(w.n)
+        block: list[dict] = []
+        last: dict | None = None
+        while True:
+            self.wait_for_trainer()
+            plans = self.ask()
+            chosen = [p.scored for p in plans]
+            feats = np.stack([c.features for c in chosen])
+            mask = np.stack([c.mask for c in chosen])
+            if last is not None:
+                block.append({**last, "next_feats": feats, "next_mask": mask})
+                if len(block) >= s.block:
+                    self.send_block(block)
+            self.claimed = [c.goal for c in chosen]
+            state, cov0, dist0 = env.state(), w.coverage, w.metrics.distance.copy()
+            cols = w.shape[1]
+            _, rew, term, trunc, _ = env.advance(
+                [np.stack(np.divmod(p.path, cols), axis=1) if p.path.size else None for p in plans])
+            if s.reward == "team":
+                r = np.full(w.n, team_reward(float((w.metrics.distance - dist0).sum()), w.n, env.config.max_moves,
+                                             cov0, w.coverage, s.gamma, s.progress_weight), np.float32)
+            else:
+                r = np.array([rew[a] for a in env.possible_agents], np.float32)
+            total += r
+            done = any(term.values())
+            last = {"state": state, "feats": feats, "mask": mask,
+                    "action": np.stack([c.features[c.choice] if c.choice >= 0 else np.zeros(N_FEATURES, np.float32)
+                                        for c in chosen]),
+                    "rewards": r, "next_state": env.state(), "done": np.float32(done),
+                    "decided": np.array([c.decided for c in chosen], np.float32),
+                    "versions": [p.weights_version for p in plans]}
+            if done or any(trunc.values()):
+                final = [self.candidates(u) for u in range(w.n)]
+                block.append({**last, "next_feats": np.stack([c.features for c in final]),
+                              "next_mask": np.stack([c.mask for c in final])})
+                self.send_block(block)
+                return total
+
+    def candidates(self, u: int) -> Candidates:
+        """Robot ``u``'s candidate frontiers as the world sees its map (the episode's last state only)."""
+        w, cfg = self.env.world, self.env.config
+        ask = self.scorer_ask(u)
+        return observe(w.local_map(u), w.poses[u], ask.mates, ask.claimed, cfg.min_frontier, self.s.k_max,
+                       cfg.sensor_range)
+
+    def send_block(self, block: list[dict]) -> None:
+        """Send ``block``'s transitions as one :class:`~fleet.messages.ScorerTransitions` and empty it."""
+        n, sd = block[0]["feats"].shape[0], block[0]["state"].shape[0]
+        arrays = {k: np.stack([row[k] for row in block]) for k in msg.SCORER_ARRAYS}
+        self.node.put(msg.key(self.s.run, "train", "transition", self.s.arena), msg.ScorerTransitions(
+            arena=self.s.arena, seq=self.seq, episode=self.episode, m=len(block), n=n, k=self.s.k_max, f=N_FEATURES,
+            state_dim=sd, versions=[row["versions"] for row in block], **arrays))
+        self.seq += len(block)
+        block.clear()
 
     def run(self) -> str:
         """Episodes until stopped; why it stopped."""
@@ -302,6 +415,7 @@ def main(argv: list[str] | None = None) -> int:
 def add_arena_arguments(p: argparse.ArgumentParser) -> None:
     add_training_arguments(p)
     add_options(p, ArenaSettings, ["arena"])
+    add_options(p, ArenaSettings, SCORER_OPTIONS)
     add_endpoints_argument(p, "--connect", "the trainer's Zenoh endpoints", required=True)
     add_options(p, ArenaSettings, ["trainer_timeout_s"])
     p.add_argument("--logs", type=Path, default=None, help="folder for the robots' logs (default: discard)")

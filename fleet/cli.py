@@ -144,7 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
                 start={"help": "start cell R,C (default: a known free cell)"})
     j.set_defaults(func=cmd_join)
 
-    t = sub.add_parser("train", help="train MADDPG or DDPG actors (in process, or --distributed over Zenoh)",
+    t = sub.add_parser("train", help="train MADDPG or DDPG actors or the frontier scorer, in process or --distributed",
                        formatter_class=fmt)
     add_training_arguments(t)
     add_learner_arguments(t)
@@ -455,10 +455,6 @@ def cmd_train(args: argparse.Namespace) -> int:
     # best checkpoint (out/best) is not picked on the very episode it will be tested on.
     eval_env = ExplorationEnv(maps, replace(env_cfg, start_jitter=EVAL_JITTER), seed=args.seed + 1)
     scorer = args.algo == "scorer"
-    if scorer and getattr(args, "distributed", False):
-        print("fleet train: error: --algo scorer trains in process only (no --distributed, no fleet trainer)",
-              file=sys.stderr)
-        return 2
     try:
         cfg = learner_config(args)
         resolve_device(cfg.device)
@@ -498,8 +494,12 @@ def cmd_train(args: argparse.Namespace) -> int:
             check_run_name(args.run)
             signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM: checkpoint, stop the arenas
             listen = args.listen or [f"tcp/127.0.0.1:{free_port()}"]
-            summary = serve({"cfg": cfg, "eval_env": eval_env, "run": args.run, "out": out, "resume": args.resume},
-                            listen, [], args.arenas, settings_argv(training), progress)
+            from fleet.arena import learner_words
+
+            held_out = selection_episodes(cfg) if scorer and cfg.select_on == "validation" else None
+            summary = serve({"cfg": cfg, "eval_env": eval_env, "run": args.run, "out": out, "resume": args.resume,
+                             "held_out": held_out}, listen, [], args.arenas,
+                            settings_argv(training) + learner_words(cfg), progress)
             episodes, transitions, updates = summary["episodes"], summary["transitions"], summary["updates"]
             done = (f"{summary['transitions']} transitions ({summary['transitions_per_s']:.1f}/s), "
                     f"{summary['updates']} updates ({summary['updates_per_s']:.1f}/s)")

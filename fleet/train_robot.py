@@ -4,6 +4,9 @@ Part of an arena (:mod:`fleet.arena`). Loop: receive a :class:`~fleet.messages.D
 from the arena's world (what its map gained) -> merge it into the local map -> encode
 its observation -> run its actor (numpy, no torch) plus Gaussian noise -> pick the
 frontier that direction selects and plan the path -> send a :class:`~fleet.messages.Plan`.
+Training the frontier scorer (a Decide with ``scorer``), it builds its candidate frontiers
+instead (:func:`agents.candidates.observe`), samples one from the scorer's softmax at the
+arena's temperature (seeded) and sends their features, mask and the chosen index with the path.
 Actor weights arrive from the trainer at any time and are swapped in between
 decisions; the robot never sees a critic. Until its first weights arrive it holds
 the pending decision.
@@ -22,8 +25,11 @@ import time
 import numpy as np
 
 from agents.actor_numpy import NumpyActor
+from agents.candidates import observe
 from agents.env import plan_path
 from agents.observation import ObsSpec
+from agents.scorer_act import kept_choice, needs_decision, rest_of_path, sample_choice
+from agents.scorer_numpy import NumpyScorer
 from fleet import messages as msg
 from fleet.options import settings_from
 from fleet.settings import TrainRobotSettings, add_train_robot_arguments
@@ -51,10 +57,12 @@ class TrainingRobot:
         self.node, self.run, self.arena_run, self.robot = node, run, arena_run, robot
         self.rng = np.random.default_rng([seed, robot])
         self.world_timeout_s = world_timeout_s
-        self.actor: NumpyActor | None = None
-        self.obs: ObsSpec | None = None  # the observation the actor takes
+        self.actor: NumpyActor | NumpyScorer | None = None
+        self.obs: ObsSpec | None = None  # the observation a direction actor takes
         self.version = -1
-        self.next_weights: msg.Weights | None = None
+        self.next_weights: msg.Weights | msg.ScorerWeights | None = None
+        self.path: np.ndarray | None = None  # a scorer robot's path to its goal, pose first
+        self.goal: tuple[int, int] | None = None  # and the goal it claimed
         self.local: np.ndarray | None = None
         self.episode = -1
         self.pending: msg.Decide | None = None
@@ -69,29 +77,62 @@ class TrainingRobot:
         """Take the newest weights that arrived (between decisions only)."""
         w = self.next_weights
         if w is not None and w.version > self.version:
-            self.actor = NumpyActor(w.weights, w.biases, {**weights_obs(w).meta(), "algo": w.algo})
-            self.obs = weights_obs(w)
+            if isinstance(w, msg.ScorerWeights):
+                self.actor = NumpyScorer(w.arrays(), {"prior": w.prior} if w.prior is not None else {})
+                self.obs = None
+            else:
+                self.actor = NumpyActor(w.weights, w.biases, {**weights_obs(w).meta(), "algo": w.algo})
+                self.obs = weights_obs(w)
             self.version = w.version
         self.next_weights = None
 
     def decide(self, d: msg.Decide) -> None:
-        """Merge the map update, choose a direction with noise, plan, and answer with a plan."""
+        """Merge the map update, choose (a direction with noise, or a scorer's sampled candidate), plan, and
+        answer with a plan."""
         if d.episode != self.episode or self.local is None or self.local.shape != d.shape:
             self.local = np.full(d.shape, UNKNOWN, dtype=np.uint8)
             self.episode = d.episode
+            self.path = self.goal = None
         self.local.reshape(-1)[d.cells.index] = d.cells.state
         self.swap_weights()
-        spec = ObsSpec(d.obs, d.obs_size, d.obs_scales)
-        if spec != self.obs:
-            raise ValueError(f"the arena asks for the {spec} observation, the weights take the {self.obs} one")
-        obs = spec.encode(self.local, d.pose)
-        action = wrap(float(self.actor(obs)[0]) + d.noise * float(self.rng.standard_normal()))
-        path = plan_path(self.local, d.pose, action, d.min_frontier, d.direction_weight, d.info_weight)
+        scored = None
+        if d.scorer is not None:
+            scored = self.choose_candidate(d, d.scorer)
+            action, path = 0.0, self.path
+        else:
+            action, path = self.choose_direction(d)
         cols = d.shape[1]
         flat = np.zeros(0, np.int64) if path is None else path[: d.max_moves + 1, 0] * cols + path[: d.max_moves + 1, 1]
         self.node.put(msg.key(self.arena_run, "robot", self.robot, "plan"),
-                      msg.Plan(d.seq, self.robot, d.episode, action, flat, self.version))
+                      msg.Plan(d.seq, self.robot, d.episode, action, flat, self.version, scored=scored))
         self.decisions += 1
+
+    def choose_direction(self, d: msg.Decide) -> tuple[float, np.ndarray | None]:
+        """A direction actor's action plus Gaussian noise, and the path to the frontier it selects."""
+        spec = ObsSpec(d.obs, d.obs_size, d.obs_scales)
+        if not isinstance(self.actor, NumpyActor) or spec != self.obs:
+            raise ValueError(f"the arena asks for the {spec} observation, the weights take the {self.obs} one")
+        noise = d.noise * float(self.rng.standard_normal())
+        action = wrap(float(self.actor(spec.encode(self.local, d.pose))[0]) + noise)
+        return action, plan_path(self.local, d.pose, action, d.min_frontier, d.direction_weight, d.info_weight)
+
+    def choose_candidate(self, d: msg.Decide, ask: msg.ScorerAsk) -> msg.ScorerChoice:
+        """The scorer's step, as :meth:`agents.scorer.Slot.step` takes it: keep the goal or sample a candidate;
+        ``self.path`` becomes the path to drive."""
+        if not isinstance(self.actor, NumpyScorer):
+            raise ValueError("the arena asks for a scorer's choice, the weights are a direction actor's")
+        if self.path is not None:
+            self.path = rest_of_path(self.path, d.pose)
+        c = observe(self.local, d.pose, ask.mates, ask.claimed, d.min_frontier, ask.k_max, ask.sensor_range)
+        decided = not ask.on_goal or needs_decision(self.path, self.local, self.goal)
+        if not decided:
+            choice = kept_choice(c, self.goal)
+        elif c.count:
+            choice = int(sample_choice(self.actor(c.features, c.mask), c.mask, ask.temperature, self.rng))
+            self.path, self.goal = c.paths[choice], (int(c.goals[choice, 0]), int(c.goals[choice, 1]))
+        else:
+            choice, self.path = -1, None
+        return msg.ScorerChoice(choice=choice, decided=decided, goal=self.goal, features=c.features, mask=c.mask)
 
     def loop(self) -> int:
         """Until the world says done (0), or it is gone for ``world_timeout_s`` (3)."""
@@ -111,10 +152,11 @@ class TrainingRobot:
                 if item.tag == "world":
                     world_alive, world_seen = bool(item.alive), time.monotonic()
                 elif item.tag == "weights":
-                    w = msg.decode(item.payload, msg.Weights)
+                    w = msg.decode(item.payload, (msg.Weights, msg.ScorerWeights))
                     if w.robot != self.robot:
                         raise msg.MessageError("weights for another robot", msg.ErrorCode.FORGED)
-                    weights_obs(w).check(NumpyActor(w.weights, w.biases).obs_dim, "weights")  # layers must fit
+                    if isinstance(w, msg.Weights):
+                        weights_obs(w).check(NumpyActor(w.weights, w.biases).obs_dim, "weights")  # layers must fit
                     if self.next_weights is None or w.version > self.next_weights.version:
                         self.next_weights = w
                 elif item.tag == "decide":

@@ -18,6 +18,12 @@ optimizers: :class:`agents.maddpg.Trainer`), and over Zenoh:
 
 A restarted trainer resumes from its checkpoint (``--resume``); the arenas pause
 while it is gone and go on when its liveliness token is back.
+
+With a :class:`~agents.config.ScorerConfig` the learner is :class:`agents.scorer.ScorerTrainer`: the arenas
+send blocks of scorer transitions (:class:`~fleet.messages.ScorerTransitions`), the trainer publishes the
+shared scorer (:class:`~fleet.messages.ScorerWeights`) and evaluates, checkpoints and exports as
+``fleet train --algo scorer`` does in process (``scorer.npz``, ``best/``). :class:`Learner` and
+:class:`ScorerLearner` hold what differs.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from agents import scorer as scorer_learning
 from agents.env import ExplorationEnv
 from agents.maddpg import (
     FIELDS,
@@ -49,11 +56,11 @@ from fleet import messages as msg
 from fleet.options import option_words
 from fleet.spawn import python_module, reap, spawn
 from fleet.transport import Item, Node, make_config
+from world.splits import Episode
 
 log = logging.getLogger(__name__)
 
 MAX_GAP = 1000  # transitions an arena may seem to skip (lost messages) before a jump counts as forged
-DIST_FIELDS = TRAIN_FIELDS[:-1] + ["arena", "policy_lag_mean", "policy_lag_max", "wall_s"]
 BLOCK = 256  # messages handled at most before the updates they buy run and one acknowledgement goes out
 
 
@@ -71,23 +78,108 @@ class ArenaStats:
     lags: list[int] = field(default_factory=list)
 
 
+class Learner:
+    """The MADDPG/DDPG side of a trainer: its learners, the transitions it takes, its weights and files."""
+
+    message: type = msg.Transition
+
+    def __init__(self, cfg: Config, eval_env: ExplorationEnv, out: Path) -> None:
+        self.cfg, self.eval_env, self.out = cfg, eval_env, out
+        self.n = len(eval_env.possible_agents)
+        self.trainer = Trainer(cfg, self.n, eval_env.obs_dim, eval_env.state_dim)
+
+    def weights(self, version: int) -> list[msg.Message]:
+        """Every robot's weights message."""
+        obs = self.eval_env.obs_spec
+        return [msg.weights_message(version, u, self.cfg.algo, obs.size, a.weights, a.biases, obs.kind, obs.scales)
+                for u, a in ((u, self.trainer.actor_numpy(u)) for u in range(self.n))]
+
+    def check(self, t: msg.Transition) -> int:
+        """Raise :class:`~fleet.messages.MessageError` unless ``t`` fits these learners; how many steps it holds."""
+        tr = self.trainer
+        if t.obs.shape != (self.n, tr.obs_dim) or t.state.shape != (tr.state_dim,):
+            raise msg.MessageError(f"transition of shape {t.obs.shape}/{t.state.shape} does not fit this trainer",
+                                   msg.ErrorCode.OUT_OF_BOUNDS)
+        return 1
+
+    def versions(self, t: msg.Transition) -> list[int]:
+        """The oldest weight version each step of ``t`` was acted with."""
+        return [min(t.versions)]
+
+    def store(self, pending: list) -> None:
+        self.trainer.buffer.add_block(*(np.stack([np.asarray(getattr(t, f), np.float32) for t in pending])
+                                        for f in FIELDS))
+
+    def evaluate(self) -> dict:
+        return evaluate_and_save(self.trainer, self.eval_env, self.out)
+
+    def export(self) -> None:
+        export_actors(self.trainer, self.out, actor_meta(self.eval_env))
+
+
+class ScorerLearner(Learner):
+    """The frontier scorer's side: one shared actor for every robot, transitions in blocks."""
+
+    message = msg.ScorerTransitions
+
+    def __init__(self, cfg: Config, eval_env: ExplorationEnv, out: Path, held_out: list[Episode] | None = None) -> None:
+        self.cfg, self.eval_env, self.out, self.held_out = cfg, eval_env, out, held_out
+        self.n = len(eval_env.possible_agents)
+        self.trainer = scorer_learning.ScorerTrainer(cfg, self.n, eval_env.state_dim, eval_env.config.sensor_range)
+
+    def weights(self, version: int) -> list[msg.Message]:
+        actor = self.trainer.numpy_actor()
+        prior = None if actor.prior is None else list(actor.prior)
+        return [msg.scorer_weights_message(version, u, actor.p, prior, self.cfg.k_max) for u in range(self.n)]
+
+    def check(self, t: msg.ScorerTransitions) -> int:
+        want = (self.n, self.cfg.k_max, scorer_learning.N_FEATURES, self.trainer.state_dim)
+        if (t.n, t.k, t.f, t.state_dim) != want:
+            raise msg.MessageError(f"scorer transitions of shape {(t.n, t.k, t.f, t.state_dim)} do not fit this "
+                                   f"trainer's {want}", msg.ErrorCode.OUT_OF_BOUNDS)
+        return t.m
+
+    def versions(self, t: msg.ScorerTransitions) -> list[int]:
+        return [min(v) for v in t.versions]
+
+    def store(self, pending: list) -> None:
+        self.trainer.buffer.add({k: np.concatenate([t.rows()[k] for t in pending]) for k in msg.SCORER_ARRAYS})
+
+    def evaluate(self) -> dict:
+        return scorer_learning.evaluate_and_save(self.trainer, self.eval_env, self.out, self.held_out)
+
+    def export(self) -> None:
+        tr = self.trainer
+        tr.numpy_actor(scorer_learning.scorer_meta(self.eval_env, tr)).save(self.out / "scorer.npz")
+
+
+def dist_fields(cfg: Config) -> list[str]:
+    """``train.csv``'s columns: the in-process ones (without ``wall_s``; the scorer's without ``env``), the arena
+    and the policy lag."""
+    own = scorer_learning.TRAIN_FIELDS if cfg.algo == "scorer" else TRAIN_FIELDS
+    return [f for f in own[:-1] if f != "env"] + ["arena", "policy_lag_mean", "policy_lag_max", "wall_s"]
+
+
 class TrainerNode:
     """Replay buffer and learners fed by arenas over Zenoh."""
 
     def __init__(self, cfg: Config, eval_env: ExplorationEnv, node: Node, run: str, out: Path, *,
-                 resume: Path | None = None, weights_every: int = 10) -> None:
+                 resume: Path | None = None, weights_every: int = 10, held_out: list[Episode] | None = None) -> None:
         torch.set_num_threads(cfg.torch_threads)
         self.cfg, self.eval_env, self.node, self.run, self.out = cfg, eval_env, node, run, out
-        self.n = len(eval_env.possible_agents)
-        self.trainer = Trainer(cfg, self.n, eval_env.obs_dim, eval_env.state_dim)
+        self.learner = ScorerLearner(cfg, eval_env, out, held_out) if cfg.algo == "scorer" \
+            else Learner(cfg, eval_env, out)
+        self.n = self.learner.n
+        self.trainer = self.learner.trainer
         if resume is not None:
             self.trainer.restore(resume)
         out.mkdir(parents=True, exist_ok=True)
-        self.log = TrainLog(out / "train.csv", DIST_FIELDS, append=resume is not None)
+        self.log = TrainLog(out / "train.csv", dist_fields(cfg), append=resume is not None)
         self.weights_every = weights_every
         self.arenas: dict[int, ArenaStats] = {}
         self.rejected = 0
-        self.pending: list[msg.Transition] = []  # received since the last acknowledgement, not yet stored
+        self.pending: list = []  # transitions received since the last acknowledgement, not yet stored
+        self.pending_steps = 0
         self.published_at = -1.0
         self.losses: list[dict[str, float]] = []
         self.events: list[dict] = []
@@ -102,10 +194,8 @@ class TrainerNode:
         return self.trainer.updates
 
     def publish_weights(self) -> None:
-        for u in range(self.n):
-            actor, obs = self.trainer.actor_numpy(u), self.eval_env.obs_spec
-            self.node.put(msg.key(self.run, "train", "weights", u), msg.weights_message(
-                self.version, u, self.cfg.algo, obs.size, actor.weights, actor.biases, obs.kind, obs.scales))
+        for u, m in enumerate(self.learner.weights(self.version)):
+            self.node.put(msg.key(self.run, "train", "weights", u), m)
         self.published_at = time.monotonic()
 
     # ------------------------------------------------------------------ messages
@@ -120,8 +210,8 @@ class TrainerNode:
                 if item.alive:
                     self.publish_weights()  # a newcomer's robots need weights before they can act
             elif item.tag == "transition":  # a step, or an episode's summary after its last step
-                m = msg.decode(item.payload, (msg.Transition, msg.EpisodeEnd))
-                if isinstance(m, msg.Transition):
+                m = msg.decode(item.payload, (self.learner.message, msg.EpisodeEnd))
+                if not isinstance(m, msg.EpisodeEnd):
                     self._on_transition(m, item.key)
                 else:
                     self._on_episode(m, item.key, progress)
@@ -133,11 +223,9 @@ class TrainerNode:
             raise msg.MessageError("arena id does not match its key", msg.ErrorCode.FORGED)
         return self.arenas.setdefault(aid, ArenaStats())
 
-    def _on_transition(self, t: msg.Transition, key: str) -> None:
-        tr = self.trainer
-        if t.obs.shape != (self.n, tr.obs_dim) or t.state.shape != (tr.state_dim,):
-            raise msg.MessageError(f"transition of shape {t.obs.shape}/{t.state.shape} does not fit this trainer",
-                                   msg.ErrorCode.OUT_OF_BOUNDS)
+    def _on_transition(self, t: msg.Transition | msg.ScorerTransitions, key: str) -> None:
+        """Check a transition (or a block of scorer transitions: seq to seq + m - 1) and keep it for :meth:`learn`."""
+        steps = self.learner.check(t)
         st = self._arena_of(t.arena, key)
         if st.transitions == 0:
             st.next_seq = t.seq  # an arena met mid-run (this trainer restarted, or it joined): count from here
@@ -147,23 +235,23 @@ class TrainerNode:
         if t.seq > st.next_seq + MAX_GAP:  # an arena never skips that many: a forged sequence number
             raise msg.MessageError("transition sequence number jumps ahead", msg.ErrorCode.OUT_OF_ORDER)
         st.missing += t.seq - st.next_seq
-        st.next_seq = t.seq + 1
-        st.transitions += 1
+        st.next_seq = t.seq + steps
+        st.transitions += steps
         st.episode = t.episode
-        st.lags.append(self.version - min(t.versions))
+        st.lags += [self.version - v for v in self.learner.versions(t)]
         self.pending.append(t)
+        self.pending_steps += steps
 
     def learn(self) -> None:
         """Store the transitions received since the last call as one block, run the updates they buy,
         then acknowledge them all at once."""
-        tr, k = self.trainer, len(self.pending)
+        tr, k = self.trainer, self.pending_steps
         before = tr.buffer.count
-        tr.buffer.add_block(*(np.stack([np.asarray(getattr(t, f), np.float32) for t in self.pending])
-                              for f in FIELDS))
+        self.learner.store(self.pending)
         tr.env_steps += k
         # As in-process: learning starts once a batch is there; only the transitions from there on buy updates.
         tr.update_credit += self.cfg.utd * max(0, min(k, before + k - (self.cfg.batch_size - 1)))
-        self.pending = []
+        self.pending, self.pending_steps = [], 0
         for _ in range(owed_updates(tr)):
             self.losses.append(tr.update())
             if tr.updates % self.weights_every == 0:
@@ -192,7 +280,7 @@ class TrainerNode:
             row["actor_loss"] = float(np.mean([x["actor_loss"] for x in self.losses]))
             self.losses = []
         if tr.episode % self.cfg.eval_every == 0 or tr.episode == self.cfg.episodes:
-            row.update(evaluate_and_save(tr, self.eval_env, self.out))
+            row.update(self.learner.evaluate())
         row["wall_s"] = time.perf_counter() - self.t0
         self.log.write(row)
         if progress is not None:
@@ -223,7 +311,7 @@ class TrainerNode:
                 self.step(progress)
         finally:  # Ctrl-C too: keep what was learned
             self.trainer.checkpoint(self.out / "checkpoint.pt")
-            export_actors(self.trainer, self.out, actor_meta(self.eval_env))
+            self.learner.export()
             self.node.put(msg.key(self.run, "train", "control"), msg.Control("stop"))
         return self.summary()
 
