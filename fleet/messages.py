@@ -457,6 +457,7 @@ MAX_CANDIDATES = 256  # a scorer's candidates per decision (k_max)
 MAX_FEATURES = 64  # features per candidate
 MAX_BLOCK = 256  # transitions in one ScorerTransitions message
 Candidates = Annotated[int, Meta(ge=1, le=MAX_CANDIDATES)]
+Float32 = Annotated[float, Meta(ge=-3e38, le=3e38)]  # a finite value that a float32 holds
 Features = Annotated[int, Meta(ge=1, le=MAX_FEATURES)]
 
 
@@ -768,7 +769,7 @@ class ScorerWeights(Message, tag="scorer_weights"):
     robot: RobotId
     params: Annotated[dict[Name, Tensor], Meta(max_length=32)]
     sha256: Name
-    prior: Annotated[list[Finite], Meta(max_length=MAX_FEATURES)] | None = None
+    prior: Annotated[list[Float32], Meta(max_length=MAX_FEATURES)] | None = None
     k_max: Candidates = 12
 
     def arrays(self) -> dict[str, np.ndarray]:

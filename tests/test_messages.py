@@ -40,9 +40,39 @@ SAMPLES = [
                  np.zeros((2, 10), np.float32), np.zeros(12, np.float32), True, [40, 38]),
     m.EpisodeEnd(3, 2, 812.5, 0.97, None, 0.12, 100, 2.5),
     m.Ack(120, {0: 55, 3: 16}),
+    m.Decide(2, 5, 99, 1, SHAPE, (3, 4), cells([7], [0]), 24, 5, 10, 0.0,
+             scorer=m.ScorerAsk(k_max=4, sensor_range=35, temperature=0.5, on_goal=True, mates=[(1, 1)],
+                                claimed=[(5, 6)])),
+    m.Plan(99, 1, 2, 0.0, np.array([94, 95], dtype=np.int64), 40, scored=m.ScorerChoice(
+        choice=1, decided=True, goal=(3, 5), features=np.arange(12, dtype=np.float32).reshape(4, 3),
+        mask=np.array([1, 1, 0, 0], np.float32))),
 ]
 
-TRAINING_KINDS = (m.Decide, m.Plan, m.Transition, m.EpisodeEnd, m.Weights, m.Ack)
+
+def scorer_block(mm: int = 2, n: int = 2, k: int = 4, f: int = 3, sd: int = 5, seed: int = 0) -> m.ScorerTransitions:
+    """A block of ``mm`` scorer transitions with random values and masks."""
+    rng = np.random.default_rng(seed)
+    mask = (rng.random((mm, n, k)) < 0.7).astype(np.float32)
+    return m.ScorerTransitions(
+        arena=3, seq=10, episode=1, m=mm, n=n, k=k, f=f, state_dim=sd, state=rng.normal(size=(mm, sd)),
+        feats=rng.normal(size=(mm, n, k, f)), mask=mask, action=rng.normal(size=(mm, n, f)),
+        rewards=rng.normal(size=(mm, n)), next_state=rng.normal(size=(mm, sd)),
+        next_feats=rng.normal(size=(mm, n, k, f)), next_mask=mask, done=np.zeros(mm, np.float32),
+        decided=np.ones((mm, n), np.float32), versions=[[7] * n] * mm)
+
+
+def scorer_weights(seed: int = 0, prior: bool = True) -> m.ScorerWeights:
+    from agents.scorer_numpy import param_shapes
+
+    rng = np.random.default_rng(seed)
+    arrays = {name: rng.normal(size=shape) for name, shape in param_shapes(9, 8).items()}
+    return m.scorer_weights_message(4, 1, arrays, list(rng.normal(size=9)) if prior else None, 12)
+
+
+SAMPLES += [scorer_block(), scorer_weights(), scorer_weights(1, prior=False)]
+
+TRAINING_KINDS = (m.Decide, m.Plan, m.Transition, m.EpisodeEnd, m.Weights, m.Ack, m.ScorerTransitions,
+                  m.ScorerWeights)
 
 
 def same(a, b) -> bool:
@@ -52,6 +82,8 @@ def same(a, b) -> bool:
         return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b, strict=True))
     if isinstance(a, m.Cells):
         return np.array_equal(a.index, b.index) and np.array_equal(a.state, b.state)
+    if isinstance(a, dict) and a and isinstance(next(iter(a.values())), msgspec.Struct):
+        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
     if isinstance(a, msgspec.Struct):
         return all(same(getattr(a, f), getattr(b, f)) for f in a.__struct_fields__)
     return a == b
@@ -203,7 +235,7 @@ def test_weights_round_trip_and_checksum() -> None:
 
 
 def test_transition_validation() -> None:
-    t = SAMPLES[-3]
+    t = next(s for s in SAMPLES if isinstance(s, m.Transition))
     obj = msgpack.unpackb(m.encode(t))
     bad_nan = dict(obj, rewards=np.array([np.nan, 1.0], "<f4").tobytes())
     short = dict(obj, obs=obj["obs"][:-4])
@@ -297,3 +329,56 @@ def test_rejections_carry_a_code() -> None:
         m.parse_key("fleet/r/robot/07/action")
     assert info.value.code is e.BAD_KEY
     assert m.MessageError("a receiver's own refusal").code is e.REFUSED
+
+
+@given(mm=st.integers(1, 5), n=st.integers(1, 4), k=st.integers(1, 6), f=st.integers(1, 9), sd=st.integers(1, 7),
+       seed=st.integers(0, 2**16))
+def test_scorer_transitions_round_trip_any_shape(mm: int, n: int, k: int, f: int, sd: int, seed: int) -> None:
+    t = scorer_block(mm, n, k, f, sd, seed)
+    back = m.decode(m.encode(t), m.ScorerTransitions)
+    assert same(t, back)
+    assert back.feats.shape == (mm, n, k, f) and back.feats.dtype == np.float32
+
+
+def test_scorer_transitions_rejected() -> None:
+    obj = msgpack.unpackb(m.encode(scorer_block()))
+    not_binary = dict(obj, mask=(np.full(obj["m"] * obj["n"] * obj["k"], 0.5, "<f4")).tobytes())
+    bad_nan = dict(obj, rewards=np.array([np.nan, 1, 1, 1], "<f4").tobytes())
+    short = dict(obj, feats=obj["feats"][:-4])
+    huge = dict(obj, m=m.MAX_BLOCK + 1)
+    no_room = dict(obj, k=m.MAX_CANDIDATES, f=m.MAX_FEATURES)  # declared shapes the bytes do not fill
+    wrong_versions = dict(obj, versions=[[1]])
+    as_bool = dict(obj, seq=True)
+    for bad in (not_binary, bad_nan, short, huge, no_room, wrong_versions, as_bool):
+        with pytest.raises(m.MessageError):
+            m.decode(msgpack.packb(bad), m.ScorerTransitions)
+
+
+def test_scorer_weights_checksum_and_shapes() -> None:
+    w = scorer_weights()
+    obj = msgpack.unpackb(m.encode(w))
+    data = bytearray(obj["params"]["q_w"][1])
+    data[3] ^= 1  # one flipped bit in a weight
+    tampered = {**obj, "params": {**obj["params"], "q_w": [obj["params"]["q_w"][0], bytes(data)]}}
+    other_prior = dict(obj, prior=[0.0] * 9)
+    missing = {**obj, "params": {k: v for k, v in obj["params"].items() if k != "o_b"}}
+    wrong_shape = {**obj, "params": {**obj["params"], "e2_b": [[4], bytes(16)]}}
+    for bad, code in ((tampered, m.ErrorCode.BAD_CHECKSUM), (other_prior, m.ErrorCode.BAD_CHECKSUM),
+                      (missing, m.ErrorCode.BAD_FIELD), (wrong_shape, m.ErrorCode.BAD_FIELD)):
+        with pytest.raises(m.MessageError) as exc:
+            m.decode(msgpack.packb(bad), m.ScorerWeights)
+        assert exc.value.code == code
+
+
+def test_scorer_choice_must_be_a_real_candidate() -> None:
+    plan = next(s for s in SAMPLES if isinstance(s, m.Plan) and s.scored is not None)
+    obj = msgpack.unpackb(m.encode(plan))
+    for choice in (2, 4):  # padding, and past the candidates
+        with pytest.raises(m.MessageError):
+            m.decode(msgpack.packb({**obj, "scored": {**obj["scored"], "choice": choice}}), m.Plan)
+    with pytest.raises(m.MessageError, match="outside"):  # a goal off the receiver's map
+        m.decode(msgpack.packb({**obj, "scored": {**obj["scored"], "goal": [25, 1]}}), m.Plan, shape=SHAPE)
+    decide = next(s for s in SAMPLES if isinstance(s, m.Decide) and s.scorer is not None)
+    obj = msgpack.unpackb(m.encode(decide))
+    with pytest.raises(m.MessageError, match="outside"):
+        m.decode(msgpack.packb({**obj, "scorer": {**obj["scorer"], "mates": [[25, 1]]}}), m.Decide, shape=SHAPE)
