@@ -287,3 +287,29 @@ def test_training_survives_malformed_traffic_on_every_key(tmp_path: Path, room_y
     for u in range(2):
         stats = json.loads((out / "logs" / f"arena0-robot{u}.log").read_text().strip().splitlines()[-1])
         assert stats["rejected"] > 0 and stats["decisions"] > 0
+
+
+@pytest.mark.slow
+@pytest.mark.e2e
+def test_distributed_scorer_training_end_to_end(tmp_path: Path, room_yaml: Path) -> None:
+    out = tmp_path / "scorer"
+    p = subprocess.run([*FLEET, "train", "--algo", "scorer", "--distributed", "--arenas", "2",
+                        *env_args(room_yaml, "sc"), "--episodes", "4", "--eval-every", "2", "--eval-episodes", "1",
+                        "--batch-size", "16", "--out", str(out), "--quiet"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    log = rows(out)
+    assert [int(r["episode"]) for r in log] == [1, 2, 3, 4]
+    assert {r["arena"] for r in log} == {"0", "1"}
+    s = json.loads((out / "trainer.json").read_text())
+    assert s["rejected"] == 0 and s["updates"] > 0
+    for a in s["arenas"].values():  # both arenas fed the trainer, intact and in order
+        assert a["transitions"] > 0 and a["missing"] == 0 and a["out_of_order"] == 0
+    losses = [float(r["critic_loss"]) for r in log if r["critic_loss"]]
+    assert losses and all(np.isfinite(losses))
+    assert (out / "best" / "scorer.npz").exists() and (out / "checkpoint.pt").exists()
+    e = subprocess.run([*FLEET, "explore", "--map", str(room_yaml), "--robots", "2", "--starts", *STARTS,
+                        "--policy", "scorer", "--weights", str(out), "--out",
+                        str(tmp_path / "run"), "--json", "--no-plot"], capture_output=True, text=True, timeout=300)
+    assert e.returncode == 0, e.stderr
+    assert json.loads(e.stdout.strip().splitlines()[-1])["coverage"] >= 0.98
