@@ -457,7 +457,8 @@ MAX_CANDIDATES = 256  # a scorer's candidates per decision (k_max)
 MAX_FEATURES = 64  # features per candidate
 MAX_BLOCK = 256  # transitions in one ScorerTransitions message
 Candidates = Annotated[int, Meta(ge=1, le=MAX_CANDIDATES)]
-Float32 = Annotated[float, Meta(ge=-3e38, le=3e38)]  # a finite value that a float32 holds
+_MAX_F32 = float(np.finfo(np.float32).max)
+Float32 = Annotated[float, Meta(ge=-_MAX_F32, le=_MAX_F32)]  # a finite value that a float32 holds
 Features = Annotated[int, Meta(ge=1, le=MAX_FEATURES)]
 
 

@@ -92,6 +92,15 @@ def check_valid(msg: object, expected: type | tuple[type, ...], shape: tuple[int
         arrays = [msg.obs, msg.state, msg.actions, msg.rewards, msg.next_obs, msg.next_state] \
             if isinstance(msg, m.Transition) else [*msg.weights, *msg.biases]
         assert all(a.dtype == np.float32 and np.isfinite(a).all() for a in arrays)
+    if isinstance(msg, m.ScorerTransitions | m.ScorerWeights | m.Plan):
+        arrays = list(msg.rows().values()) if isinstance(msg, m.ScorerTransitions) else \
+            list(msg.arrays().values()) if isinstance(msg, m.ScorerWeights) else \
+            [msg.scored.features, msg.scored.mask] if msg.scored is not None else []
+        assert all(a.dtype == np.float32 and np.isfinite(a).all() for a in arrays)
+    if isinstance(msg, m.ScorerTransitions):
+        assert all(np.isin(a, (0.0, 1.0)).all() for a in (msg.mask, msg.next_mask, msg.done, msg.decided))
+    if isinstance(msg, m.Decide) and msg.scorer is not None:
+        assert all(inside(c, msg.shape) for c in (*msg.scorer.mates, *msg.scorer.claimed))
     if isinstance(msg, m.Status):
         assert 0.0 <= msg.coverage <= 1.0 and all(0 <= a < m.MAX_ROBOTS for a in msg.alive)
 
@@ -172,6 +181,21 @@ JSON = st.recursive(st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1) |
                     max_leaves=30)
 
 
+def bits(shape: tuple[int, ...]) -> st.SearchStrategy[np.ndarray]:
+    """float32 arrays of 0s and 1s (masks)."""
+    n = int(np.prod(shape))
+    return st.lists(st.sampled_from([0.0, 1.0]), min_size=n, max_size=n).map(
+        lambda v: np.array(v, np.float32).reshape(shape))
+
+
+@st.composite
+def scorer_asks(draw, shape: tuple[int, int]) -> m.ScorerAsk:
+    return m.ScorerAsk(k_max=draw(st.integers(1, m.MAX_CANDIDATES)), sensor_range=draw(st.integers(1, 1 << 20)),
+                       temperature=draw(finite(1e-6, 1e6)), on_goal=draw(st.booleans()),
+                       mates=draw(st.lists(cell_in(shape), max_size=4)),
+                       claimed=draw(st.lists(cell_in(shape), max_size=4)))
+
+
 @st.composite
 def decides(draw) -> m.Decide:
     shape = draw(SHAPES)
@@ -179,14 +203,48 @@ def decides(draw) -> m.Decide:
     return m.Decide(draw(SMALL), draw(SMALL), draw(SMALL), draw(ROBOT), shape, draw(cell_in(shape)),
                     draw(cells_in(shape[0] * shape[1])), draw(st.integers(1, 1024)), draw(st.integers(1, 1 << 20)),
                     draw(st.integers(1, 1 << 20)), draw(finite(0.0, 100.0)), draw(st.booleans()),
-                    draw(finite(0.0, 1e6)), draw(finite(0.0, 1e6)), **obs)
+                    draw(finite(0.0, 1e6)), draw(finite(0.0, 1e6)), **obs,
+                    scorer=draw(st.none() | scorer_asks(shape)))
+
+
+@st.composite
+def scorer_choices(draw) -> m.ScorerChoice:
+    k, f = draw(st.integers(1, 5)), draw(st.integers(1, 5))
+    mask = draw(bits((k,)))
+    real = np.flatnonzero(mask).tolist()
+    return m.ScorerChoice(choice=draw(st.sampled_from([-1, *real])), decided=draw(st.booleans()),
+                          goal=draw(st.none() | cell_in((m.MAX_SIDE, m.MAX_SIDE))), features=draw(f32((k, f))),
+                          mask=mask)
 
 
 @st.composite
 def plans(draw) -> m.Plan:
     path = np.array(draw(st.lists(st.integers(0, 2**32 - 1), max_size=50)), np.int64)
     return m.Plan(draw(SMALL), draw(ROBOT), draw(SMALL), draw(finite(-math.pi, math.pi)), path,
-                  draw(st.integers(-1, 2**62)))
+                  draw(st.integers(-1, 2**62)), scored=draw(st.none() | scorer_choices()))
+
+
+@st.composite
+def scorer_blocks(draw) -> m.ScorerTransitions:
+    mm, n, k, f, sd = (draw(st.integers(1, 3)) for _ in range(5))
+    return m.ScorerTransitions(
+        arena=draw(st.integers(0, 2**31)), seq=draw(SMALL), episode=draw(SMALL), m=mm, n=n, k=k, f=f, state_dim=sd,
+        state=draw(f32((mm, sd))), feats=draw(f32((mm, n, k, f))), mask=draw(bits((mm, n, k))),
+        action=draw(f32((mm, n, f))), rewards=draw(f32((mm, n))), next_state=draw(f32((mm, sd))),
+        next_feats=draw(f32((mm, n, k, f))), next_mask=draw(bits((mm, n, k))), done=draw(bits((mm,))),
+        decided=draw(bits((mm, n))),
+        versions=draw(st.lists(st.lists(st.integers(-1, 2**62), min_size=n, max_size=n), min_size=mm, max_size=mm)))
+
+
+@st.composite
+def scorer_weight_sets(draw) -> m.ScorerWeights:
+    from agents.scorer_numpy import param_shapes
+
+    f, h = draw(st.integers(1, 4)), draw(st.integers(1, 4))
+    arrays = {name: draw(f32(shape)) for name, shape in param_shapes(f, h).items()}
+    prior = draw(st.none() | st.lists(st.floats(width=32, allow_nan=False, allow_infinity=False), min_size=f,
+                                      max_size=f))
+    return m.scorer_weights_message(draw(SMALL), draw(ROBOT), arrays, prior, draw(st.integers(1, m.MAX_CANDIDATES)))
 
 
 @st.composite
@@ -222,6 +280,8 @@ MESSAGES: dict[type, st.SearchStrategy] = {
                             st.none() | finite(0.0), finite(0.0), SMALL, finite(0.0)),
     m.Weights: weights(),
     m.Ack: st.builds(m.Ack, SMALL, st.dictionaries(st.integers(-1, 2**62), st.integers(-1, 2**62), max_size=10)),
+    m.ScorerTransitions: scorer_blocks(),
+    m.ScorerWeights: scorer_weight_sets(),
 }
 ANY_MESSAGE = st.one_of(*MESSAGES.values())
 
