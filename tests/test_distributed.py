@@ -16,8 +16,10 @@ import numpy as np
 import pytest
 
 from agents.actor_numpy import NumpyActor
+from agents.candidates import N_FEATURES
 from agents.observation import observation_vector
 from fleet import messages as m
+from fleet.train_robot import TrainingRobot
 from fleet.transport import Node, free_port, make_config
 from world.grid import FREE, OCCUPIED, UNKNOWN
 
@@ -313,3 +315,57 @@ def test_distributed_scorer_training_end_to_end(tmp_path: Path, room_yaml: Path)
                         str(tmp_path / "run"), "--json", "--no-plot"], capture_output=True, text=True, timeout=300)
     assert e.returncode == 0, e.stderr
     assert json.loads(e.stdout.strip().splitlines()[-1])["coverage"] >= 0.98
+
+
+class RecordingNode:
+    """A stand-in for a Zenoh node: records what is put, subscribes to nothing."""
+
+    def __init__(self) -> None:
+        self.sent: list = []
+
+    def subscribe(self, *args) -> None:
+        pass
+
+    watch_liveliness = token = subscribe
+
+    def put(self, key: str, message) -> None:
+        self.sent.append(message)
+
+
+@pytest.mark.parametrize("decide", ["step", "goal"])
+def test_training_robot_chooses_as_in_process_training(decide: str) -> None:
+    """A scorer robot process sees the candidates, keeps goals and acts as :class:`agents.scorer.Slot` does."""
+    from agents.env import parallel_env
+    from agents.scorer import ScorerConfig, ScorerNet, Slot
+
+    env = parallel_env(map="office", n_robots=2)
+    env.track_changes = True
+    slot = Slot(env, 12, seed=0, cfg=ScorerConfig(decide=decide))
+    w = env.world
+    truth = w.truth.cells.ravel()
+    actor = ScorerNet().to_numpy()
+    robots = [TrainingRobot(RecordingNode(), "t", "t-a0", u, seed=3) for u in range(2)]
+    weights = m.scorer_weights_message(1, 0, actor.p, None, 12)
+    kept = 0
+    for step in range(25):
+        choice = np.zeros(2, int)
+        for u, robot in enumerate(robots):
+            robot.next_weights = weights
+            ask = m.ScorerAsk(k_max=12, sensor_range=env.config.sensor_range, temperature=0.5, on_goal=decide == "goal",
+                              mates=[w.poses[1 - u]], claimed=[g for g in [slot.claimed[1 - u]] if g is not None])
+            gained = np.concatenate(w.drain_changes(u))
+            robot.decide(m.Decide(0, step, step, u, w.shape, w.poses[u], m.Cells(gained, truth[gained]), 8,
+                                  env.config.min_frontier, env.config.max_moves, 0.0, scorer=ask))
+            c = robot.node.sent[-1].scored
+            assert np.array_equal(c.features, slot.cands[u].features) and np.array_equal(c.mask, slot.cands[u].mask)
+            assert c.decided == bool(slot.deciding()[u])
+            kept += not c.decided
+            choice[u] = max(c.choice, 0)
+        row, summary = slot.step(choice)
+        for u, robot in enumerate(robots):
+            c = robot.node.sent[-1].scored
+            want = c.features[c.choice] if c.choice >= 0 else np.zeros(N_FEATURES, np.float32)
+            assert np.array_equal(row["action"][u], want) and c.goal == slot.claimed[u]
+        if summary is not None:
+            break
+    assert kept > 0 if decide == "goal" else kept == 0
