@@ -287,7 +287,8 @@ ANY_MESSAGE = st.one_of(*MESSAGES.values())
 
 
 def same(a: object, b: object) -> bool:
-    """Exact equality of two messages: arrays bit for bit, floats exactly, types as well as values."""
+    """Exact equality of two messages: arrays bit for bit, floats exactly (a NaN equals a NaN: free-form
+    result metrics may carry one, and it round-trips), types as well as values."""
     if isinstance(a, np.ndarray):
         return isinstance(b, np.ndarray) and a.shape == b.shape and np.array_equal(a, b)
     if isinstance(a, m.Cells):
@@ -298,6 +299,8 @@ def same(a: object, b: object) -> bool:
         return type(a) is type(b) and len(a) == len(b) and all(map(same, a, b))
     if isinstance(a, dict):
         return type(b) is dict and a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a):
+        return math.isnan(b)
     return type(a) is type(b) and a == b
 
 

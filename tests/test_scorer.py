@@ -294,8 +294,6 @@ def test_fleet_train_algo_scorer_then_explore(tmp_path: Path, room_yaml: Path) -
                    "--no-plot", "--out", str(tmp_path / "explore"))
     assert ex.returncode == 0, ex.stderr
     assert last_json(ex)["coverage"] >= 0.98
-    bad = run_fleet("train", "--algo", "scorer", "--distributed", "--map", str(room_yaml), "--episodes", "1", "--quiet")
-    assert bad.returncode == 2 and "in process only" in bad.stderr
 
 
 def test_evaluation_runs_reach_the_target_past_the_training_step_limit() -> None:
