@@ -49,6 +49,10 @@ def weights_obs(w: msg.Weights) -> ObsSpec:
     return ObsSpec(w.obs, w.obs_size, w.obs_scales)
 
 
+class AlgoMismatch(RuntimeError):
+    """The trainer's weights are of one algorithm and the arena's decisions of another: a setup error."""
+
+
 class TrainingRobot:
     """One robot of an arena: a Zenoh node, an actor from the trainer, a local map from the world."""
 
@@ -95,6 +99,10 @@ class TrainingRobot:
             self.path = self.goal = None
         self.local.reshape(-1)[d.cells.index] = d.cells.state
         self.swap_weights()
+        if isinstance(self.actor, NumpyScorer) != (d.scorer is not None):
+            sent, runs = ("scorer", "maddpg/ddpg") if d.scorer is None else ("direction-actor", "scorer")
+            raise AlgoMismatch(f"robot {self.robot}: the trainer sends {sent} weights but this arena runs --algo "
+                               f"{runs}: start the arena with the trainer's --algo")
         scored = None
         if d.scorer is not None:
             scored = self.choose_candidate(d, d.scorer)
@@ -135,7 +143,8 @@ class TrainingRobot:
         return msg.ScorerChoice(choice=choice, decided=decided, goal=self.goal, features=c.features, mask=c.mask)
 
     def loop(self) -> int:
-        """Until the world says done (0), or it is gone for ``world_timeout_s`` (3)."""
+        """Until the world says done (0), it is gone for ``world_timeout_s`` (3), or the trainer and the arena run
+        different algorithms (2)."""
         world_alive, world_seen = False, time.monotonic()
         parent = os.getppid()
         while True:
@@ -172,6 +181,9 @@ class TrainingRobot:
                 d, self.pending = self.pending, None
                 try:
                     self.decide(d)
+                except AlgoMismatch as exc:
+                    log.error(str(exc))
+                    return 2
                 except ValueError:  # weights that do not fit the observation: wait for better ones
                     self.rejected += 1
                     self.actor, self.version = None, -1

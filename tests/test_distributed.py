@@ -369,3 +369,21 @@ def test_training_robot_chooses_as_in_process_training(decide: str) -> None:
         if summary is not None:
             break
     assert kept > 0 if decide == "goal" else kept == 0
+
+
+@pytest.mark.parametrize("scorer_arena", [False, True])
+def test_training_robot_names_an_algorithm_mismatch(scorer_arena: bool) -> None:
+    """A remote arena started without the trainer's --algo: the robot says so instead of rejecting every plan."""
+    from agents.scorer import ScorerNet
+    from fleet.train_robot import AlgoMismatch
+
+    robot = TrainingRobot(RecordingNode(), "t", "t-a0", 0, seed=3)
+    direction = m.weights_message(1, 0, "maddpg", 8, [np.zeros((2, 8), np.float32)], [np.zeros(2, np.float32)])
+    scorer = m.scorer_weights_message(1, 0, ScorerNet().to_numpy().p, None, 12)
+    robot.next_weights = direction if scorer_arena else scorer
+    ask = m.ScorerAsk(k_max=12, sensor_range=6, temperature=0.5, on_goal=False, mates=[], claimed=[]) \
+        if scorer_arena else None
+    known = np.zeros((20, 20), np.uint8)
+    with pytest.raises(AlgoMismatch, match="start the arena with the trainer's --algo"):
+        robot.decide(m.Decide(0, 0, 0, 0, known.shape, (5, 5), m.Cells(np.zeros(0, np.int64), np.zeros(0, np.uint8)),
+                              8, 5, 10, 0.0, scorer=ask))
