@@ -38,6 +38,12 @@ log = logging.getLogger(__name__)
 
 WORLD = -1  # the world process, as a --kill target
 DASHBOARD_START_S = 60.0  # how long the launcher waits for its dashboard (or Foxglove server) to answer
+# Once the world has ended a run, how long the launcher waits for its other processes before SIGTERM: counted
+# from the world's end, or from the last partition's heal when --partition heals one after that (heals due
+# more than HEAL_WAIT_S after the world's end are not waited for).
+END_GRACE_S = 10.0
+HEAL_WAIT_S = 60.0
+STOP_EVERY_S = 0.5  # how often the stand-in on the world's endpoint repeats its stop
 
 
 class ChildFailed(RuntimeError):
@@ -174,6 +180,8 @@ class Fleet:
         self.restarts: list[dict] = []
         self.stopping = False  # the launcher asked the world to end the run
         self.relays: dict[int, Child] = {}  # robot id -> its link relay
+        self.started: float | None = None  # when the world's first status arrived: the run is on
+        self.stopped_after_run: list[int] = []  # robots told the run's end by the stand-in (their link healed late)
         self.partitions: list[dict] = [{"robot": p.robot, "start_s": p.start_s, "seconds": p.seconds,
                                         "mode": "cut" if p.cut else "stall", "began_s": None, "healed_s": None}
                                        for p in launch.partitions]
@@ -257,13 +265,14 @@ class Fleet:
             listen=ep, to=world_ep, spec=spec.text(), seed=self.launch.link_seed * 1009 + robot, cut=cut))))
         return ep
 
-    def partition_step(self, running: float) -> None:
-        """Stall (or cut) and heal the robots' relays as ``--partition`` says, ``running`` seconds into the run."""
+    def partition_step(self, running: float, heal_only: bool = False) -> None:
+        """Stall (or cut) and heal the robots' relays as ``--partition`` says, ``running`` seconds into the run
+        (``heal_only``: the run has ended, no partition begins)."""
         for part in self.partitions:
             relay = self.relays.get(part["robot"])
             if relay is None or relay.proc.poll() is not None:
                 continue
-            if part["began_s"] is None and running >= part["start_s"]:
+            if part["began_s"] is None and running >= part["start_s"] and not heal_only:
                 relay.proc.send_signal(signal.SIGUSR1)
                 part["began_s"] = round(running, 3)
                 self.say(f"partition: robot {part['robot']}'s link {part['mode']} for {part['seconds']:g} s")
@@ -383,13 +392,13 @@ class Fleet:
         """Follow the run until the world process ends; the world's result, if it sent one."""
         result = None
         bar = _Progress(self.launch.quiet)
-        started: float | None = None  # when the world's first status arrived: the run is on
         coverage = 0.0
-        while self.world.proc.poll() is None or self.restart_world(coverage, time.monotonic() - (started or 0)):
+        while self.world.proc.poll() is None or self.restart_world(coverage, self.running()):
             item = self.node.inbox.get(timeout=0.05)
+            started = self.started
             if started is None:
                 self.check_start()
-            running = 0.0 if started is None else time.monotonic() - started
+            running = self.running()
             if self.launch.timeout_s and running > self.launch.timeout_s:
                 self.say(f"time limit of {self.launch.timeout_s:.0f} s reached, stopping")
                 self.node.put(msg.key(self.run, "control"), msg.Control("stop"), must_arrive=True)
@@ -406,7 +415,7 @@ class Fleet:
                 if item.tag == "status":
                     st = msg.decode(item.payload, msg.Status)
                     coverage = st.coverage
-                    started = started or time.monotonic()
+                    self.started = self.started or time.monotonic()
                     bar.update(st)
                 elif item.tag == "result":
                     result = msg.decode(item.payload, msg.Result).metrics
@@ -425,19 +434,70 @@ class Fleet:
             item = self.node.inbox.get(timeout=0.05)
             if item is not None and item.tag == "result":
                 result = msg.decode(item.payload, msg.Result).metrics
-        if result is None and started is None:
+        if result is None and self.started is None:
             self.check_start(world=True)  # the world died before the run began: say why, stop the robots at once
         return result
+
+    def running(self) -> float:
+        """Seconds since the run began (the world's first status); 0 before."""
+        return 0.0 if self.started is None else time.monotonic() - self.started
+
+    def linger(self, grace_s: float = END_GRACE_S) -> bool:
+        """After the world ended the run: heal partitioned links on schedule and tell robots still running that
+        the run is over, then give them ``grace_s``; whether any robot was still running.
+
+        A robot whose link was partitioned past the end of the run never got the world's done tick, and the
+        world is gone when its link heals. The launcher then opens a Zenoh session of its own on the world's
+        endpoint (the port its relay forwards to), so the robot's session reconnects to it, and repeats a
+        ``stop`` there: the robot ends as after any stop, exit 0 with its stats line.
+        """
+        robots = [c for c in self.children if c.robot is not None and c.proc.poll() is None]
+        if not robots or self.started is None:
+            return False
+        running = self.running()
+        heals = [p["start_s"] + p["seconds"] for p in self.partitions
+                 if p["began_s"] is not None and p["healed_s"] is None]
+        wait = min(max([h - running for h in heals], default=0.0), HEAL_WAIT_S) + grace_s
+        deadline = time.monotonic() + wait
+        stand_in: Node | None = None
+        next_stop = 0.0
+        try:
+            while any(c.proc.poll() is None for c in robots) and time.monotonic() < deadline:
+                self.partition_step(self.running(), heal_only=True)
+                if stand_in is None:
+                    stand_in = self.stand_in()
+                if stand_in is not None and time.monotonic() >= next_stop:
+                    stand_in.put(msg.key(self.run, "control"), msg.Control("stop"), must_arrive=True)
+                    next_stop = time.monotonic() + STOP_EVERY_S
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    next(c for c in robots if c.proc.poll() is None).proc.wait(timeout=0.1)
+        finally:
+            if stand_in is not None:
+                stand_in.close()
+        self.stopped_after_run = sorted(c.robot for c in robots if c.proc.poll() == 0 and c.robot is not None)
+        return True
+
+    def stand_in(self) -> Node | None:
+        """A Zenoh session listening on the ended world's endpoint (``None`` if it cannot: the port is taken)."""
+        tls = (self.world_env or {}).get(LINK_TLS_ENV)
+        try:
+            return Node(make_config("peer", listen=[self.world_ep], link_tls=tls))
+        except Exception as exc:  # zenoh raises its own error type for a listener it cannot open
+            log.warning(f"fleet: cannot listen on the world's endpoint {self.world_ep} after the run: {exc}")
+            return None
 
     def stop(self) -> None:
         """Ask the world to end the run (it still writes its results)."""
         self.stopping = True
         self.node.put(msg.key(self.run, "control"), msg.Control("stop"), must_arrive=True)
 
-    def reap(self, grace_s: float = 10.0) -> None:
+    def reap(self, grace_s: float = END_GRACE_S, ended: bool = False) -> None:
         """Wait for every child; SIGTERM, then SIGKILL, whatever is still running; link relays last, at once
-        (they never end by themselves, and the robots need them until they have gone)."""
+        (they never end by themselves, and the robots need them until they have gone). ``ended``: the world
+        ended the run, so robots still running are told so first (:meth:`linger`)."""
         links = {id(c) for c in self.relays.values()}
+        if ended and grace_s > 0 and self.linger(grace_s):
+            grace_s = 0.0  # the robots had their grace
         reap([c.proc for c in self.children if id(c) not in links], grace_s)
         reap([c.proc for c in self.relays.values()], 0.0)
 
@@ -472,7 +532,7 @@ def up(launch: Launch) -> tuple[int, dict]:
     fleet = Fleet(launch)
     result = None
     interrupted = False
-    grace_s = 10.0
+    grace_s = END_GRACE_S
     try:
         fleet.say(f"run {fleet.run} on {', '.join(fleet.endpoints)}; logs in {fleet.logs}/")
         fleet.start()
@@ -487,7 +547,7 @@ def up(launch: Launch) -> tuple[int, dict]:
         grace_s = 0.0  # nothing to wait for: stop the other children at once
         raise
     finally:
-        fleet.reap(grace_s)
+        fleet.reap(grace_s, ended=result is not None)
         fleet.close()
     metrics_path = launch.out / "metrics.json"
     if result is None and metrics_path.exists():
@@ -504,6 +564,7 @@ def up(launch: Launch) -> tuple[int, dict]:
     if launch.relayed:
         result["link"] = fleet.link_record()
         result["partitions"] = fleet.partitions
+        result["stopped_after_run"] = fleet.stopped_after_run
     report.write_metrics(launch.out, result)
     if interrupted:
         return 130, result

@@ -41,12 +41,14 @@ KEEP_ALIVES = 4
 
 
 def make_config(mode: str = "client", listen: Iterable[str] = (), connect: Iterable[str] = (),
-                connect_timeout_s: float = 30.0, security: Security | None = None) -> zenoh.Config:
+                connect_timeout_s: float = 30.0, security: Security | None = None,
+                link_tls: str | None = None) -> zenoh.Config:
     """A Zenoh config: ``mode`` router/peer/client, explicit endpoints, no multicast scouting.
 
     Connecting retries for ``connect_timeout_s`` seconds, so processes may start in any order.
     ``security`` (default: the file ``FLEET_SECURITY`` names, if set) adds TLS and
     user/password authentication, and turns ``tcp/`` endpoints into ``tls/`` ones.
+    ``link_tls`` (default: ``FLEET_LINK_TLS``) names the TLS set of ``quic/`` links without security.
     """
     if mode not in ("router", "peer", "client"):
         raise ValueError(f"zenoh mode must be router, peer or client, got {mode!r}")
@@ -78,13 +80,14 @@ def make_config(mode: str = "client", listen: Iterable[str] = (), connect: Itera
     if security is not None:
         security.apply(conf)
     elif any(ep.startswith("quic/") for ep in listen + connect):
-        link_certificates().apply_certificates(conf)
+        link_certificates(link_tls).apply_certificates(conf)
     return conf
 
 
-def link_certificates() -> Security:
-    """The TLS files of a fleet's ``quic/`` links (QUIC always encrypts): the set ``FLEET_LINK_TLS`` names."""
-    path = os.environ.get(LINK_TLS_ENV)
+def link_certificates(path: str | None = None) -> Security:
+    """The TLS files of a fleet's ``quic/`` links (QUIC always encrypts): ``path``, else the set ``FLEET_LINK_TLS``
+    names."""
+    path = path or os.environ.get(LINK_TLS_ENV)
     if not path:
         raise ValueError(f"quic/ endpoints need TLS files: set {LINK_TLS_ENV} to a security file with a tls "
                          f"section (fleet up --link with loss makes one), or FLEET_SECURITY")

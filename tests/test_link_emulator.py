@@ -268,3 +268,16 @@ def test_lockstep_under_heavy_loss_equals_the_clean_run(tmp_path: Path, room_yam
         assert 0.1 < relay["dropped"] / relay["datagrams"] < 0.3
     assert lossy["events"] == [] and lossy["rejected"] == {}
     assert all(p["exit_code"] == 0 for p in lossy["processes"]) and len(lossy["processes"]) == 5
+
+
+@pytest.mark.slow
+@pytest.mark.e2e
+def test_a_robot_whose_link_heals_after_the_run_ended_is_told_and_ends_cleanly(tmp_path: Path,
+                                                                               room_yaml: Path) -> None:
+    r = up(tmp_path, room_yaml, "late", "--partition", "1@0.5:12")
+    assert r["reason"] == "coverage" and [(e["event"], e["robot"]) for e in r["events"]] == [("died", 1)]
+    (part,) = r["partitions"]
+    assert part["healed_s"] >= 12.5 and part["healed_s"] > r["wall_s"]  # robot 0 finished alone before the heal
+    assert r["stopped_after_run"] == [1]  # the launcher's stand-in on the world's endpoint told it
+    assert all(p["exit_code"] == 0 for p in r["processes"]) and len(r["processes"]) == 5
+    assert r["robot_stats"]["1"]["ticks"] > 0  # its stats line: it ended as after a stop, not by SIGTERM
