@@ -241,10 +241,14 @@ class Fleet:
     def link_tls(self) -> dict[str, str]:
         """The environment that gives the world and robots TLS files for their ``quic/`` links.
 
-        A ``FLEET_LINK_TLS`` already set names them; otherwise a throwaway CA and certificate for this run
+        A ``FLEET_LINK_TLS`` already set names them, and with ``FLEET_SECURITY`` the security set's own serve
+        (its mutual TLS then covers the QUIC links too); otherwise a throwaway CA and certificate for this run
         only (``DIR/link-tls``): QUIC always encrypts, and these links are local test links.
         """
-        if os.environ.get(LINK_TLS_ENV):
+        from fleet.security import from_env
+
+        security = from_env()
+        if os.environ.get(LINK_TLS_ENV) or (security is not None and security.tls):
             return {}
         from fleet.security import make_test_set
 

@@ -98,12 +98,17 @@ class Security:
         # Certificates name hosts; fleets are often addressed by IP, and the CA check stays.
         conf.insert_json5("transport/link/tls/verify_name_on_connect", "false")
 
-    def apply(self, conf) -> None:
-        """Write the TLS and auth settings into a ``zenoh.Config``."""
+    def apply(self, conf, quic: bool = False) -> None:
+        """Write the TLS and auth settings into a ``zenoh.Config``; ``quic`` also allows ``quic/`` links.
+
+        Zenoh's QUIC link reads the same TLS settings (CA, certificate, key, mutual checks), so a lossy
+        link (``fleet up --link "loss N%"``) runs over QUIC with this set's certificates; plain TCP and
+        UDP stay refused.
+        """
         if self.tls:
             self.apply_certificates(conf)
             conf.insert_json5("transport/link/tls/enable_mtls", "true")
-            conf.insert_json5("transport/link/protocols", '["tls"]')
+            conf.insert_json5("transport/link/protocols", '["tls", "quic"]' if quic else '["tls"]')
         if self.user:
             conf.insert_json5("transport/auth/usrpwd/user", json.dumps(self.user))
             conf.insert_json5("transport/auth/usrpwd/password", json.dumps(self.password))

@@ -77,9 +77,10 @@ def make_config(mode: str = "client", listen: Iterable[str] = (), connect: Itera
         conf.insert_json5("connect/timeout_ms", str(int(connect_timeout_s * 1000)))
         retry = {"period_init_ms": 50, "period_max_ms": 1000, "period_increase_factor": 1.5}
         conf.insert_json5("connect/retry", json.dumps(retry))
+    quic = any(ep.startswith("quic/") for ep in listen + connect)
     if security is not None:
-        security.apply(conf)
-    elif any(ep.startswith("quic/") for ep in listen + connect):
+        security.apply(conf, quic=quic)
+    if quic and (security is None or not security.tls):
         link_certificates(link_tls).apply_certificates(conf)
     return conf
 

@@ -120,3 +120,31 @@ def test_bad_security_files(tmp_path: Path) -> None:
         Security.load(bad)
     p = subprocess.run([*FLEET, "--security", str(bad), "up"], capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "auth needs" in p.stderr and "Traceback" not in p.stderr
+
+
+@pytest.mark.slow
+def test_quic_links_take_the_security_sets_mutual_tls(security: Security, tmp_path: Path) -> None:
+    tcp, quic = f"tcp/127.0.0.1:{free_port()}", f"quic/127.0.0.1:{free_port()}"
+    with Node(make_config("router", listen=[tcp, quic], security=security)) as router:
+        router.subscribe("fleet/q/in", "in")
+        with Node(make_config("client", connect=[quic], security=security)) as member:
+            wait_until(lambda: delivered(member, router, "fleet/q/in", b"over quic"), 10, "a put over QUIC")
+        shut_out = outsiders(security, tmp_path)
+        for name in ("certificate of another CA", "wrong password"):
+            assert not try_to_get_in(quic, shut_out[name]), name
+        assert not try_to_get_in(tcp, None)  # allowing quic/ did not let plain TCP in
+
+
+@pytest.mark.slow
+@pytest.mark.e2e
+def test_a_secured_fleet_runs_behind_lossy_links(security: Security, tmp_path: Path, room_yaml: Path) -> None:
+    out = tmp_path / "lossy"
+    p = subprocess.run([*FLEET, "--security", str(security.source), "up", "--map", str(room_yaml), "--starts",
+                        "60,60", "150,150", "--link", "loss 5%", "--out", str(out), "--quiet", "--json", "--no-plot"],
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-3000:]
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    assert r["reason"] == "coverage" and r["link"]["transport"] == "quic"
+    assert all(relay["dropped"] > 0 for relay in r["link"]["relays"].values())  # the loss was real
+    assert not (out / "link-tls").exists()  # the security set's certificates, not a throwaway set
+    assert all(proc["exit_code"] == 0 for proc in r["processes"]) and r["rejected_total"] == 0
