@@ -18,6 +18,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -86,6 +87,47 @@ def _processes_naming(run: str) -> list[int]:
     return found
 
 
+def sniff(fleet: subprocess.Popen, endpoint: str, run: str,
+          on_status: Callable[[m.Status], None] | None = None) -> list[np.ndarray]:
+    """The cell indices of every map delta the robots of ``run`` publish until ``fleet`` ends (a session on
+    ``endpoint``); ``on_status`` sees each world status meanwhile."""
+    published: list[np.ndarray] = []
+    with Node(make_config("client", connect=[endpoint])) as node:
+        node.subscribe(m.key(run, "robot", "*", "action"), "action")
+        node.subscribe(m.key(run, "world", "status"), "status")
+        while fleet.poll() is None:
+            item = node.inbox.get(timeout=0.05)
+            if item is None:
+                continue
+            try:
+                if item.tag == "action":
+                    a = m.decode(item.payload, m.Action)
+                    if len(a.delta):
+                        published.append(a.delta.index)
+                elif item.tag == "status" and on_status is not None:
+                    on_status(m.decode(item.payload, m.Status))
+            except m.MessageError:
+                continue
+        while (item := node.inbox.get(timeout=0.2)) is not None:  # the last deltas in flight
+            if item.tag == "action":
+                a = m.decode(item.payload, m.Action)
+                if len(a.delta):
+                    published.append(a.delta.index)
+    return published
+
+
+def cells_lost(published: list[np.ndarray], run_out: Path) -> tuple[int, int]:
+    """(cells published, cells of those still unknown in the run's ``fused_map.npy``): the second must be 0."""
+    cells = np.unique(np.concatenate(published)) if published else np.zeros(0, np.int64)
+    fused = np.load(run_out / "fused_map.npy", allow_pickle=False).ravel()
+    return int(cells.size), int(np.count_nonzero(fused[cells] == UNKNOWN))
+
+
+def leftover_processes(run: str, pids: list[int]) -> list[int]:
+    """PIDs of ``pids`` still alive, and any process whose command line names ``run``: none once a run ended."""
+    return [p for p in pids if _alive(p)] + _processes_naming(run)
+
+
 def chaos_run(i: int, rng: np.random.Generator, out: Path, timeout_s: float = 240.0) -> RunReport:
     """One run with random kills and rejoins, then the checks."""
     maps = chaos_maps()
@@ -103,35 +145,17 @@ def chaos_run(i: int, rng: np.random.Generator, out: Path, timeout_s: float = 24
     t0 = time.monotonic()
     fleet = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     joiners: list[subprocess.Popen] = []
-    published: list[np.ndarray] = []
+
+    def on_status(st: m.Status) -> None:
+        if rejoin_at and st.coverage >= rejoin_at[0] and not st.done:
+            rejoin_at.pop(0)
+            joiners.append(subprocess.Popen(
+                [sys.executable, "-m", "fleet.cli", "join",
+                 *option_words(run=rep.run, connect=[ep], seed=int(rng.integers(1 << 30)))],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+
     try:
-        with Node(make_config("client", connect=[ep])) as node:
-            node.subscribe(m.key(rep.run, "robot", "*", "action"), "action")
-            node.subscribe(m.key(rep.run, "world", "status"), "status")
-            while fleet.poll() is None:
-                item = node.inbox.get(timeout=0.05)
-                if item is None:
-                    continue
-                try:
-                    if item.tag == "action":
-                        a = m.decode(item.payload, m.Action)
-                        if len(a.delta):
-                            published.append(a.delta.index)
-                    elif item.tag == "status":
-                        st = m.decode(item.payload, m.Status)
-                        if rejoin_at and st.coverage >= rejoin_at[0] and not st.done:
-                            rejoin_at.pop(0)
-                            joiners.append(subprocess.Popen(
-                                [sys.executable, "-m", "fleet.cli", "join",
-                                 *option_words(run=rep.run, connect=[ep], seed=int(rng.integers(1 << 30)))],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-                except m.MessageError:
-                    continue
-            while (item := node.inbox.get(timeout=0.2)) is not None:  # the last deltas in flight
-                if item.tag == "action":
-                    a = m.decode(item.payload, m.Action)
-                    if len(a.delta):
-                        published.append(a.delta.index)
+        published = sniff(fleet, ep, rep.run, on_status)
         stdout, _ = fleet.communicate(timeout=30)
     finally:
         if fleet.poll() is None:
@@ -151,12 +175,9 @@ def chaos_run(i: int, rng: np.random.Generator, out: Path, timeout_s: float = 24
     rep.survivors = sum(1 for r in metrics.get("robots", []) if r.get("alive"))
     rep.reason = metrics.get("reason", "")
     rep.completed = rep.reason == "coverage"
-    cells = np.unique(np.concatenate(published)) if published else np.zeros(0, np.int64)
-    rep.published_cells = int(cells.size)
-    fused = np.load(run_out / "fused_map.npy", allow_pickle=False).ravel()
-    rep.cells_lost = int(np.count_nonzero(fused[cells] == UNKNOWN))
+    rep.published_cells, rep.cells_lost = cells_lost(published, run_out)
     pids = [p["pid"] for p in metrics.get("processes", [])] + [j.pid for j in joiners]
-    rep.leftover_processes = [p for p in pids if _alive(p)] + _processes_naming(rep.run)
+    rep.leftover_processes = leftover_processes(rep.run, pids)
     return rep
 
 
