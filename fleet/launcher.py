@@ -32,7 +32,7 @@ from fleet.link import MECHANISM, LinkSettings, LinkSpec, Partition
 from fleet.options import TOKEN_ENV, option_words, settings_argv
 from fleet.settings import LiveSettings, RobotSettings, WatchSettings, WorldSettings
 from fleet.spawn import python_module, reap, spawn
-from fleet.transport import LINK_TLS_ENV, Node, free_port, make_config
+from fleet.transport import LINK_TLS_ENV, LOSSY_LEASE_S, Node, free_port, make_config
 
 log = logging.getLogger(__name__)
 
@@ -177,11 +177,12 @@ class Fleet:
         self.kills: list[dict] = []
         self.world_ep = ""  # the endpoint the world process listens on (the robots connect to it)
         self.world_env: dict[str, str] | None = None  # what the world's environment adds (restarts too)
+        self.lease_s: float | None = None  # the world's and robots' Zenoh lease where it is not the default
         self.restarts: list[dict] = []
         self.stopping = False  # the launcher asked the world to end the run
         self.relays: dict[int, Child] = {}  # robot id -> its link relay
         self.started: float | None = None  # when the world's first status arrived: the run is on
-        self.stopped_after_run: list[int] = []  # robots told the run's end by the stand-in (their link healed late)
+        self.ended_after_world: list[int] = []  # robots still running when the world ended, then exited 0
         self.partitions: list[dict] = [{"robot": p.robot, "start_s": p.start_s, "seconds": p.seconds,
                                         "mode": "cut" if p.cut else "stall", "began_s": None, "healed_s": None}
                                        for p in launch.partitions]
@@ -225,11 +226,12 @@ class Fleet:
         self.world_ep = world_ep = f"{proto}/127.0.0.1:{free_port()}"
         env = self.link_tls() if proto == "quic" else None
         self.world_env = env
+        self.lease_s = LOSSY_LEASE_S if proto == "quic" else None
         self.world = self.spawn("world", self.world_command(), env=env)
         for u in range(la.robots):
             ep = self.spawn_relay(u, proto, world_ep) if la.relayed else world_ep
             self.spawn(f"robot-{u}", python_module("fleet.robot_node", *settings_argv(la.robot_settings(self.run, u)),
-                                                   *option_words(connect=[ep])), robot=u, env=env)
+                                                   *option_words(connect=[ep], lease=self.lease_s)), robot=u, env=env)
         if fox is not None:
             from fleet.live import ready_key
 
@@ -258,7 +260,7 @@ class Fleet:
         """The world process's command line (``resume``: a restart from this saved state)."""
         world = replace(self.launch.world_settings(self.run), resume=resume)
         return python_module("fleet.world_node", *settings_argv(world),
-                             *option_words(listen=[self.world_ep], connect=self.endpoints))
+                             *option_words(listen=[self.world_ep], connect=self.endpoints, lease=self.lease_s))
 
     def spawn_relay(self, robot: int, proto: str, world_ep: str) -> str:
         """Start robot ``robot``'s link relay to ``world_ep``; the endpoint the robot connects to instead."""
@@ -478,14 +480,14 @@ class Fleet:
         finally:
             if stand_in is not None:
                 stand_in.close()
-        self.stopped_after_run = sorted(c.robot for c in robots if c.proc.poll() == 0 and c.robot is not None)
+        self.ended_after_world = sorted(c.robot for c in robots if c.proc.poll() == 0 and c.robot is not None)
         return True
 
     def stand_in(self) -> Node | None:
         """A Zenoh session listening on the ended world's endpoint (``None`` if it cannot: the port is taken)."""
         tls = (self.world_env or {}).get(LINK_TLS_ENV)
         try:
-            return Node(make_config("peer", listen=[self.world_ep], link_tls=tls))
+            return Node(make_config("peer", listen=[self.world_ep], link_tls=tls, lease_s=self.lease_s))
         except Exception as exc:  # zenoh raises its own error type for a listener it cannot open
             log.warning(f"fleet: cannot listen on the world's endpoint {self.world_ep} after the run: {exc}")
             return None
@@ -568,7 +570,7 @@ def up(launch: Launch) -> tuple[int, dict]:
     if launch.relayed:
         result["link"] = fleet.link_record()
         result["partitions"] = fleet.partitions
-        result["stopped_after_run"] = fleet.stopped_after_run
+        result["ended_after_world"] = fleet.ended_after_world
     report.write_metrics(launch.out, result)
     if interrupted:
         return 130, result

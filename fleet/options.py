@@ -366,13 +366,17 @@ def add_endpoints_argument(p: argparse.ArgumentParser, flag: str, help: str | No
 
 
 def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
-    """``--connect`` and ``--listen`` of a process that may be a client or a peer (``fleet world``, ``fleet robot``).
+    """``--connect``, ``--listen`` and ``--lease`` of a process that may be a client or a peer (``fleet world``,
+    ``fleet robot``).
 
     :func:`fleet.transport.config_from_args` builds the Zenoh config from them (and from any option that
     :func:`add_endpoints_argument` declared as ``--connect`` or ``--listen``).
     """
     add_endpoints_argument(p, "--connect", CONNECT_HELP, default=[])
     add_endpoints_argument(p, "--listen", LISTEN_HELP, default=[])
+    p.add_argument("--lease", type=positive_float, default=None, metavar="SECONDS",
+                   help="Zenoh lease: a link silent this long is dropped (default 3; fleet up gives 10 behind lossy "
+                        "links)")
 
 
 DEFAULT_MAP = "office"  # the map of a run given none

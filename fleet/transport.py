@@ -36,19 +36,24 @@ LEAN_RUNTIME = "(" + ",".join(f"{r}:(worker_threads:1)" for r in ("app", "acc", 
 # out of the run (a lock-step world waits for it this long at most) and it rejoins when the link heals.
 # Zenoh's default is a 10 s lease; docs/reference.md ("Lossy and partitioned links") says why this one.
 LEASE_S = 3.0
+# The lease of a fleet behind lossy links (fleet up --link with loss): QUIC's retransmission backoff can hold a
+# link's traffic past 3 s (measured in docs/reference.md, "Lossy and partitioned links"), which would take a
+# robot out of the run that was never cut off.
+LOSSY_LEASE_S = 10.0
 LINK_TLS_ENV = "FLEET_LINK_TLS"  # a security file whose TLS files quic/ links use (fleet up makes one for lossy links)
 KEEP_ALIVES = 4
 
 
 def make_config(mode: str = "client", listen: Iterable[str] = (), connect: Iterable[str] = (),
                 connect_timeout_s: float = 30.0, security: Security | None = None,
-                link_tls: str | None = None) -> zenoh.Config:
+                link_tls: str | None = None, lease_s: float | None = None) -> zenoh.Config:
     """A Zenoh config: ``mode`` router/peer/client, explicit endpoints, no multicast scouting.
 
     Connecting retries for ``connect_timeout_s`` seconds, so processes may start in any order.
     ``security`` (default: the file ``FLEET_SECURITY`` names, if set) adds TLS and
     user/password authentication, and turns ``tcp/`` endpoints into ``tls/`` ones.
     ``link_tls`` (default: ``FLEET_LINK_TLS``) names the TLS set of ``quic/`` links without security.
+    ``lease_s`` (default :data:`LEASE_S`) is how long a silent link lives.
     """
     if mode not in ("router", "peer", "client"):
         raise ValueError(f"zenoh mode must be router, peer or client, got {mode!r}")
@@ -66,7 +71,7 @@ def make_config(mode: str = "client", listen: Iterable[str] = (), connect: Itera
     # count in its resident memory) a 16 MB pool.
     conf.insert_json5("transport/shared_memory/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false" if mode == "client" else "true")
-    conf.insert_json5("transport/link/tx/lease", str(int(LEASE_S * 1000)))
+    conf.insert_json5("transport/link/tx/lease", str(int((lease_s or LEASE_S) * 1000)))
     conf.insert_json5("transport/link/tx/keep_alive", str(KEEP_ALIVES))
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(listen))
@@ -96,9 +101,10 @@ def link_certificates(path: str | None = None) -> Security:
 
 
 def config_from_args(args: argparse.Namespace, mode: str, **kwargs: Any) -> zenoh.Config:
-    """:func:`make_config` from a process's ``--listen`` and ``--connect`` (either may be absent), as
+    """:func:`make_config` from a process's ``--listen``, ``--connect`` and ``--lease`` (any may be absent), as
     :func:`fleet.options.add_zenoh_arguments` and :func:`fleet.options.add_endpoints_argument` declare them;
     ``kwargs`` go to :func:`make_config`."""
+    kwargs.setdefault("lease_s", getattr(args, "lease", None))
     return make_config(mode, getattr(args, "listen", None) or [], getattr(args, "connect", None) or [],
                        **kwargs)
 

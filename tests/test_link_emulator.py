@@ -278,6 +278,6 @@ def test_a_robot_whose_link_heals_after_the_run_ended_is_told_and_ends_cleanly(t
     assert r["reason"] == "coverage" and [(e["event"], e["robot"]) for e in r["events"]] == [("died", 1)]
     (part,) = r["partitions"]
     assert part["healed_s"] >= 12.5 and part["healed_s"] > r["wall_s"]  # robot 0 finished alone before the heal
-    assert r["stopped_after_run"] == [1]  # the launcher's stand-in on the world's endpoint told it
+    assert r["ended_after_world"] == [1]  # the launcher's stand-in on the world's endpoint told it
     assert all(p["exit_code"] == 0 for p in r["processes"]) and len(r["processes"]) == 5
     assert r["robot_stats"]["1"]["ticks"] > 0  # its stats line: it ended as after a stop, not by SIGTERM

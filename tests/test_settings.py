@@ -89,14 +89,14 @@ def test_only_what_differs_from_the_default_is_written() -> None:
 
 
 def test_every_option_of_a_process_comes_from_its_settings() -> None:
-    """Apart from its Zenoh endpoints (and an arena's log folder), a process's parser declares exactly its settings'
-    options."""
+    """Apart from its Zenoh session's options (endpoints, lease) and an arena's log folder, a process's parser declares
+    exactly its settings' options."""
     for settings, add in ((WorldSettings, add_world_arguments), (RobotSettings, add_robot_arguments),
                           (TrainingSettings, add_training_arguments), (ArenaSettings, add_arena_arguments),
                           (TrainRobotSettings, add_train_robot_arguments), (WatchSettings, add_watch_arguments),
                           (LiveSettings, add_live_arguments)):
         declared, held = {a.dest for a in parser(add)._actions}, {o.dest for o in options(settings).values()}
-        assert held <= declared and declared - held <= {"help", "connect", "listen", "logs"}
+        assert held <= declared and declared - held <= {"help", "connect", "listen", "lease", "logs"}
 
 
 def test_what_fleet_up_launches_is_what_the_user_asked_for() -> None:
