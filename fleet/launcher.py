@@ -32,15 +32,16 @@ from fleet.link import MECHANISM, LinkSettings, LinkSpec, Partition
 from fleet.options import TOKEN_ENV, option_words, settings_argv
 from fleet.settings import LiveSettings, RobotSettings, WatchSettings, WorldSettings
 from fleet.spawn import python_module, reap, spawn
-from fleet.transport import LINK_TLS_ENV, LOSSY_LEASE_S, Node, free_port, make_config
+from fleet.transport import LEASE_S, LINK_TLS_ENV, LOSSY_LEASE_S, Node, free_port, make_config
 
 log = logging.getLogger(__name__)
 
 WORLD = -1  # the world process, as a --kill target
 DASHBOARD_START_S = 60.0  # how long the launcher waits for its dashboard (or Foxglove server) to answer
-# Once the world has ended a run, how long the launcher waits for its other processes before SIGTERM: counted
-# from the world's end, or from the last partition's heal when --partition heals one after that (heals due
-# more than HEAL_WAIT_S after the world's end are not waited for).
+# Once the world has ended a run, how long the launcher waits for its other processes before SIGTERM, plus one
+# Zenoh lease when robots are still running (a robot whose done tick was lost learns that the world is gone
+# only when its lease runs out): counted from the world's end, or from the last partition's heal when
+# --partition heals one after that (heals due more than HEAL_WAIT_S after the world's end are not waited for).
 END_GRACE_S = 10.0
 HEAL_WAIT_S = 60.0
 STOP_EVERY_S = 0.5  # how often the stand-in on the world's endpoint repeats its stop
@@ -463,7 +464,7 @@ class Fleet:
         running = self.running()
         heals = [p["start_s"] + p["seconds"] for p in self.partitions
                  if p["began_s"] is not None and p["healed_s"] is None]
-        wait = min(max([h - running for h in heals], default=0.0), HEAL_WAIT_S) + grace_s
+        wait = min(max([h - running for h in heals], default=0.0), HEAL_WAIT_S) + grace_s + (self.lease_s or LEASE_S)
         deadline = time.monotonic() + wait
         stand_in: Node | None = None
         next_stop = 0.0
