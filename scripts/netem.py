@@ -1,6 +1,6 @@
 """Issue 21's targets in one run: fleets on the room map behind emulated links; prints a markdown table.
 
-    python scripts/netem.py [--map ../shared/maps/explore-bench/room.yaml] [--out DIR]
+    python scripts/netem.py [--map ../shared/maps/explore-bench/room.yaml] [--out DIR] [--only NAME ...]
 
 Every run is a real ``fleet up --json`` (userspace relays, :mod:`fleet.link`) watched by a session that
 records each map delta the robots publish (as ``scripts/chaos.py`` does): cells lost are published cells
@@ -51,7 +51,7 @@ CASES = [
     Case("lock-step lossy", ["--link", LOSSY], baseline="lock-step clean"),
     Case("lock-step partition", ["--partition", PARTITION], baseline="lock-step clean"),
     Case("real-time lossy", ["--clock", "realtime", "--link", LOSSY]),
-    Case("real-time partition", ["--clock", "realtime", "--partition", PARTITION]),
+    Case("real-time partition", ["--clock", "realtime", "--speeds", "40", "--partition", PARTITION]),
     Case("4 robots clean", [], robots=4),
     Case("4 robots lossy", ["--link", FOUR], robots=4, baseline="4 robots clean"),
 ]
@@ -118,13 +118,13 @@ def events(r: dict) -> str:
     return text
 
 
-def table(results: dict[str, dict]) -> tuple[list[str], bool]:
+def table(results: dict[str, dict], cases: list[Case]) -> tuple[list[str], bool]:
     """The markdown rows and whether every target was met."""
     rows = ["| run | `fleet up` arguments | completed | same metrics as clean | steps | wall s | overhead | "
             "round trip p50/p99 ms by robot | events | cells lost / published | leftover processes | exits |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     ok = True
-    for case in CASES:
+    for case in cases:
         r = results[case.name]
         completed = r["reason"] == "coverage"
         exits = sorted({p["exit_code"] for p in r["processes"]})
@@ -145,23 +145,30 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--map", type=Path, default=ROOM)
     p.add_argument("--out", type=Path, default=None, help="keep the run folders here (default: a temporary folder)")
+    p.add_argument("--only", nargs="+", default=None, metavar="NAME", help="run only these cases (their names in "
+                   "the table), with the clean runs they are compared with")
     args = p.parse_args()
+    wanted = set(args.only or [c.name for c in CASES])
+    wanted |= {c.baseline for c in CASES if c.name in wanted and c.baseline}
+    cases = [c for c in CASES if c.name in wanted]
     started = datetime.datetime.now(datetime.UTC)
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
         results = {}
-        for i, case in enumerate(CASES):
+        for i, case in enumerate(cases):
             results[case.name] = run_case(case, args.map.resolve(), out, i)
             print(f"{case.name}: {results[case.name]['reason']} in {results[case.name]['elapsed_s']:.1f} s",
                   file=sys.stderr, flush=True)
-    rows, ok = table(results)
-    print(f"`python scripts/netem.py` (map `{args.map.name}`), {started:%Y-%m-%d %H:%M} UTC, {machine()}; "
-          f"mechanism: {results['lock-step lossy']['link']['mechanism']}, lossy links over "
-          f"{results['lock-step lossy']['link']['transport']}\n")
+    rows, ok = table(results, cases)
+    only = f" --only {shlex.join(args.only)}" if args.only else ""
+    link = next(r["link"] for r in results.values() if "link" in r)
+    print(f"`python scripts/netem.py{only}` (map `{args.map.name}`), {started:%Y-%m-%d %H:%M} UTC, {machine()}; "
+          f"mechanism: {link['mechanism']}\n")
     print("\n".join(rows))
-    lossy = results["lock-step lossy"]["link"]["relays"]
-    print("\nDatagrams dropped by the lossy lock-step relays: "
-          + ", ".join(f"robot {k}: {v['dropped']} of {v['datagrams']}" for k, v in sorted(lossy.items())))
+    for name, r in results.items():
+        if "link" in r and r["link"]["transport"] == "quic":
+            print(f"\n{name}: datagrams dropped by the relays: " + ", ".join(
+                f"robot {k}: {v['dropped']} of {v['datagrams']}" for k, v in sorted(r["link"]["relays"].items())))
     print(f"\nAll targets met: {'yes' if ok else 'no'}")
     return 0 if ok else 1
 
