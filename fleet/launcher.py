@@ -32,12 +32,19 @@ from fleet.link import MECHANISM, LinkSettings, LinkSpec, Partition
 from fleet.options import TOKEN_ENV, option_words, settings_argv
 from fleet.settings import LiveSettings, RobotSettings, WatchSettings, WorldSettings
 from fleet.spawn import python_module, reap, spawn
-from fleet.transport import LINK_TLS_ENV, Node, free_port, make_config
+from fleet.transport import LEASE_S, LINK_TLS_ENV, LOSSY_LEASE_S, Node, free_port, make_config
 
 log = logging.getLogger(__name__)
 
 WORLD = -1  # the world process, as a --kill target
 DASHBOARD_START_S = 60.0  # how long the launcher waits for its dashboard (or Foxglove server) to answer
+# Once the world has ended a run, how long the launcher waits for its other processes before SIGTERM, plus one
+# Zenoh lease when robots are still running (a robot whose done tick was lost learns that the world is gone
+# only when its lease runs out): counted from the world's end, or from the last partition's heal when
+# --partition heals one after that (heals due more than HEAL_WAIT_S after the world's end are not waited for).
+END_GRACE_S = 10.0
+HEAL_WAIT_S = 60.0
+STOP_EVERY_S = 0.5  # how often the stand-in on the world's endpoint repeats its stop
 
 
 class ChildFailed(RuntimeError):
@@ -171,9 +178,12 @@ class Fleet:
         self.kills: list[dict] = []
         self.world_ep = ""  # the endpoint the world process listens on (the robots connect to it)
         self.world_env: dict[str, str] | None = None  # what the world's environment adds (restarts too)
+        self.lease_s: float | None = None  # the world's and robots' Zenoh lease where it is not the default
         self.restarts: list[dict] = []
         self.stopping = False  # the launcher asked the world to end the run
         self.relays: dict[int, Child] = {}  # robot id -> its link relay
+        self.started: float | None = None  # when the world's first status arrived: the run is on
+        self.ended_after_world: list[int] = []  # robots still running when the world ended, then exited 0
         self.partitions: list[dict] = [{"robot": p.robot, "start_s": p.start_s, "seconds": p.seconds,
                                         "mode": "cut" if p.cut else "stall", "began_s": None, "healed_s": None}
                                        for p in launch.partitions]
@@ -217,11 +227,12 @@ class Fleet:
         self.world_ep = world_ep = f"{proto}/127.0.0.1:{free_port()}"
         env = self.link_tls() if proto == "quic" else None
         self.world_env = env
+        self.lease_s = LOSSY_LEASE_S if proto == "quic" else None
         self.world = self.spawn("world", self.world_command(), env=env)
         for u in range(la.robots):
             ep = self.spawn_relay(u, proto, world_ep) if la.relayed else world_ep
             self.spawn(f"robot-{u}", python_module("fleet.robot_node", *settings_argv(la.robot_settings(self.run, u)),
-                                                   *option_words(connect=[ep])), robot=u, env=env)
+                                                   *option_words(connect=[ep], lease=self.lease_s)), robot=u, env=env)
         if fox is not None:
             from fleet.live import ready_key
 
@@ -233,10 +244,14 @@ class Fleet:
     def link_tls(self) -> dict[str, str]:
         """The environment that gives the world and robots TLS files for their ``quic/`` links.
 
-        A ``FLEET_LINK_TLS`` already set names them; otherwise a throwaway CA and certificate for this run
+        A ``FLEET_LINK_TLS`` already set names them, and with ``FLEET_SECURITY`` the security set's own serve
+        (its mutual TLS then covers the QUIC links too); otherwise a throwaway CA and certificate for this run
         only (``DIR/link-tls``): QUIC always encrypts, and these links are local test links.
         """
-        if os.environ.get(LINK_TLS_ENV):
+        from fleet.security import from_env
+
+        security = from_env()
+        if os.environ.get(LINK_TLS_ENV) or (security is not None and security.tls):
             return {}
         from fleet.security import make_test_set
 
@@ -246,7 +261,7 @@ class Fleet:
         """The world process's command line (``resume``: a restart from this saved state)."""
         world = replace(self.launch.world_settings(self.run), resume=resume)
         return python_module("fleet.world_node", *settings_argv(world),
-                             *option_words(listen=[self.world_ep], connect=self.endpoints))
+                             *option_words(listen=[self.world_ep], connect=self.endpoints, lease=self.lease_s))
 
     def spawn_relay(self, robot: int, proto: str, world_ep: str) -> str:
         """Start robot ``robot``'s link relay to ``world_ep``; the endpoint the robot connects to instead."""
@@ -257,13 +272,14 @@ class Fleet:
             listen=ep, to=world_ep, spec=spec.text(), seed=self.launch.link_seed * 1009 + robot, cut=cut))))
         return ep
 
-    def partition_step(self, running: float) -> None:
-        """Stall (or cut) and heal the robots' relays as ``--partition`` says, ``running`` seconds into the run."""
+    def partition_step(self, running: float, heal_only: bool = False) -> None:
+        """Stall (or cut) and heal the robots' relays as ``--partition`` says, ``running`` seconds into the run
+        (``heal_only``: the run has ended, no partition begins)."""
         for part in self.partitions:
             relay = self.relays.get(part["robot"])
             if relay is None or relay.proc.poll() is not None:
                 continue
-            if part["began_s"] is None and running >= part["start_s"]:
+            if part["began_s"] is None and running >= part["start_s"] and not heal_only:
                 relay.proc.send_signal(signal.SIGUSR1)
                 part["began_s"] = round(running, 3)
                 self.say(f"partition: robot {part['robot']}'s link {part['mode']} for {part['seconds']:g} s")
@@ -383,13 +399,13 @@ class Fleet:
         """Follow the run until the world process ends; the world's result, if it sent one."""
         result = None
         bar = _Progress(self.launch.quiet)
-        started: float | None = None  # when the world's first status arrived: the run is on
         coverage = 0.0
-        while self.world.proc.poll() is None or self.restart_world(coverage, time.monotonic() - (started or 0)):
+        while self.world.proc.poll() is None or self.restart_world(coverage, self.running()):
             item = self.node.inbox.get(timeout=0.05)
+            started = self.started
             if started is None:
                 self.check_start()
-            running = 0.0 if started is None else time.monotonic() - started
+            running = self.running()
             if self.launch.timeout_s and running > self.launch.timeout_s:
                 self.say(f"time limit of {self.launch.timeout_s:.0f} s reached, stopping")
                 self.node.put(msg.key(self.run, "control"), msg.Control("stop"), must_arrive=True)
@@ -406,7 +422,7 @@ class Fleet:
                 if item.tag == "status":
                     st = msg.decode(item.payload, msg.Status)
                     coverage = st.coverage
-                    started = started or time.monotonic()
+                    self.started = self.started or time.monotonic()
                     bar.update(st)
                 elif item.tag == "result":
                     result = msg.decode(item.payload, msg.Result).metrics
@@ -425,19 +441,70 @@ class Fleet:
             item = self.node.inbox.get(timeout=0.05)
             if item is not None and item.tag == "result":
                 result = msg.decode(item.payload, msg.Result).metrics
-        if result is None and started is None:
+        if result is None and self.started is None:
             self.check_start(world=True)  # the world died before the run began: say why, stop the robots at once
         return result
+
+    def running(self) -> float:
+        """Seconds since the run began (the world's first status); 0 before."""
+        return 0.0 if self.started is None else time.monotonic() - self.started
+
+    def linger(self, grace_s: float = END_GRACE_S) -> bool:
+        """After the world ended the run: heal partitioned links on schedule and tell robots still running that
+        the run is over, then give them ``grace_s``; whether any robot was still running.
+
+        A robot whose link was partitioned past the end of the run never got the world's done tick, and the
+        world is gone when its link heals. The launcher then opens a Zenoh session of its own on the world's
+        endpoint (the port its relay forwards to), so the robot's session reconnects to it, and repeats a
+        ``stop`` there: the robot ends as after any stop, exit 0 with its stats line.
+        """
+        robots = [c for c in self.children if c.robot is not None and c.proc.poll() is None]
+        if not robots or self.started is None:
+            return False
+        running = self.running()
+        heals = [p["start_s"] + p["seconds"] for p in self.partitions
+                 if p["began_s"] is not None and p["healed_s"] is None]
+        wait = min(max([h - running for h in heals], default=0.0), HEAL_WAIT_S) + grace_s + (self.lease_s or LEASE_S)
+        deadline = time.monotonic() + wait
+        stand_in: Node | None = None
+        next_stop = 0.0
+        try:
+            while any(c.proc.poll() is None for c in robots) and time.monotonic() < deadline:
+                self.partition_step(self.running(), heal_only=True)
+                if stand_in is None:
+                    stand_in = self.stand_in()
+                if stand_in is not None and time.monotonic() >= next_stop:
+                    stand_in.put(msg.key(self.run, "control"), msg.Control("stop"), must_arrive=True)
+                    next_stop = time.monotonic() + STOP_EVERY_S
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    next(c for c in robots if c.proc.poll() is None).proc.wait(timeout=0.1)
+        finally:
+            if stand_in is not None:
+                stand_in.close()
+        self.ended_after_world = sorted(c.robot for c in robots if c.proc.poll() == 0 and c.robot is not None)
+        return True
+
+    def stand_in(self) -> Node | None:
+        """A Zenoh session listening on the ended world's endpoint (``None`` if it cannot: the port is taken)."""
+        tls = (self.world_env or {}).get(LINK_TLS_ENV)
+        try:
+            return Node(make_config("peer", listen=[self.world_ep], link_tls=tls, lease_s=self.lease_s))
+        except Exception as exc:  # zenoh raises its own error type for a listener it cannot open
+            log.warning(f"fleet: cannot listen on the world's endpoint {self.world_ep} after the run: {exc}")
+            return None
 
     def stop(self) -> None:
         """Ask the world to end the run (it still writes its results)."""
         self.stopping = True
         self.node.put(msg.key(self.run, "control"), msg.Control("stop"), must_arrive=True)
 
-    def reap(self, grace_s: float = 10.0) -> None:
+    def reap(self, grace_s: float = END_GRACE_S, ended: bool = False) -> None:
         """Wait for every child; SIGTERM, then SIGKILL, whatever is still running; link relays last, at once
-        (they never end by themselves, and the robots need them until they have gone)."""
+        (they never end by themselves, and the robots need them until they have gone). ``ended``: the world
+        ended the run, so robots still running are told so first (:meth:`linger`)."""
         links = {id(c) for c in self.relays.values()}
+        if ended and grace_s > 0 and self.linger(grace_s):
+            grace_s = 0.0  # the robots had their grace
         reap([c.proc for c in self.children if id(c) not in links], grace_s)
         reap([c.proc for c in self.relays.values()], 0.0)
 
@@ -472,7 +539,7 @@ def up(launch: Launch) -> tuple[int, dict]:
     fleet = Fleet(launch)
     result = None
     interrupted = False
-    grace_s = 10.0
+    grace_s = END_GRACE_S
     try:
         fleet.say(f"run {fleet.run} on {', '.join(fleet.endpoints)}; logs in {fleet.logs}/")
         fleet.start()
@@ -487,7 +554,7 @@ def up(launch: Launch) -> tuple[int, dict]:
         grace_s = 0.0  # nothing to wait for: stop the other children at once
         raise
     finally:
-        fleet.reap(grace_s)
+        fleet.reap(grace_s, ended=result is not None)
         fleet.close()
     metrics_path = launch.out / "metrics.json"
     if result is None and metrics_path.exists():
@@ -504,6 +571,7 @@ def up(launch: Launch) -> tuple[int, dict]:
     if launch.relayed:
         result["link"] = fleet.link_record()
         result["partitions"] = fleet.partitions
+        result["ended_after_world"] = fleet.ended_after_world
     report.write_metrics(launch.out, result)
     if interrupted:
         return 130, result
