@@ -95,3 +95,38 @@ def test_netem_delay_and_jitter_on_the_veth_link_give_the_clean_run(tmp_path: Pa
     for k in COMPARED:
         assert r[k] == clean[k], k
     assert trajectories(tmp_path / "netem") == trajectories(clean_out)
+
+
+def test_a_robot_whose_veth_link_goes_down_past_the_lease_leaves_and_rejoins(tmp_path: Path, room_yaml: Path) -> None:
+    """``ip link set down`` on robot 1's link for 6 s (past the 3 s lease) in a real-time run: robot 1 is
+    taken out, rejoins as itself when the link comes back, and the run completes; robot 0 (beside the
+    world) never notices."""
+    import time
+
+    procs: list[subprocess.Popen] = []
+    with two_hosts("prt", "10.214.0", procs) as (a, b):
+        ep, out = "tcp/10.214.0.1:7447", tmp_path / "part"
+        world = subprocess.Popen(["ip", "netns", "exec", a, *FLEET, "world", "--run", "pt", "--listen", ep,
+                                  "--map", str(room_yaml), "--robots", "2", "--starts", *STARTS, "--out", str(out),
+                                  "--no-plot", "--clock", "realtime"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                 text=True)
+        procs.append(world)
+        for u, ns in ((0, a), (1, b)):
+            procs.append(subprocess.Popen(["ip", "netns", "exec", ns, *FLEET, "robot", "--run", "pt", "--connect", ep,
+                                           "--robot", str(u), "--speed", "40"], stdout=subprocess.PIPE,
+                                          stderr=subprocess.PIPE))
+        deadline = time.monotonic() + 120
+        while not (out / "world_state.npz").exists() and time.monotonic() < deadline:  # saved: the run is under way
+            time.sleep(0.1)
+        dev = veth_of(b)
+        subprocess.run(["ip", "-n", b, "link", "set", dev, "down"], check=True)
+        time.sleep(6.0)
+        subprocess.run(["ip", "-n", b, "link", "set", dev, "up"], check=True)
+        _, err = world.communicate(timeout=300)
+        assert world.returncode == 0, err
+        for p in procs[1:]:
+            assert p.wait(timeout=60) == 0
+    r = json.loads((out / "metrics.json").read_text())
+    events = [(e["event"], e["robot"]) for e in r["events"]]
+    assert ("died", 1) in events and ("rejoined", 1) in events and ("died", 0) not in events, events
+    assert r["reason"] == "coverage" and len({x["pid"] for x in r["robots"]}) == 2
