@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import subprocess
 import sys
 from collections.abc import Iterator
+from pathlib import Path
+
+from .conftest import FLEET, STARTS
 
 
 def netns_available() -> str:
@@ -51,3 +55,20 @@ def two_hosts(tag: str, subnet: str, procs: list[subprocess.Popen]) -> Iterator[
                 p.wait()
         subprocess.run(["ip", "netns", "del", a], capture_output=True)
         subprocess.run(["ip", "netns", "del", b], capture_output=True)
+
+
+def run_across(a: str, b: str, subnet: str, room_yaml: Path, out: Path, procs: list[subprocess.Popen]) -> dict:
+    """A lock-step run with the world in ``a`` and both robots in ``b``; the world's metrics."""
+    ep = f"tcp/{subnet}.1:7447"
+    world = subprocess.Popen(["ip", "netns", "exec", a, *FLEET, "world", "--run", "nl", "--listen", ep,
+                              "--map", str(room_yaml), "--robots", "2", "--starts", *STARTS, "--out", str(out),
+                              "--no-plot"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    procs.append(world)
+    for u in range(2):
+        procs.append(subprocess.Popen(["ip", "netns", "exec", b, *FLEET, "robot", "--run", "nl", "--connect", ep,
+                                       "--robot", str(u)], stdout=subprocess.PIPE, stderr=subprocess.PIPE))
+    _, err = world.communicate(timeout=300)
+    assert world.returncode == 0, err
+    for p in procs[1:]:
+        assert p.wait(timeout=60) == 0
+    return json.loads((out / "metrics.json").read_text())

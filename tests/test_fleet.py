@@ -19,7 +19,7 @@ from fleet.testing import fuzzing
 from fleet.transport import Node, free_port, make_config
 
 from .conftest import COMPARED, FLEET, STARTS, last_json, run_fleet, trajectories
-from .netns import netns_available, two_hosts
+from .netns import netns_available, run_across, two_hosts
 
 
 def assert_no_orphans(metrics: dict) -> None:
@@ -219,20 +219,8 @@ def test_malformed_traffic_on_every_key_is_dropped(tmp_path: Path, room_yaml: Pa
 def test_multi_host_world_and_robots_in_two_namespaces(tmp_path: Path, room_yaml: Path) -> None:
     procs: list[subprocess.Popen] = []
     with two_hosts("fleet", "10.211.0", procs) as (a, b):
-        ep = "tcp/10.211.0.1:7447"
         out = tmp_path / "mh"
-        world = subprocess.Popen(["ip", "netns", "exec", a, *FLEET, "world", "--run", "mh", "--listen", ep,
-                                  "--map", str(room_yaml), "--robots", "2", "--starts", *STARTS, "--out", str(out),
-                                  "--no-plot"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        procs.append(world)
-        for u in range(2):
-            procs.append(subprocess.Popen(["ip", "netns", "exec", b, *FLEET, "robot", "--run", "mh", "--connect", ep,
-                                           "--robot", str(u)], stdout=subprocess.PIPE, stderr=subprocess.PIPE))
-        _, err = world.communicate(timeout=180)
-        assert world.returncode == 0, err
-        for p in procs[1:]:
-            assert p.wait(timeout=30) == 0
-        r = json.loads((out / "metrics.json").read_text())
+        r = run_across(a, b, "10.211.0", room_yaml, out, procs)
         assert r["reason"] == "coverage" and r["coverage"] >= 0.98
         assert len({x["pid"] for x in r["robots"]}) == 2
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from .conftest import COMPARED, FLEET, STARTS, last_json, run_fleet, trajectories
-from .netns import netns_available, two_hosts
+from .netns import netns_available, run_across, two_hosts
 
 pytestmark = [pytest.mark.slow, pytest.mark.e2e,
               pytest.mark.skipif(bool(netns_available()), reason=netns_available() or "ok")]
@@ -40,23 +40,6 @@ def shaped_bytes(ns: str, kind: str) -> int:
                          capture_output=True, text=True, check=True).stdout
     assert f"qdisc {kind}" in out, out
     return int(out.split("Sent ")[1].split(" bytes")[0])
-
-
-def run_across(a: str, b: str, subnet: str, room_yaml: Path, out: Path, procs: list[subprocess.Popen]) -> dict:
-    """A lock-step run with the world in ``a`` and both robots in ``b``; the world's metrics."""
-    ep = f"tcp/{subnet}.1:7447"
-    world = subprocess.Popen(["ip", "netns", "exec", a, *FLEET, "world", "--run", "nl", "--listen", ep,
-                              "--map", str(room_yaml), "--robots", "2", "--starts", *STARTS, "--out", str(out),
-                              "--no-plot"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    procs.append(world)
-    for u in range(2):
-        procs.append(subprocess.Popen(["ip", "netns", "exec", b, *FLEET, "robot", "--run", "nl", "--connect", ep,
-                                       "--robot", str(u)], stdout=subprocess.PIPE, stderr=subprocess.PIPE))
-    _, err = world.communicate(timeout=300)
-    assert world.returncode == 0, err
-    for p in procs[1:]:
-        assert p.wait(timeout=60) == 0
-    return json.loads((out / "metrics.json").read_text())
 
 
 def clean_run(tmp_path: Path, room_yaml: Path) -> tuple[dict, Path]:
