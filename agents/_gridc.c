@@ -12,6 +12,7 @@
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
+#include <stdlib.h>
 
 static const int DR[8] = {-1, -1, -1, 0, 0, 1, 1, 1};
 static const int DC[8] = {-1, 0, 1, -1, 1, -1, 0, 1};
@@ -208,25 +209,38 @@ int64_t fx_label(const uint8_t *mask, int64_t h, int64_t w, int32_t *label, int3
 
 /* Counts of each cell state (0 free, 1 occupied, 2 unknown) in every (bh, bw) block of a map cut into
  * size x size blocks (the last blocks may stick out past the map; any other state, such as the padding 3 of
- * an egocentric window, counts as none): `counts` is (3, size, size), zeroed on entry. One pass over the map:
- * the pooled channels of a learned actor's observation. */
+ * an egocentric window, counts as none): `counts` is (3, size, size), zeroed on entry. The pooled channels of
+ * a learned actor's observation. Rows are summed column by column into 16-bit sums (long contiguous loops,
+ * which vectorise: a block is only about ten cells wide), flushed into the blocks every band of bh rows
+ * (or 65535 rows), in strips of 2048 columns that keep the sums on the stack. */
 void fx_pool_counts(const uint8_t *known, int64_t h, int64_t w, int64_t size, int64_t bh, int64_t bw,
                     int32_t *counts) {
+    enum { STRIP = 2048 };
     int64_t plane = size * size;
-    for (int64_t r = 0; r < h; r++) {
-        const uint8_t *row = known + r * w;
-        int32_t *block_row = counts + (r / bh) * size;
-        for (int64_t bc = 0; bc < size; bc++) {
-            int64_t c0 = bc * bw, c1 = c0 + bw < w ? c0 + bw : w;
-            int32_t n0 = 0, n1 = 0, n2 = 0; /* branch-free: vectorises, and maps are noisy */
-            for (int64_t c = c0; c < c1; c++) {
-                n0 += row[c] == 0;
-                n1 += row[c] == 1;
-                n2 += row[c] == 2;
+    uint16_t col0[STRIP], col1[STRIP], col2[STRIP];
+    for (int64_t c0 = 0; c0 < w; c0 += STRIP) {
+        int64_t cw = w - c0 < STRIP ? w - c0 : STRIP;
+        for (int64_t r0 = 0; r0 < h; r0 += bh) {
+            int64_t r1 = r0 + bh < h ? r0 + bh : h;
+            int32_t *block_row = counts + (r0 / bh) * size;
+            for (int64_t s0 = r0; s0 < r1; s0 += 65535) {
+                int64_t s1 = s0 + 65535 < r1 ? s0 + 65535 : r1;
+                for (int64_t c = 0; c < cw; c++) col0[c] = col1[c] = col2[c] = 0;
+                for (int64_t r = s0; r < s1; r++) {
+                    const uint8_t *row = known + r * w + c0;
+                    for (int64_t c = 0; c < cw; c++) {
+                        col0[c] += row[c] == 0;
+                        col1[c] += row[c] == 1;
+                        col2[c] += row[c] == 2;
+                    }
+                }
+                for (int64_t c = 0, b = c0 / bw, next = (b + 1) * bw - c0; c < cw; c++) {
+                    if (c == next) b++, next += bw;
+                    block_row[b] += col0[c];
+                    block_row[plane + b] += col1[c];
+                    block_row[2 * plane + b] += col2[c];
+                }
             }
-            block_row[bc] += n0;
-            block_row[plane + bc] += n1;
-            block_row[2 * plane + bc] += n2;
         }
     }
 }
@@ -558,6 +572,104 @@ void fx_unknown_within(const uint8_t *known, int64_t h, int64_t w, const int64_t
         }
         out[i] = (double)count;
     }
+}
+
+/* ---- Decision surveys (agents.navigation.Surveyor.survey) ----
+ *
+ * What a policy reads from a paused flood search, in one call instead of a score of numpy steps per
+ * decision: the clusters it reached with at least min_size cells (all it reached when none has that
+ * many), ordered by their smallest flat index, and their frontier cells in flat-index order. */
+
+static int cmp_int32(const void *a, const void *b) {
+    int32_t x = *(const int32_t *)a, y = *(const int32_t *)b;
+    return (x > y) - (x < y);
+}
+
+/* Writes per kept cluster (in order) its size, representative (row, col), goal, centroid (row, col) and
+ * cost, then every cell of the kept clusters in flat-index order with its new cluster id; `scratch` holds
+ * 2 * n_clusters entries, `cells` n_fcells. ints: size[k], rep[2k], goal[k], cell[m], id[m];
+ * floats: centroid[2k], cost[k], with k <= n_clusters and m <= n_fcells. Returns k + (m << 32). */
+int64_t fx_survey_kept(const Search *s, int64_t *ints, double *floats, int32_t *scratch, int32_t *cells) {
+    int64_t nc = s->n_clusters, k = 0, m = 0, any_big = 0, w = s->w;
+    for (int64_t i = 0; i < nc; i++)
+        if (!isinf(s->c_cost[i]) && s->c_size[i] >= s->min_size) any_big = 1;
+    int32_t *order = scratch; /* kept cluster ids, sorted by first cell below */
+    for (int64_t i = 0; i < nc; i++)
+        if (!isinf(s->c_cost[i]) && (!any_big || s->c_size[i] >= s->min_size)) order[k++] = (int32_t)i;
+    for (int64_t i = 1; i < k; i++) { /* insertion sort by first cell: clusters are few */
+        int32_t v = order[i];
+        int64_t j = i;
+        for (; j > 0 && s->c_first[order[j - 1]] > s->c_first[v]; j--) order[j] = order[j - 1];
+        order[j] = v;
+    }
+    int64_t *size = ints, *rep = ints + k, *goal = ints + 3 * k;
+    double *cen = floats, *cost = floats + 2 * k;
+    for (int64_t j = 0; j < k; j++) {
+        int64_t i = order[j];
+        size[j] = s->c_size[i];
+        rep[2 * j] = s->c_rep[i] / w;
+        rep[2 * j + 1] = s->c_rep[i] % w;
+        goal[j] = s->c_goal[i];
+        cen[2 * j] = s->c_cy[i];
+        cen[2 * j + 1] = s->c_cx[i];
+        cost[j] = s->c_cost[i];
+    }
+    int32_t *map = scratch + nc; /* new id of each cluster, -1: not kept */
+    for (int64_t i = 0; i < nc; i++) map[i] = -1;
+    for (int64_t j = 0; j < k; j++) map[order[j]] = (int32_t)j;
+    for (int64_t i = 0; i < s->n_fcells; i++)
+        if (map[s->label[s->fcells[i]]] >= 0) cells[m++] = s->fcells[i];
+    qsort(cells, (size_t)m, sizeof(int32_t), cmp_int32);
+    int64_t *out_cell = ints + 4 * k, *out_id = out_cell + m;
+    for (int64_t i = 0; i < m; i++) {
+        out_cell[i] = cells[i];
+        out_id[i] = map[s->label[cells[i]]];
+    }
+    return k + (m << 32);
+}
+
+/* Number of 8-connected frontier clusters of the whole map with at least `min_size` cells (reachable or
+ * not): once a search has reached that many, no cluster it could still reach is large enough. Frontier
+ * cells are found a row at a time (unknown in the three rows around, then in the three columns around: both
+ * loops vectorise), then labelled by a flood; `mark` (h * w, all 0, left so) and `stack` (h * w) are scratch. */
+int64_t fx_count_big_clusters(const uint8_t *known, int64_t h, int64_t w, int64_t min_size, uint8_t *mark,
+                              int32_t *stack, uint8_t *rowbuf) {
+    int64_t n_front = 0;
+    for (int64_t r = 0; r < h; r++) {
+        const uint8_t *up = known + (r > 0 ? r - 1 : r) * w, *mid = known + r * w,
+                      *down = known + (r + 1 < h ? r + 1 : r) * w;
+        for (int64_t c = 0; c < w; c++) rowbuf[c + 1] = (up[c] == 2) | (mid[c] == 2) | (down[c] == 2);
+        rowbuf[0] = rowbuf[w + 1] = 0;
+        uint8_t *m = mark + r * w, any = 0;
+        for (int64_t c = 0; c < w; c++) {
+            m[c] = (mid[c] == 0) & (rowbuf[c] | rowbuf[c + 1] | rowbuf[c + 2]);
+            any |= m[c];
+        }
+        if (any)
+            for (int64_t c = 0; c < w; c++)
+                if (m[c]) stack[n_front++] = (int32_t)(r * w + c); /* frontier cells, listed at the stack's end below */
+    }
+    /* The frontier cells sit at stack[0..n_front); a flood from each unlabelled one uses the rest. */
+    int64_t big = 0;
+    for (int64_t i = 0; i < n_front; i++) {
+        int64_t seed = stack[i];
+        if (!mark[seed]) continue;
+        mark[seed] = 0;
+        int64_t top = n_front, size = 0;
+        stack[top++] = (int32_t)seed;
+        while (top > n_front) {
+            int64_t u = stack[--top], r = u / w, c = u % w;
+            size++;
+            for (int64_t rr = (r > 0 ? r - 1 : 0); rr < (r + 2 < h ? r + 2 : h); rr++)
+                for (int64_t cc = (c > 0 ? c - 1 : 0); cc < (c + 2 < w ? c + 2 : w); cc++)
+                    if (mark[rr * w + cc]) {
+                        mark[rr * w + cc] = 0;
+                        stack[top++] = (int32_t)(rr * w + cc);
+                    }
+        }
+        big += size >= min_size;
+    }
+    return big;
 }
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_gridc",

@@ -58,6 +58,10 @@ lib.fx_mmpf_descent.argtypes = [_P, _I, _I, _P, _P, _I, _P, _I, ctypes.c_double,
 lib.fx_mmpf_descent.restype = None
 lib.fx_unknown_within.argtypes = [_P, _I, _I, _P, _I, _I, _P]
 lib.fx_unknown_within.restype = None
+lib.fx_survey_kept.argtypes = [_S, _P, _P, _P, _P]
+lib.fx_survey_kept.restype = _I
+lib.fx_count_big_clusters.argtypes = [_P, _I, _I, _I, _P, _P, _P]
+lib.fx_count_big_clusters.restype = _I
 
 
 def ptr(a: np.ndarray) -> int:

@@ -135,6 +135,12 @@ class _Buffers:
         self.touched = np.empty(n, dtype=np.int32)
         self.queues = np.empty((2, 2 * (4 * n + 1)), dtype=np.int32)
         self.clusters: tuple[np.ndarray, ...] | None = None
+        # One C state per buffer set, its buffer addresses filled in once: a search sets only its own fields.
+        self.state = SearchState()
+        st = self.state
+        st.dist, st.done, st.touched = ptr(self.dist), ptr(self.done), ptr(self.touched)
+        st.sq, st.gq = self.queues[0].ctypes.data, self.queues[1].ctypes.data
+        self.cluster_ptrs: tuple[int, ...] = ()
 
     def cluster_buffers(self) -> tuple[np.ndarray, ...]:
         """label (all -1), flooded cells, then per cluster: first cell, size, representative, goal, cy, cx, cost."""
@@ -142,6 +148,7 @@ class _Buffers:
             n = self.dist.size
             ints = [np.empty(n, dtype=np.int32) for _ in range(5)]
             self.clusters = (np.full(n, -1, dtype=np.int32), *ints, np.empty(n), np.empty(n), np.empty(n))
+            self.cluster_ptrs = tuple(a.ctypes.data for a in self.clusters)
         return self.clusters
 
 
@@ -171,25 +178,26 @@ class Search:
         free = _POOL.setdefault(n, [])
         self._buf = free.pop() if free else _Buffers(n)
         b = self._buf
-        st = self.state = SearchState()
-        st.known, st.h, st.w = ptr(known), known.shape[0], known.shape[1]
+        st = self.state = b.state
+        st.known, st.h, st.w = known.ctypes.data, known.shape[0], known.shape[1]
         st.start, st.flood, st.exclude_start, st.min_size = start[0] * known.shape[1] + start[1], flood, \
             exclude_start, min_size
-        st.dist, st.done, st.touched = ptr(b.dist), ptr(b.done), ptr(b.touched)
-        st.sq, st.gq = b.queues[0].ctypes.data, b.queues[1].ctypes.data
         arrays: tuple[np.ndarray, ...] = ()
         if flood:
             arrays = b.cluster_buffers()
+            (st.label, st.fcells, st.c_first, st.c_size, st.c_rep, st.c_goal, st.c_cy, st.c_cx,
+             st.c_cost) = b.cluster_ptrs
         elif label is not None and costs is not None:
             cost, goal, size = costs
             arrays = (label, np.empty(0, dtype=np.int32), np.empty(0, dtype=np.int32), size,
                       np.empty(0, dtype=np.int32), goal, np.empty(0), np.empty(0), cost)
-        self._arrays = arrays
-        if arrays:
             (st.label, st.fcells, st.c_first, st.c_size, st.c_rep, st.c_goal, st.c_cy, st.c_cx,
              st.c_cost) = (a.ctypes.data for a in arrays)
-        self._ref = ctypes.byref(st)
-        lib.fx_search_begin(self._ref)
+        else:
+            st.label = None
+        self._arrays = arrays
+        self.ref = ctypes.byref(st)
+        lib.fx_search_begin(self.ref)
         self.status = 0
 
     def run(self, limit: float = np.inf, target: int = 0, until: Cell | None = None) -> int:
@@ -197,7 +205,7 @@ class Search:
         ``target`` clusters of at least ``min_size`` cells, 2 all reachable cells settled, 3 ``until`` settled."""
         stop = -1 if until is None else until[0] * self.known.shape[1] + until[1]
         if self.status != 2:
-            self.status = int(lib.fx_search_run(self._ref, float(limit), int(target), int(stop)))
+            self.status = int(lib.fx_search_run(self.ref, float(limit), int(target), int(stop)))
         return self.status
 
     def settled(self, cell: Cell) -> bool:
@@ -213,7 +221,7 @@ class Search:
     def field(self) -> np.ndarray:
         """Path costs of the settled cells (``inf`` elsewhere), as a map."""
         out = np.full(self.known.shape, np.inf)
-        lib.fx_search_export(self._ref, ptr(out))
+        lib.fx_search_export(self.ref, ptr(out))
         return out
 
     def path(self, goal: Cell) -> np.ndarray:
@@ -233,7 +241,7 @@ class Search:
         """Reset the buffers and give them back to the pool."""
         if self._buf is None:
             return
-        lib.fx_search_reset(self._ref)
+        lib.fx_search_reset(self.ref)
         free = _POOL.setdefault(self.known.size, [])
         if len(free) < _POOL_KEEP:
             free.append(self._buf)

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agents._native import lib, ptr
 from agents.frontiers import Frontiers
 from agents.gridsearch import Search, extract_path
 from world.grid import Cell
@@ -60,6 +61,7 @@ class Surveyor:
         self.known, self.pose, self.min_size = known, (int(pose[0]), int(pose[1])), min_size
         self.search = Search(known, self.pose, flood=True, exclude_start=True, min_size=min_size)
         self.radius = 0.0
+        self._big_count = -1
 
     @property
     def complete(self) -> bool:
@@ -68,7 +70,15 @@ class Surveyor:
 
     def nearest(self, k: int = 1) -> Survey:
         """The survey once the ``k`` nearest clusters of ``min_size`` cells (and every tie) are settled;
-        ``k = 0``: once every reachable cell is (the full survey)."""
+        ``k = 0``: once every reachable cell is (the full survey).
+
+        Asked for more than one, it first counts the map's clusters of ``min_size`` cells: once the
+        search has reached them all, settling farther cells cannot change the survey, so it stops there.
+        """
+        if k != 1:
+            big = self.big_clusters()
+            if big:
+                k = min(k, big) if k else big
         if self.search.run(target=k) == 1:
             self.radius = float(np.max(self.search.clusters()["cost"][self._big()]))
             self.search.run(self.radius)
@@ -81,6 +91,12 @@ class Surveyor:
             self.search.run(radius)
         return self.survey()
 
+    def big_clusters(self) -> int:
+        """Frontier clusters of at least ``min_size`` cells in the whole map, reachable or not."""
+        if self._big_count < 0:
+            self._big_count = count_big_clusters(self.known, self.min_size)
+        return self._big_count
+
     def _big(self) -> np.ndarray:
         c = self.search.clusters()
         return np.isfinite(c["cost"]) & (c["size"] >= self.min_size)
@@ -92,24 +108,16 @@ class Surveyor:
     def survey(self, field: bool = False) -> Survey:
         """The clusters settled so far (all of them once the search is complete) as a :class:`Survey`;
         ``field``: with the distance field of the settled cells (a copy, ``inf`` elsewhere)."""
-        c = self.search.clusters()
-        reached = np.isfinite(c["cost"])
-        keep = np.flatnonzero(reached & (c["size"] >= self.min_size))
-        if keep.size == 0:
-            keep = np.flatnonzero(reached)
-        keep = keep[np.argsort(c["first"][keep])]
-        remap = np.full(c["size"].size, -1, dtype=np.int64)
-        remap[keep] = np.arange(keep.size)
-        lab = remap[c["label"][c["cells"]]]
-        sel = lab >= 0
-        cells = c["cells"][sel].astype(np.int64)
-        order = np.argsort(cells)
-        w = self.known.shape[1]
-        rep = c["rep"][keep].astype(np.int64)
-        fr = Frontiers(self.known.shape, cells[order], lab[sel][order], c["size"][keep].astype(np.int64),
-                       np.stack([c["cy"][keep], c["cx"][keep]], axis=1), np.stack([rep // w, rep % w], axis=1))
-        return Survey(self.known, self.pose, fr, self.search.field() if field else None, c["cost"][keep].copy(),
-                      c["goal"][keep].astype(np.int64))
+        st = self.search.state
+        nc, nf = st.n_clusters, st.n_fcells
+        ints, floats = np.empty(4 * nc + 2 * nf, dtype=np.int64), np.empty(3 * nc)
+        scratch = np.empty(2 * nc + nf, dtype=np.int32)
+        packed = lib.fx_survey_kept(self.search.ref, ptr(ints), ptr(floats), ptr(scratch), ptr(scratch[2 * nc:]))
+        k, m = packed & 0xFFFFFFFF, packed >> 32
+        fr = Frontiers(self.known.shape, ints[4 * k: 4 * k + m], ints[4 * k + m: 4 * k + 2 * m], ints[:k],
+                       floats[: 2 * k].reshape(k, 2), ints[k: 3 * k].reshape(k, 2))
+        return Survey(self.known, self.pose, fr, self.search.field() if field else None, floats[2 * k: 3 * k],
+                      ints[3 * k: 4 * k])
 
     def close(self) -> None:
         """Give the search's buffers back."""
@@ -137,6 +145,21 @@ def cluster_costs(s: Survey, pose: Cell) -> np.ndarray:
     finally:
         label[s.frontiers.cells] = -1
     return cost
+
+
+_CENSUS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def count_big_clusters(known: np.ndarray, min_size: int) -> int:
+    """Number of 8-connected frontier clusters of ``known`` with at least ``min_size`` cells (one C pass)."""
+    h, w = known.shape
+    if (h, w) not in _CENSUS:
+        if len(_CENSUS) > 4:
+            _CENSUS.clear()
+        _CENSUS[h, w] = (np.zeros(h * w, dtype=np.uint8), np.empty(2 * h * w, dtype=np.int32),
+                         np.empty(w + 2, dtype=np.uint8))
+    mark, stack, row = _CENSUS[h, w]
+    return int(lib.fx_count_big_clusters(ptr(known), h, w, int(min_size), ptr(mark), ptr(stack), ptr(row)))
 
 
 _LABELS: dict[int, np.ndarray] = {}

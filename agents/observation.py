@@ -158,6 +158,18 @@ def angle_gap(a: np.ndarray, b: float) -> np.ndarray:
 DIRECTION_WEIGHT = 10.0  # cells of path cost per radian of bearing gap
 
 
+def rule_scores(s: Survey, pose: Cell, action: float, direction_weight: float = DIRECTION_WEIGHT,
+                info_weight: float = 0.0) -> np.ndarray:
+    """Every cluster's ``path cost + direction_weight * bearing gap - info_weight * unknown cells within 35``
+    (see :func:`select_frontier`)."""
+    w = s.known.shape[1]
+    goals = np.stack([s.cluster_goal // w, s.cluster_goal % w], axis=1)
+    cost = s.cluster_cost + direction_weight * angle_gap(bearing(pose, goals), float(action))
+    if info_weight:
+        cost = cost - info_weight * unknown_within(s.known, goals, DEFAULT_RANGE)
+    return cost
+
+
 def select_frontier(s: Survey, pose: Cell, action: float, direction_weight: float = DIRECTION_WEIGHT,
                     info_weight: float = 0.0) -> int | None:
     """The cluster index an action's direction selects: the least
@@ -175,11 +187,7 @@ def select_frontier(s: Survey, pose: Cell, action: float, direction_weight: floa
     """
     if len(s) == 0:
         return None
-    goals = np.stack([np.asarray(cell_of(int(g), s.known.shape)) for g in s.cluster_goal])
-    cost = s.cluster_cost + direction_weight * angle_gap(bearing(pose, goals), float(action))
-    if info_weight:
-        cost = cost - info_weight * unknown_within(s.known, goals, DEFAULT_RANGE)
-    return int(np.argmin(cost))
+    return int(np.argmin(rule_scores(s, pose, action, direction_weight, info_weight)))
 
 
 def rule_slack(direction_weight: float, info_weight: float) -> float:
@@ -188,13 +196,26 @@ def rule_slack(direction_weight: float, info_weight: float) -> float:
     return abs(direction_weight) * 4.0 + abs(info_weight) * disk_cells(DEFAULT_RANGE)
 
 
+def rule_floor(direction_weight: float, info_weight: float) -> float:
+    """The least the rule's bearing and information terms can add to a cluster's path cost (at most 0)."""
+    return min(direction_weight * np.pi, 0.0) + min(-info_weight * disk_cells(DEFAULT_RANGE), 0.0)
+
+
 def frontier_for(sv: Surveyor, pose: Cell, action: float, direction_weight: float = DIRECTION_WEIGHT,
                  info_weight: float = 0.0) -> Cell | None:
-    """The goal :func:`select_frontier` picks, searching only as far as a cluster could still win."""
+    """The goal :func:`select_frontier` picks, searching only as far as a cluster could still win.
+
+    A cluster beyond path cost R scores more than R + :func:`rule_floor`, so once the search has
+    settled every cell within the best score among the nearest clusters minus that floor, no cluster
+    it has not reached can win (nor tie: the bound is strict).
+    """
     s = sv.nearest()
     if len(s) == 0:
         return None
     if not sv.complete:
-        s = sv.within(float(s.cluster_cost.min()) + rule_slack(direction_weight, info_weight) + 1e-6)
+        best = float(rule_scores(s, pose, action, direction_weight, info_weight).min())
+        radius = min(float(s.cluster_cost.min()) + rule_slack(direction_weight, info_weight),
+                     best - rule_floor(direction_weight, info_weight))
+        s = sv.within(radius + 1e-6)
     k = select_frontier(s, pose, action, direction_weight, info_weight)
     return None if k is None else cell_of(int(s.cluster_goal[k]), s.known.shape)

@@ -15,8 +15,8 @@ from agents._native import lib, ptr
 from agents.explore import ExploreConfig, Explorer
 from agents.frontiers import detect_frontiers, disk, unknown_within
 from agents.gridsearch import Search, distance_field, extract_path
-from agents.navigation import Survey, Surveyor, cell_of, survey
-from agents.observation import observation_vector, select_frontier
+from agents.navigation import Survey, Surveyor, cell_of, count_big_clusters, survey
+from agents.observation import block_counts, observation_vector, select_frontier
 from agents.policies import Decision, Observation, make_policy
 from agents.policies.coordinated import UNREACHABLE_COST, goal_cells, visibility_loss
 from world.grid import FREE, UNKNOWN, Cell
@@ -248,3 +248,56 @@ def test_decisions_match_the_reference(name: str) -> None:
     pol = make_policy(name, untuned=True)  # the references hold the constructors' defaults
     for obs in OBSERVATIONS:
         assert same(pol.decide(obs), ref(obs)), (obs.robot, obs.pose)
+
+
+def ref_nearest(known: np.ndarray, pose: Cell, min_size: int, k: int) -> Survey:
+    """:meth:`Surveyor.nearest` by its definition: the full survey cut at the k-th nearest cluster of
+    ``min_size`` cells (the whole survey when k = 0 or fewer are reachable)."""
+    full = ref_survey(known, pose, min_size)
+    big = np.sort(full.cluster_cost[full.frontiers.sizes >= min_size])
+    if k == 0 or big.size < k:
+        return full
+    inside = np.flatnonzero(full.cluster_cost <= big[k - 1])
+    return Survey(known, pose, full.frontiers.keep(inside), None, full.cluster_cost[inside],
+                  full.cluster_goal[inside])
+
+
+@pytest.mark.parametrize("k", [0, 1, 2, 3, 12])
+def test_surveyor_nearest_is_the_full_survey_cut_at_the_kth_cluster(k: int) -> None:
+    """Counting the map's large clusters first (to stop once all are reached) changes no survey."""
+    rng = np.random.default_rng(20 + k)
+    cases = [random_map(rng) for _ in range(150)] + [(o.known, o.pose) for o in OBSERVATIONS[:16]]
+    for known, pose in cases:
+        a = ref_nearest(known, pose, 5, k)
+        with Surveyor(known, pose, 5) as sv:
+            b = sv.nearest(k)
+        for f in ("cells", "cluster", "sizes", "centroids", "representatives"):
+            assert np.array_equal(getattr(a.frontiers, f), getattr(b.frontiers, f)), f
+        assert np.array_equal(a.cluster_cost, b.cluster_cost) and np.array_equal(a.cluster_goal, b.cluster_goal)
+
+
+def test_big_cluster_count_matches_the_whole_map_frontiers() -> None:
+    rng = np.random.default_rng(9)
+    for _ in range(300):
+        known, _ = random_map(rng)
+        min_size = int(rng.integers(0, 8))
+        assert count_big_clusters(known, min_size) == int(np.sum(detect_frontiers(known).sizes >= min_size))
+
+
+def ref_block_counts(known: np.ndarray, size: int) -> np.ndarray:
+    """Cells of each state per block, by reshaping a padded copy (the definition of :func:`block_counts`)."""
+    h, w = known.shape
+    bh, bw = -(-h // size), -(-w // size)
+    padded = np.full((bh * size, bw * size), 3, dtype=np.uint8)
+    padded[:h, :w] = known
+    blocks = padded.reshape(size, bh, size, bw)
+    return np.stack([(blocks == s).sum(axis=(1, 3)) for s in range(3)]).astype(np.int32)
+
+
+def test_block_counts_match_the_reshaped_count() -> None:
+    rng = np.random.default_rng(4)
+    shapes = [(int(h), int(w)) for h, w in rng.integers(1, 200, (150, 2))] + [(3, 5000), (70000, 2)]
+    for h, w in shapes:
+        known = rng.integers(0, 4, (h, w)).astype(np.uint8)  # 3: the padding state, counted as none
+        size = int(rng.integers(1, min(h, 40) + 1))
+        assert np.array_equal(block_counts(known, size)[0], ref_block_counts(known, size)), (h, w, size)
