@@ -45,8 +45,7 @@ def main() -> None:
         return time.perf_counter() - t0, result
 
     if args.policy == "all":
-        # `learned` is maddpg's actors by another name; `scorer` ships no weights (it needs --weights)
-        names = [n for n in POLICIES if n not in ("learned", "scorer")]
+        names = [n for n in POLICIES if n != "learned"]  # `learned` is maddpg's actors by another name
         times: dict[str, list[float]] = {n: [] for n in names}
         for n in names:
             episode(n)  # warm-up: first-touch allocations and caches

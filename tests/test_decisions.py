@@ -65,14 +65,16 @@ def ref_cost_function(obs: Observation) -> Decision | None:
     return go_to(s, tuple(goals[int(np.argmin(s.cluster_cost - 0.02 * info + 150.0 * prox))]))
 
 
-def ref_coordinated(obs: Observation) -> Decision | None:
+def ref_coordinated(obs: Observation, beta: float = 1.0, sensor_range: float = 35) -> Decision | None:
     s = ref_survey(obs.known, obs.pose, 5)
     if len(s) == 0:
         return None
     targets = goal_cells(s)
-    utility = 1.0 - visibility_loss(targets, list(obs.claimed.values()), 35)
+    claimed = np.asarray(list(obs.claimed.values()), float).reshape(-1, 2)
+    d = np.linalg.norm(targets[:, None, :] - claimed[None, :, :], axis=2)
+    utility = 1.0 - np.clip(1.0 - d / sensor_range, 0.0, None).sum(axis=1)
     cost = s.cluster_cost / max(float(s.cluster_cost.max()), 1e-9)
-    return go_to(s, tuple(targets[int(np.argmax(utility - cost))]))
+    return go_to(s, tuple(targets[int(np.argmax(utility - beta * cost))]))
 
 
 def ref_assignment(obs: Observation) -> Decision | None:
@@ -301,3 +303,11 @@ def test_block_counts_match_the_reshaped_count() -> None:
         known = rng.integers(0, 4, (h, w)).astype(np.uint8)  # 3: the padding state, counted as none
         size = int(rng.integers(1, min(h, 40) + 1))
         assert np.array_equal(block_counts(known, size)[0], ref_block_counts(known, size)), (h, w, size)
+
+
+@pytest.mark.parametrize("beta,sensor_range", [(0.0, 35), (0.4, 35), (1.63, 69), (6.0, 20), (-1.0, 35)])
+def test_coordinated_stops_early_only_when_the_winner_is_certain(beta: float, sensor_range: int) -> None:
+    """The search that stops once no farther cluster can win gives the full survey's choice, for any beta."""
+    pol = make_policy("coordinated", beta=beta, sensor_range=sensor_range)
+    for obs in OBSERVATIONS:
+        assert same(pol.decide(obs), ref_coordinated(obs, beta, sensor_range)), (obs.robot, obs.pose)

@@ -15,6 +15,8 @@ from world.sensor import DEFAULT_RANGE
 
 #: Stand-in cost for a cluster a robot cannot reach (the assignment needs finite costs).
 UNREACHABLE_COST = 1e9
+#: Cost gap (cells) and score margin that :meth:`Coordinated._certain` asks for: far above float rounding.
+EPS, TOL = 1e-3, 1e-9
 
 
 def goal_cells(s: Survey) -> np.ndarray:
@@ -31,8 +33,9 @@ def visibility_loss(targets: np.ndarray, claimed: list[Cell], sensor_range: floa
     """
     if not claimed:
         return np.zeros(len(targets))
-    d = np.linalg.norm(targets[:, None, :] - np.asarray(claimed, dtype=float)[None, :, :], axis=2)
-    return np.clip(1.0 - d / sensor_range, 0.0, None).sum(axis=1)
+    diff = targets[:, None, :] - np.asarray(claimed, dtype=float)[None, :, :]
+    d = np.sqrt((diff * diff).sum(axis=2))  # np.linalg.norm's own arithmetic, without its overhead
+    return np.maximum(1.0 - d / sensor_range, 0.0).sum(axis=1)
 
 
 class Coordinated(Policy):
@@ -64,15 +67,53 @@ class Coordinated(Policy):
         self.sensor_range = sensor_range
 
     def decide(self, obs: Observation) -> Decision | None:
+        claimed = list(obs.claimed.values())
         with Surveyor(obs.known, obs.pose, self.min_frontier_size) as sv:
-            s = sv.nearest(0)
-            if len(s) == 0:
-                return None
-            targets = goal_cells(s)
-            utility = 1.0 - visibility_loss(targets, list(obs.claimed.values()), self.sensor_range)
+            k = 1
+            s = sv.nearest(k)
+            while True:  # the k nearest clusters, k growing, until the winner is certain or all are known
+                if len(s) == 0:
+                    return None
+                targets = goal_cells(s)
+                utility = 1.0 - visibility_loss(targets, claimed, self.sensor_range)
+                if sv.complete:
+                    break
+                w = self._contender(s, utility)
+                if w is not None and sv.radius < s.cluster_cost[w] + EPS:
+                    s = sv.within(float(s.cluster_cost[w]) + EPS)
+                    continue
+                if w is not None and self._wins(s, utility, w):
+                    return self.go_along(sv, tuple(targets[w]))
+                if np.count_nonzero(s.frontiers.sizes >= self.min_frontier_size) >= sv.big_clusters():
+                    break  # every large cluster is settled: this is the full survey's set
+                k += 1
+                s = sv.nearest(k)
             cost = s.cluster_cost / max(float(s.cluster_cost.max()), 1e-9)
             best = int(np.argmax(utility - self.beta * cost))
             return self.go_along(sv, tuple(targets[best]))
+
+    def _contender(self, s: Survey, utility: np.ndarray) -> int | None:
+        """The nearest cluster with full utility (lowest id among equal costs): the only one that can win
+        before the farthest cluster's cost is known; ``None`` if there is none (or ``beta`` <= 0)."""
+        full = np.flatnonzero(utility == 1.0)
+        if full.size == 0 or self.beta <= 0:
+            return None
+        return int(full[np.argmin(s.cluster_cost[full])])
+
+    def _wins(self, s: Survey, utility: np.ndarray, w: int) -> bool:
+        """Whether cluster ``w`` wins whatever the farthest cluster's cost M turns out to be.
+
+        ``s`` holds every cluster within its radius, at least ``EPS`` beyond ``w``'s cost; M is only known
+        to be at least the farthest of them, so y = beta / M lies in (0, beta / that]. Scores are linear
+        in y, so ``w`` beats a cluster t on the whole interval when it does at both ends; clusters not
+        yet reached are farther than the radius and have at most full utility, so they lose to ``w``.
+        The margins keep float rounding from turning a loss into a tie.
+        """
+        c = s.cluster_cost
+        y = self.beta / float(c.max())
+        after = (c > c[w] + EPS) | ((c == c[w]) & (np.arange(c.size) >= w))  # equal scores: the lowest id wins
+        ok = np.where(utility == 1.0, after, (1.0 - utility) - np.maximum(c[w] - c, 0.0) * y > TOL)
+        return bool(ok.all())
 
 
 class CoordinatedAssignment(Policy):
