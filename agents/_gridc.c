@@ -13,6 +13,7 @@
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
+#include <string.h>
 
 static const int DR[8] = {-1, -1, -1, 0, 0, 1, 1, 1};
 static const int DC[8] = {-1, 0, 1, -1, 1, -1, 0, 1};
@@ -640,14 +641,18 @@ int64_t fx_count_big_clusters(const uint8_t *known, int64_t h, int64_t w, int64_
                       *down = known + (r + 1 < h ? r + 1 : r) * w;
         for (int64_t c = 0; c < w; c++) rowbuf[c + 1] = (up[c] == 2) | (mid[c] == 2) | (down[c] == 2);
         rowbuf[0] = rowbuf[w + 1] = 0;
-        uint8_t *m = mark + r * w, any = 0;
-        for (int64_t c = 0; c < w; c++) {
-            m[c] = (mid[c] == 0) & (rowbuf[c] | rowbuf[c + 1] | rowbuf[c + 2]);
-            any |= m[c];
+        uint8_t *m = mark + r * w;
+        for (int64_t c = 0; c < w; c++) m[c] = (mid[c] == 0) & (rowbuf[c] | rowbuf[c + 1] | rowbuf[c + 2]);
+        int64_t c = 0;
+        for (; c + 8 <= w; c += 8) { /* frontier cells are sparse: skip eight clear cells at a time */
+            uint64_t word;
+            memcpy(&word, m + c, 8);
+            if (word)
+                for (int64_t j = c; j < c + 8; j++)
+                    if (m[j]) stack[n_front++] = (int32_t)(r * w + j);
         }
-        if (any)
-            for (int64_t c = 0; c < w; c++)
-                if (m[c]) stack[n_front++] = (int32_t)(r * w + c); /* frontier cells, listed at the stack's end below */
+        for (; c < w; c++)
+            if (m[c]) stack[n_front++] = (int32_t)(r * w + c);
     }
     /* The frontier cells sit at stack[0..n_front); a flood from each unlabelled one uses the rest. */
     int64_t big = 0;
@@ -658,7 +663,7 @@ int64_t fx_count_big_clusters(const uint8_t *known, int64_t h, int64_t w, int64_
         int64_t top = n_front, size = 0;
         stack[top++] = (int32_t)seed;
         while (top > n_front) {
-            int64_t u = stack[--top], r = u / w, c = u % w;
+            int64_t u = stack[--top], r = (uint32_t)u / (uint32_t)w, c = u - r * w; /* 32-bit: cheaper */
             size++;
             for (int64_t rr = (r > 0 ? r - 1 : 0); rr < (r + 2 < h ? r + 2 : h); rr++)
                 for (int64_t cc = (c > 0 ? c - 1 : 0); cc < (c + 2 < w ? c + 2 : w); cc++)

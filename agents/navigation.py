@@ -72,13 +72,12 @@ class Surveyor:
         """The survey once the ``k`` nearest clusters of ``min_size`` cells (and every tie) are settled;
         ``k = 0``: once every reachable cell is (the full survey).
 
-        Asked for more than one, it first counts the map's clusters of ``min_size`` cells: once the
-        search has reached them all, settling farther cells cannot change the survey, so it stops there.
+        For the full survey it first counts the map's clusters of ``min_size`` cells: once the search
+        has reached them all, settling farther cells cannot change the survey, so it stops there (the count
+        costs a pass over the map, about a tenth of a full search: not worth it for a few nearest clusters).
         """
-        if k != 1:
-            big = self.big_clusters()
-            if big:
-                k = min(k, big) if k else big
+        if k == 0:
+            k = self.big_clusters()
         if self.search.run(target=k) == 1:
             self.radius = float(np.max(self.search.clusters()["cost"][self._big()]))
             self.search.run(self.radius)
@@ -130,21 +129,52 @@ class Surveyor:
         self.close()
 
 
+class ClusterSearch:
+    """A search from ``pose`` that tracks the path cost to every cluster of survey ``s``, grown on demand.
+
+    ``cost[k]`` is exact once cluster k is reached (``inf`` before, and for good when unreachable);
+    :meth:`reach` settles cells until ``j`` clusters are, and every cluster not reached by then is at
+    least :attr:`reached_cost` away. One at a time (the cluster labels share one scratch map).
+    """
+
+    def __init__(self, s: Survey, pose: Cell) -> None:
+        self.cells = s.frontiers.cells
+        self.label = _label_scratch(s.known.size)
+        self.label[self.cells] = s.frontiers.cluster
+        k = len(s)
+        self.cost, goal, size = np.full(k, np.inf), np.empty(k, dtype=np.int32), np.zeros(k, dtype=np.int32)
+        self.search = Search(s.known, pose, min_size=0, label=self.label, costs=(self.cost, goal, size))
+
+    def reach(self, j: int) -> bool:
+        """Settle cells until ``j`` clusters are reached; ``False`` when the search ran out first."""
+        return self.search.run(target=j) == 1
+
+    @property
+    def reached_cost(self) -> float:
+        """The farthest reached cluster's cost: every cell nearer is settled."""
+        finite = self.cost[np.isfinite(self.cost)]
+        return float(finite.max()) if finite.size else 0.0
+
+    def close(self) -> None:
+        """Clear the labels and give the search's buffers back."""
+        self.label[self.cells] = -1
+        self.search.close()
+
+    def __enter__(self) -> ClusterSearch:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 def cluster_costs(s: Survey, pose: Cell) -> np.ndarray:
     """Path cost from ``pose`` to the nearest cell of every cluster of ``s`` (``inf``: unreachable).
 
     The search stops once every cluster is reached instead of settling the whole map.
     """
-    label = _label_scratch(s.known.size)
-    label[s.frontiers.cells] = s.frontiers.cluster
-    k = len(s)
-    cost, goal, size = np.full(k, np.inf), np.empty(k, dtype=np.int32), np.zeros(k, dtype=np.int32)
-    try:
-        with Search(s.known, pose, min_size=0, label=label, costs=(cost, goal, size)) as search:
-            search.run(target=k)
-    finally:
-        label[s.frontiers.cells] = -1
-    return cost
+    with ClusterSearch(s, pose) as cs:
+        cs.reach(len(s))
+        return cs.cost
 
 
 _CENSUS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}

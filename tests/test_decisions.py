@@ -77,7 +77,7 @@ def ref_coordinated(obs: Observation, beta: float = 1.0, sensor_range: float = 3
     return go_to(s, tuple(targets[int(np.argmax(utility - beta * cost))]))
 
 
-def ref_assignment(obs: Observation) -> Decision | None:
+def ref_assignment(obs: Observation, w_claim: float = 300.0) -> Decision | None:
     from scipy.optimize import linear_sum_assignment
 
     s = ref_survey(obs.known, obs.pose, 5)
@@ -94,7 +94,7 @@ def ref_assignment(obs: Observation) -> Decision | None:
             path = np.full(len(s), np.inf)
             np.minimum.at(path, s.frontiers.cluster, d)
         others = [g for u, g in obs.claimed.items() if u != v]
-        cost[i] = path + 300.0 * visibility_loss(targets, others, 35)
+        cost[i] = path + w_claim * visibility_loss(targets, others, 35)
     rows, cols = linear_sum_assignment(np.where(np.isfinite(cost), cost, UNREACHABLE_COST))
     mine = cols[rows == robots.index(obs.robot)]
     best = int(mine[0]) if mine.size else int(np.argmin(s.cluster_cost))
@@ -311,3 +311,12 @@ def test_coordinated_stops_early_only_when_the_winner_is_certain(beta: float, se
     pol = make_policy("coordinated", beta=beta, sensor_range=sensor_range)
     for obs in OBSERVATIONS:
         assert same(pol.decide(obs), ref_coordinated(obs, beta, sensor_range)), (obs.robot, obs.pose)
+
+
+@pytest.mark.parametrize("w_claim", [0.0, 40.0, 300.0, 5000.0])
+def test_assignment_with_one_teammate_grows_its_search_only_until_the_pair_is_certain(w_claim: float) -> None:
+    """Two robots: the teammate's search stops once the cheapest pair is certain; the same goals as the
+    assignment over every cluster's cost (ties and near ties fall back to it)."""
+    pol = make_policy("coordinated_assignment", w_claim=w_claim, sensor_range=35)
+    for obs in OBSERVATIONS:
+        assert same(pol.decide(obs), ref_assignment(obs, w_claim)), (obs.robot, obs.pose)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.navigation import Survey, Surveyor, cell_of, cluster_costs
+from agents.navigation import ClusterSearch, Survey, Surveyor, cell_of, cluster_costs
 from agents.policies.base import Decision, Observation, Policy
 from world.grid import FREE, Cell
 from world.sensor import DEFAULT_RANGE
@@ -17,6 +17,8 @@ from world.sensor import DEFAULT_RANGE
 UNREACHABLE_COST = 1e9
 #: Cost gap (cells) and score margin that :meth:`Coordinated._certain` asks for: far above float rounding.
 EPS, TOL = 1e-3, 1e-9
+#: How much cheaper (cells) the pair :meth:`CoordinatedAssignment._pair` settles on must be than any other.
+PAIR_MARGIN = 1e-3
 
 
 def goal_cells(s: Survey) -> np.ndarray:
@@ -159,11 +161,19 @@ class CoordinatedAssignment(Policy):
         mates = sorted(v for v, p in obs.teammates.items() if obs.known[p] == FREE)
         robots = sorted([obs.robot, *mates])
         targets = goal_cells(s)
+        if len(s) == 1:  # assigned or not, the robot goes to the only cluster
+            return cell_of(s.cluster_goal[0], obs.known.shape)
+        claim = [self.w_claim * visibility_loss(targets, [g for u, g in obs.claimed.items() if u != v],
+                                                self.sensor_range) for v in robots]
+        paths = {obs.robot: s.cluster_cost}
+        if len(mates) == 1:
+            best, paths[mates[0]] = self._pair(s, obs, mates[0], claim[robots.index(obs.robot)],
+                                               claim[robots.index(mates[0])])
+            if best is not None:
+                return cell_of(s.cluster_goal[best], obs.known.shape)
         cost = np.empty((len(robots), len(s)))
         for i, v in enumerate(robots):
-            path = s.cluster_cost if v == obs.robot else cluster_costs(s, obs.teammates[v])
-            others = [g for u, g in obs.claimed.items() if u != v]
-            cost[i] = path + self.w_claim * visibility_loss(targets, others, self.sensor_range)
+            cost[i] = (paths[v] if v in paths else cluster_costs(s, obs.teammates[v])) + claim[i]
         # Imported here: scipy.optimize is a large import, which robot processes that never assign skip.
         from scipy.optimize import linear_sum_assignment
 
@@ -172,3 +182,34 @@ class CoordinatedAssignment(Policy):
         mine = cols[rows == me]
         best = int(mine[0]) if mine.size else int(np.argmin(s.cluster_cost))
         return cell_of(s.cluster_goal[best], obs.known.shape)
+
+    def _pair(self, s: Survey, obs: Observation, mate: int, my_claim: np.ndarray,
+              mate_claim: np.ndarray) -> tuple[int | None, np.ndarray]:
+        """With one teammate and at least two clusters: this robot's cluster in the unique cheapest pair
+        (mine + the teammate's, two different clusters), the teammate's search grown only until that
+        pair is certain. Otherwise (a tie, or near one) ``None`` and the teammate's path cost to every
+        cluster, for the assignment to decide as before.
+
+        A cluster the teammate's search has not reached costs it at least the farthest reached one's
+        cost plus its claim term, so pairs priced with those lower bounds can only get dearer: once the
+        cheapest of them uses a reached cluster for the teammate and beats every other pair by a margin,
+        it is the cheapest pair of the full cost matrix, and the only one, so the assignment returns it.
+        """
+        mine = s.cluster_cost + my_claim
+        off = ~np.eye(len(s), dtype=bool)
+        with ClusterSearch(s, obs.teammates[mate]) as cs:
+            j = 1
+            while cs.reach(j):
+                known = np.isfinite(cs.cost)
+                theirs = np.where(known, cs.cost + mate_claim, cs.reached_cost + mate_claim)
+                pairs = np.where(off, mine[:, None] + theirs[None, :], np.inf)
+                a, b = np.unravel_index(int(np.argmin(pairs)), pairs.shape)
+                if known[b]:
+                    best = pairs[a, b]
+                    pairs[a, b] = np.inf
+                    if float(pairs.min()) > best + PAIR_MARGIN:
+                        return int(a), cs.cost
+                    break
+                j += 1
+            cs.reach(len(s))
+            return None, cs.cost
