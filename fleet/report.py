@@ -71,6 +71,18 @@ class GoalLog:
                 self.rows.append((int(step), int(u), cell))
                 self.now[u] = cell
 
+    def state(self) -> list[list]:
+        """The changes as JSON-able rows ``[step, robot, [row, col] or None]`` (a world's saved state keeps them)."""
+        return [[s, u, None if g is None else list(g)] for s, u, g in self.rows]
+
+    @classmethod
+    def restore(cls, rows: list[list]) -> GoalLog:
+        """A log that goes on from :meth:`state`'s rows (a restarted world keeps the goals before its crash)."""
+        log = cls()
+        for step, u, g in rows:
+            log.update(int(step), {int(u): None if g is None else (int(g[0]), int(g[1]))})
+        return log
+
 
 def write_goals(out: Path, changes: list[GoalChange]) -> Path:
     """``goals.csv``: one row per goal change, ``step, robot, row, col`` (row and col empty: no goal from then)."""

@@ -269,6 +269,10 @@ class WorldCore:
         self.events, self.rejected = meta["events"], Counter(meta["rejected"])
         self.sent, self.received, self.wall_before = meta["sent"], meta["received"], meta["wall_s"]
         self.max_steps = meta["max_steps"]
+        try:
+            self.goal_log = report.GoalLog.restore(meta.get("goals", []))
+        except (TypeError, ValueError, IndexError) as exc:
+            raise MapError(f"{path}: inconsistent goal log in the world state ({exc})") from None
         self.saver.saved_step = self.world.steps
         self._event("world restarted", -1)
         self.start_recording()
@@ -398,7 +402,7 @@ class WorldCore:
         meta = {"map_shape": list(w.shape), "seed": self.s.seed, "max_steps": self.max_steps,
                 "events": self.events, "rejected": dict(self.rejected), "sent": self.sent,
                 "received": self.received, "wall_s": self.wall_before + time.monotonic() - self.t_start,
-                "members": self.roster.state()}
+                "members": self.roster.state(), "goals": self.goal_log.state()}
         return meta, w.state()
 
     def maybe_save(self) -> None:

@@ -249,6 +249,9 @@ def test_world_killed_and_restarted_from_its_saved_state(tmp_path: Path, room_ya
     with (out / "coverage.csv").open() as f:
         steps = [int(row["step"]) for row in csv.DictReader(f)]
     assert steps == list(range(r["steps"] + 1))  # the metrics include the part before the crash
+    with (out / "goals.csv").open() as f:
+        goal_steps = [int(row["step"]) for row in csv.DictReader(f)]
+    assert min(goal_steps) < event["step"] < max(goal_steps)  # so do the goals
     names = {x["name"]: x for x in r["processes"]}
     assert names["world"]["signal"] == "SIGKILL" and names["world-1"]["exit_code"] == 0
     assert names["robot-0"]["exit_code"] == 0 and names["robot-1"]["exit_code"] == 0  # they waited for it

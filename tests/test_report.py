@@ -50,6 +50,17 @@ def test_goal_log_keeps_only_changes() -> None:
     assert log.rows == [(1, 1, (2, 2)), (2, 0, (4, 4)), (3, 0, None)]
 
 
+def test_goal_log_goes_on_from_its_saved_state() -> None:
+    """A restarted world's log keeps the goals before the crash and records only changes after it."""
+    log = report.GoalLog()
+    log.update(1, {0: (4, 4), 1: None})
+    log.update(2, {0: (5, 5), 1: (2, 2)})
+    again = report.GoalLog.restore(json.loads(json.dumps(log.state())))
+    assert again.rows == log.rows
+    again.update(3, {0: (5, 5), 1: None})
+    assert again.rows[-1] == (3, 1, None) and len(again.rows) == len(log.rows) + 1
+
+
 def test_write_run_without_a_known_map_writes_no_plots(tmp_path: Path) -> None:
     metrics, trails, curve, fused = _run()
     report.write_run(tmp_path, metrics, trails, curve, fused, None)
