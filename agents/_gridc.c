@@ -501,6 +501,9 @@ static double mmpf_potential(Search **att, const double *weight, int64_t n_att, 
     double u = 0.0;
     for (int64_t i = 0; i < n_att; i++) u -= weight[i] / (search_distance(att[i], v, INFINITY) + 1.0);
     for (int64_t i = 0; i < n_rep; i++) {
+        /* No path is shorter than the octile distance: past r_rep (with room for rounding) the term is 0. */
+        int64_t w = rep[i]->w, dy = llabs(v / w - rep[i]->start / w), dx = llabs(v % w - rep[i]->start % w);
+        if ((double)(dy > dx ? dy : dx) + (SQRT2 - 1.0) * (double)(dy > dx ? dx : dy) >= r_rep + 1e-6) continue;
         double m = r_rep - search_distance(rep[i], v, r_rep);
         u += k_rep * (m > 0.0 ? m : 0.0);
     }
@@ -564,3 +567,229 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_gridc",
                                     "C kernels loaded with ctypes by agents._native.", -1, NULL};
 
 PyMODINIT_FUNC PyInit__gridc(void) { return PyModule_Create(&module); }
+
+/* ---- Searches kept across a robot's decisions as its map grows (agents.policies.mmpf) ----
+ *
+ * A map only gains free cells between decisions (unknown cells become known), so a search's
+ * graph only gains edges and every distance can only fall. A settled Dijkstra value is the least
+ * float path cost over all paths (the left fold of the edge lengths, as the search adds them),
+ * whatever order the cells were settled in; fx_search_extend repairs a paused search to the values
+ * a fresh search on the grown map has, so the MMPF fields need not be recomputed at every decision. */
+
+/* Flat indices of the cells that are free in `known` but were not in `prev` (into `out`); their count,
+ * or -1 if a cell free in `prev` is not free in `known` (the map is not a grown `prev`). */
+int64_t fx_new_free(const uint8_t *prev, const uint8_t *known, int64_t n, int32_t *out) {
+    int64_t k = 0;
+    for (int64_t i = 0; i < n; i++) {
+        if (prev[i] == known[i]) continue;
+        if (prev[i] == 0) return -1;
+        if (known[i] == 0) out[k++] = (int32_t)i;
+    }
+    return k;
+}
+
+typedef struct {
+    double key;
+    int32_t cell, parent;
+} Entry;
+
+typedef struct {
+    Entry *a;
+    int64_t n, cap;
+} Heap;
+
+static int heap_push(Heap *h, double key, int64_t cell) {
+    if (h->n == h->cap) {
+        int64_t cap = h->cap ? 2 * h->cap : 1024;
+        Entry *a = realloc(h->a, (size_t)cap * sizeof(Entry));
+        if (!a) return -1;
+        h->a = a;
+        h->cap = cap;
+    }
+    int64_t i = h->n++;
+    while (i > 0 && h->a[(i - 1) / 2].key > key) {
+        h->a[i] = h->a[(i - 1) / 2];
+        i = (i - 1) / 2;
+    }
+    h->a[i].key = key;
+    h->a[i].cell = (int32_t)cell;
+    return 0;
+}
+
+static Entry heap_pop(Heap *h) {
+    Entry top = h->a[0], last = h->a[--h->n];
+    int64_t i = 0;
+    for (;;) {
+        int64_t c = 2 * i + 1;
+        if (c >= h->n) break;
+        if (c + 1 < h->n && h->a[c + 1].key < h->a[c].key) c++;
+        if (h->a[c].key >= last.key) break;
+        h->a[i] = h->a[c];
+        i = c;
+    }
+    if (h->n > 0) h->a[i] = last;
+    return top;
+}
+
+/* Whether the move u -> (rr, cc) (direction j) is an edge of `known`. */
+static inline int is_edge(const uint8_t *known, int64_t h, int64_t w, int64_t r, int64_t c, int j) {
+    int64_t rr = r + DR[j], cc = c + DC[j];
+    if (rr < 0 || cc < 0 || rr >= h || cc >= w || known[rr * w + cc] != 0) return 0;
+    return !DIAG[j] || (known[r * w + cc] == 0 && known[rr * w + c] == 0);
+}
+
+/* The least fold over v's settled neighbours u of dist[u] + edge; the best u in *parent, -1 if none. */
+static double settled_best(const Search *s, int64_t v, int64_t *parent, int *diag) {
+    int64_t r = v / s->w, c = v % s->w;
+    double best = INFINITY;
+    *parent = -1;
+    for (int j = 0; j < 8; j++) {
+        if (!is_edge(s->known, s->h, s->w, r, c, j)) continue;
+        int64_t u = (r + DR[j]) * s->w + c + DC[j];
+        if (!s->done[u]) continue;
+        double nd = s->dist[u] + (DIAG[j] ? SQRT2 : 1.0);
+        if (nd < best) {
+            best = nd;
+            *parent = u;
+            *diag = DIAG[j];
+        }
+    }
+    return best;
+}
+
+static int entry_order(const void *a, const void *b) {
+    const Entry *x = a, *y = b;
+    if (x->key != y->key) return x->key < y->key ? -1 : 1;
+    return (x->cell > y->cell) - (x->cell < y->cell);
+}
+
+/* Compact a queue's entries [head, tail) to its start, keeping those of unsettled cells whose key is
+ * their value (the best entry of each; the others can only be stale) and whose parent kept its value
+ * (done 2: settled again lower by the repair, which noted its entries anew): the kept keys are the
+ * pushed ones, so they stay in order. Returns how many are kept. */
+static int64_t compact_queue(const Search *s, int32_t *q, int64_t head, int64_t tail, double edge) {
+    int64_t m = 0;
+    for (int64_t i = head; i < tail; i++) {
+        int32_t v = q[2 * i];
+        if (s->done[v] || (q[2 * i + 1] >= 0 && s->done[q[2 * i + 1]] == 2) ||
+            entry_key(s->dist, q + 2 * i, edge) != s->dist[v])
+            continue;
+        q[2 * m] = v;
+        q[2 * m + 1] = q[2 * i + 1];
+        m++;
+    }
+    return m;
+}
+
+/* Merge the sorted entries `add` (n_add of them, their keys in `key`) into queue q's sorted first m
+ * entries, from the back; returns the new count. */
+static int64_t merge_queue(const Search *s, int32_t *q, int64_t m, const Entry *add, int64_t n_add, double edge) {
+    int64_t i = m - 1, j = n_add - 1, o = m + n_add - 1;
+    while (j >= 0) {
+        if (i >= 0 && entry_key(s->dist, q + 2 * i, edge) > add[j].key) {
+            q[2 * o] = q[2 * i];
+            q[2 * o + 1] = q[2 * i + 1];
+            i--;
+        } else {
+            q[2 * o] = add[j].cell;
+            q[2 * o + 1] = add[j].parent;
+            j--;
+        }
+        o--;
+    }
+    return m + n_add;
+}
+
+/* Note that v's value became nd through its settled neighbour u: a queue entry to add unless v settles. */
+static int note_entry(Entry **list, int64_t *n, int64_t *cap, double nd, int64_t v, int64_t u) {
+    if (*n == *cap) {
+        int64_t c = *cap ? 2 * *cap : 1024;
+        Entry *a = realloc(*list, (size_t)c * sizeof(Entry));
+        if (!a) return -1;
+        *list = a;
+        *cap = c;
+    }
+    (*list)[*n].key = nd;
+    (*list)[*n].cell = (int32_t)v;
+    (*list)[(*n)++].parent = (int32_t)u;
+    return 0;
+}
+
+/* Repair a search after its map (s->known, already the grown map) gained the free cells `cells`.
+ * Every cell settled so far is at most r0, the least key still queued. Values below r0 are brought
+ * down to the grown map's (a Dijkstra from the changed cells, in key order) and settled; the queues
+ * keep the best entry of every unsettled cell, old or noted during the repair (all keys >= r0), in
+ * key order, so that fx_search_run goes on as a fresh search on the grown map would. Returns the
+ * number of queued entries, -1 when out of memory (the search is then unusable: reset it). */
+int64_t fx_search_extend(Search *s, const int32_t *cells, int64_t k) {
+    const uint8_t *known = s->known;
+    const int64_t h = s->h, w = s->w;
+    double *dist = s->dist;
+    uint8_t *done = s->done;
+    double r0 = INFINITY;
+    if (s->s_head < s->s_tail) r0 = entry_key(dist, s->sq + 2 * s->s_head, 1.0);
+    if (s->g_head < s->g_tail && entry_key(dist, s->gq + 2 * s->g_head, SQRT2) < r0)
+        r0 = entry_key(dist, s->gq + 2 * s->g_head, SQRT2);
+    Heap heap = {NULL, 0, 0};
+    Entry *lists[3] = {NULL, NULL, NULL}; /* noted straight and diagonal entries, cells the repair settled */
+    int64_t n_list[3] = {0, 0, 0}, cap_list[3] = {0, 0, 0}, n_s, n_g;
+    for (int64_t i = 0; i < k; i++) {
+        int64_t r = cells[i] / w, c = cells[i] % w;
+        for (int j = -1; j < 8; j++) { /* the new cell and its neighbours: every new edge ends there */
+            int64_t rr = j < 0 ? r : r + DR[j], cc = j < 0 ? c : c + DC[j];
+            if (rr < 0 || cc < 0 || rr >= h || cc >= w || known[rr * w + cc] != 0) continue;
+            int64_t v = rr * w + cc, parent;
+            int diag = 0;
+            double best = settled_best(s, v, &parent, &diag);
+            if (best < dist[v]) {
+                if (isinf(dist[v])) s->touched[s->n_touched++] = (int32_t)v;
+                dist[v] = best;
+                if (best < r0 ? heap_push(&heap, best, v) : note_entry(&lists[diag], &n_list[diag], &cap_list[diag],
+                                                                       best, v, parent))
+                    goto oom;
+            }
+        }
+    }
+    while (heap.n > 0) {
+        Entry e = heap_pop(&heap);
+        int64_t u = e.cell;
+        if (e.key > dist[u]) continue;
+        done[u] = 2; /* settled by the repair (each cell once: later keys are larger); 1 again below */
+        if (note_entry(&lists[2], &n_list[2], &cap_list[2], e.key, u, -1)) goto oom;
+        int64_t r = u / w, c = u % w;
+        for (int j = 0; j < 8; j++) {
+            if (!is_edge(known, h, w, r, c, j)) continue;
+            int64_t v = (r + DR[j]) * w + c + DC[j];
+            double nd = e.key + (DIAG[j] ? SQRT2 : 1.0);
+            if (nd < dist[v]) {
+                if (isinf(dist[v])) s->touched[s->n_touched++] = (int32_t)v;
+                dist[v] = nd;
+                if (nd < r0 ? heap_push(&heap, nd, v)
+                            : note_entry(&lists[DIAG[j]], &n_list[DIAG[j]], &cap_list[DIAG[j]], nd, v, u))
+                    goto oom;
+            } else if (nd == dist[v] && !done[v]) { /* u's lower value rounds to the same key: re-note it */
+                if (note_entry(&lists[DIAG[j]], &n_list[DIAG[j]], &cap_list[DIAG[j]], nd, v, u)) goto oom;
+            }
+        }
+    }
+    n_s = compact_queue(s, s->sq, s->s_head, s->s_tail, 1.0);
+    n_g = compact_queue(s, s->gq, s->g_head, s->g_tail, SQRT2);
+    for (int64_t i = 0; i < n_list[2]; i++) done[lists[2][i].cell] = 1;
+    for (int d = 0; d < 2; d++) { /* the noted entries that are still their cell's best */
+        int64_t m = 0;
+        for (int64_t i = 0; i < n_list[d]; i++)
+            if (!done[lists[d][i].cell] && lists[d][i].key == dist[lists[d][i].cell]) lists[d][m++] = lists[d][i];
+        qsort(lists[d], (size_t)m, sizeof(Entry), entry_order);
+        n_list[d] = m;
+    }
+    s->s_tail = merge_queue(s, s->sq, n_s, lists[0], n_list[0], 1.0);
+    s->g_tail = merge_queue(s, s->gq, n_g, lists[1], n_list[1], SQRT2);
+    s->s_head = s->g_head = 0;
+    free(heap.a);
+    for (int d = 0; d < 3; d++) free(lists[d]);
+    return s->s_tail + s->g_tail;
+oom:
+    free(heap.a);
+    for (int d = 0; d < 3; d++) free(lists[d]);
+    return -1;
+}

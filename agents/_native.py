@@ -58,6 +58,10 @@ lib.fx_mmpf_descent.argtypes = [_P, _I, _I, _P, _P, _I, _P, _I, ctypes.c_double,
 lib.fx_mmpf_descent.restype = None
 lib.fx_unknown_within.argtypes = [_P, _I, _I, _P, _I, _I, _P]
 lib.fx_unknown_within.restype = None
+lib.fx_new_free.argtypes = [_P, _P, _I, _P]
+lib.fx_new_free.restype = _I
+lib.fx_search_extend.argtypes = [_S, _P, _I]
+lib.fx_search_extend.restype = _I
 
 
 def ptr(a: np.ndarray) -> int:

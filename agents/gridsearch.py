@@ -200,6 +200,19 @@ class Search:
             self.status = int(lib.fx_search_run(self._ref, float(limit), int(target), int(stop)))
         return self.status
 
+    def extend(self, known: np.ndarray, new_free: np.ndarray) -> None:
+        """Move the search onto ``known``, its map grown by the free cells ``new_free`` (flat int32
+        indices; no free cell lost): afterwards it holds what a fresh search on ``known`` run as far holds."""
+        _check_start(known, (self.state.start // known.shape[1], self.state.start % known.shape[1]))
+        if known.shape != self.known.shape:
+            raise ValueError("the grown map has another shape")
+        self.known = known
+        self.state.known = ptr(known)
+        cells = np.ascontiguousarray(new_free, dtype=np.int32)
+        if lib.fx_search_extend(self._ref, ptr(cells), cells.size) < 0:
+            raise MemoryError("no memory to extend the search")
+        self.status = 0
+
     def settled(self, cell: Cell) -> bool:
         """Whether ``cell`` has its final path cost."""
         return bool(self._buf.done[cell[0] * self.known.shape[1] + cell[1]])

@@ -248,3 +248,58 @@ def test_decisions_match_the_reference(name: str) -> None:
     pol = make_policy(name, untuned=True)  # the references hold the constructors' defaults
     for obs in OBSERVATIONS:
         assert same(pol.decide(obs), ref(obs)), (obs.robot, obs.pose)
+
+
+def test_an_extended_search_is_a_fresh_search_on_the_grown_map() -> None:
+    """Searches kept across decisions (MMPF's) repaired after unknown cells turn free: same values,
+    and every cell below the farthest settled one settled, before and after running on."""
+    rng = np.random.default_rng(13)
+    for _ in range(400):
+        known, pose = random_map(rng)
+        search = Search(known, pose)
+        try:
+            for _ in range(4):
+                free = np.argwhere(known == FREE)
+                how = int(rng.integers(3))
+                if how == 0:
+                    search.run(float(rng.uniform(0, 30)))
+                elif how == 1:
+                    search.run()
+                else:
+                    search.run(until=tuple(int(v) for v in free[rng.integers(len(free))]))
+                grown = known.copy()
+                unknown = np.flatnonzero(grown.ravel() == UNKNOWN)
+                if unknown.size == 0:
+                    break
+                turned = rng.choice(unknown, size=min(unknown.size, int(rng.integers(1, 20))), replace=False)
+                grown.ravel()[turned] = rng.choice(np.array([0, 0, 1], dtype=np.uint8), size=turned.size)
+                search.extend(grown, np.flatnonzero((known != FREE) & (grown == FREE)).astype(np.int32))
+                known = grown
+                ref, got = distance_field(known, pose), search.field()
+                settled = np.isfinite(got)
+                assert np.array_equal(got[settled], ref[settled])
+                assert not settled.any() or not np.any(ref[~settled] < got[settled].max())
+        finally:
+            search.close()
+
+
+@pytest.mark.parametrize(("n", "coverage"), [(2, 0.35), (3, 0.6)])
+def test_mmpf_keeping_its_searches_decides_as_the_reference_all_along(n: int, coverage: float) -> None:
+    """Every decision of an MMPF exploration of office, its searches kept from one decision to the
+    next while the map grows, is the whole-map reference's."""
+    truth = load_map("office")
+    world = World(truth, random_starts(truth, n, np.random.default_rng(n)))
+    policies = [make_policy("mmpf", untuned=True) for _ in range(n)]
+    checked = []
+    for pol in policies:
+        decide = pol.decide
+
+        def compare(obs: Observation, decide=decide) -> Decision | None:
+            got = decide(obs)
+            assert same(got, ref_mmpf(obs)), (obs.robot, obs.pose)
+            checked.append(obs.robot)
+            return got
+
+        pol.decide = compare
+    Explorer(world, policies, ExploreConfig(target_coverage=coverage)).run()
+    assert len(checked) > 50

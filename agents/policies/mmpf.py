@@ -10,7 +10,7 @@ from agents._native import SearchState, lib, ptr
 from agents.gridsearch import Search
 from agents.navigation import Survey, Surveyor, cell_of
 from agents.policies.base import Decision, Observation, Policy
-from world.grid import FREE
+from world.grid import FREE, Cell
 
 _SCRATCH: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
@@ -22,6 +22,67 @@ def _scratch(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             _SCRATCH.clear()
         _SCRATCH[n] = (np.zeros(n, dtype=np.uint8), np.zeros(n, dtype=np.uint8), np.empty(n, dtype=np.int32))
     return _SCRATCH[n]
+
+
+class _Fields:
+    """The attracting clusters' searches of one robot's last decision, kept and grown with its map.
+
+    Between decisions a map only gains free cells, and most clusters keep their source cell, so
+    their searches are extended (:meth:`Search.extend`) instead of run again from scratch. A map
+    that lost a free cell (another episode, another robot's map) starts the cache afresh.
+    """
+
+    def __init__(self) -> None:
+        self.known: np.ndarray | None = None
+        self.new_free = np.empty(0, dtype=np.int32)
+        self.searches: dict[int, Search] = {}
+        self.used: set[int] = set()
+
+    def begin(self, known: np.ndarray) -> None:
+        """Start a decision on ``known``: note the cells that became free since the last one."""
+        k = -1
+        if self.known is not None and self.known.shape == known.shape:
+            out = np.empty(known.size, dtype=np.int32)
+            k = int(lib.fx_new_free(ptr(self.known), ptr(known), known.size, ptr(out)))
+            self.new_free = out[:max(k, 0)]
+            np.copyto(self.known, known)
+        else:
+            self.known = known.copy()
+        if k < 0:
+            self.clear()
+        self.used = set()
+
+    def search(self, known: np.ndarray, source: Cell) -> Search:
+        """The search from ``source`` on ``known``: the kept one brought up to date, or a new one."""
+        key = source[0] * known.shape[1] + source[1]
+        src = self.searches.get(key)
+        if key in self.used and src is not None:
+            return src
+        self.used.add(key)
+        if src is None:
+            src = self.searches[key] = Search(known, source)
+        elif src.known is not known or self.new_free.size:
+            try:
+                src.extend(known, self.new_free)
+            except MemoryError:
+                src.close()
+                src = self.searches[key] = Search(known, source)
+        return src
+
+    def end(self) -> None:
+        """Keep only the searches this decision used; the map they hold is then the current one."""
+        for key in [k for k in self.searches if k not in self.used]:
+            self.searches.pop(key).close()
+        self.new_free = self.new_free[:0]
+
+    def clear(self) -> None:
+        """Drop every kept search."""
+        for src in self.searches.values():
+            src.close()
+        self.searches.clear()
+
+    def __deepcopy__(self, memo: dict) -> _Fields:
+        return _Fields()  # searches hold C buffers: a copied policy starts its own
 
 
 class MMPF(Policy):
@@ -53,9 +114,12 @@ class MMPF(Policy):
     nearest by path cost attract; ``horizon = 300`` moves.
 
     U is needed only where the descent looks, so each D_f and D_j is a search grown
-    only as far as those cells (D_j only up to ``r_rep``), and the robot's own survey
-    only up to the eighth nearest cluster: whether the descent ends on a frontier
-    cell of a large enough cluster is checked at that cell.
+    only as far as those cells (D_j only up to ``r_rep``, and not at all beyond it by
+    the octile distance), and the robot's own survey only up to the eighth nearest
+    cluster: whether the descent ends on a frontier cell of a large enough cluster is
+    checked at that cell. A cluster's source cell mostly outlives a decision and the
+    map only gains free cells, so the D_f searches are kept from one decision to the
+    next and repaired to the grown map (:class:`_Fields`), not run again from scratch.
     """
 
     name = "mmpf"
@@ -69,6 +133,7 @@ class MMPF(Policy):
         self.r_rep = r_rep
         self.max_clusters = max_clusters
         self.horizon = horizon
+        self._fields: _Fields | None = None
 
     def decide(self, obs: Observation) -> Decision | None:
         with Surveyor(obs.known, obs.pose, self.min_frontier_size) as sv:
@@ -94,24 +159,25 @@ class MMPF(Policy):
         """
         known = obs.known
         pose = (int(obs.pose[0]), int(obs.pose[1]))
-        searches: list[Search] = []
+        if self._fields is None:
+            self._fields = _Fields()
+        fields = self._fields
+        fields.begin(known)
+        rep_searches: list[Search] = []
         try:
             att, weights = [], []
             for f in np.argsort(s.cluster_cost, kind="stable")[: self.max_clusters]:
                 rep = (int(s.frontiers.representatives[f][0]), int(s.frontiers.representatives[f][1]))
-                src = Search(known, rep)
-                searches.append(src)
-                if src.run(until=pose) == 2:  # the representative is not reachable from the pose
-                    src.close()
-                    src = Search(known, cell_of(s.cluster_goal[f], known.shape))
-                    searches.append(src)
+                src = fields.search(known, rep)
+                if not src.settled(pose):
+                    src.run(until=pose)
+                if not src.settled(pose):  # the representative is not reachable from the pose
+                    src = fields.search(known, cell_of(s.cluster_goal[f], known.shape))
                 att.append(src)
                 weights.append(self.k_att * s.frontiers.sizes[f])
-            rep_searches = []
             for v in sorted(obs.teammates):
                 if known[obs.teammates[v]] == FREE:
                     rep_searches.append(Search(known, obs.teammates[v]))
-                    searches.append(rep_searches[-1])
             ptrs = ctypes.POINTER(SearchState)
             att_arr = (ptrs * max(len(att), 1))(*[ctypes.pointer(a.state) for a in att])
             rep_arr = (ptrs * max(len(rep_searches), 1))(*[ctypes.pointer(a.state) for a in rep_searches])
@@ -123,6 +189,10 @@ class MMPF(Policy):
                                 float(self.r_rep), int(min_size), ptr(mark), ptr(zeros), ptr(visited), pose[0],
                                 pose[1], int(self.horizon), ptr(out))
             return int(out[0]), int(out[1]), bool(out[2])
+        except BaseException:
+            fields.clear()
+            raise
         finally:
-            for src in searches:
+            fields.end()
+            for src in rep_searches:
                 src.close()
