@@ -62,6 +62,10 @@ lib.fx_survey_kept.argtypes = [_S, _P, _P, _P, _P]
 lib.fx_survey_kept.restype = _I
 lib.fx_count_big_clusters.argtypes = [_P, _I, _I, _I, _P, _P, _P]
 lib.fx_count_big_clusters.restype = _I
+lib.fx_new_free.argtypes = [_P, _P, _I, _P]
+lib.fx_new_free.restype = _I
+lib.fx_search_extend.argtypes = [_S, _P, _I]
+lib.fx_search_extend.restype = _I
 
 
 def ptr(a: np.ndarray) -> int:
