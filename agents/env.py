@@ -48,7 +48,7 @@ from agents.navigation import Surveyor
 from agents.observation import DIRECTION_WEIGHT, EGO_SCALES, OBS_KINDS, ObsSpec, encode_map, frontier_for
 from world.grid import Cell
 from world.maps import GroundTruth, jittered_starts, random_starts
-from world.sim import InvalidMove, World, WorldConfig
+from world.sim import World, WorldConfig
 from world.splits import load_maps
 
 
@@ -197,34 +197,31 @@ class ExplorationEnv(ParallelEnv):
         """
         w = self.world
         cfg = self.config
-        paths = list(paths)
-        rejected = np.zeros(w.n, dtype=int)
+        # Plain lists of cells: indexing them per move costs far less than numpy rows.
+        cells: list[list | None] = [None if p is None else np.asarray(p).tolist() for p in paths]
+        rejected = [0] * w.n
         known_before = w.metrics.known
-        gain = np.zeros(w.n)
-        seen_again = np.zeros(w.n)
+        gain = [0] * w.n
+        seen_again = [0] * w.n
         dist0 = w.metrics.distance.copy()
         moves = 0
         index = [1] * w.n
         while moves < cfg.max_moves:
+            targets = [None if p is None or index[u] >= len(p) else p[index[u]] for u, p in enumerate(cells)]
             moved = False
-            for u in range(w.n):
-                p = paths[u]
-                if p is None or index[u] >= len(p):
+            for u, sensed in enumerate(w.move_all(targets)):
+                if targets[u] is None:
                     continue
-                known0, own0 = w.metrics.known, int(w.metrics.cells_observed[u])
-                try:
-                    w.move(u, (int(p[index[u]][0]), int(p[index[u]][1])))
-                except InvalidMove:
-                    paths[u] = None
+                if sensed is None:  # not a legal step: that robot's path ends here
+                    cells[u] = None
                     rejected[u] += 1
                     continue
                 index[u] += 1
                 moved = True
-                new_any = w.metrics.known - known0
-                gain[u] += new_any
+                gain[u] += sensed.anyone
                 # Cells new to u's own observations that someone had already explored: the
                 # robot's share of the overlap S_o counts.
-                seen_again[u] += int(w.metrics.cells_observed[u]) - own0 - new_any
+                seen_again[u] += sensed.own - sensed.anyone
             if not moved:
                 break
             w.end_step()
@@ -233,7 +230,7 @@ class ExplorationEnv(ParallelEnv):
                 break
         self.steps += 1
         d = np.maximum(w.metrics.distance - dist0, 1.0)
-        rewards = gain / d - cfg.penalty * seen_again / d
+        rewards = np.array(gain, dtype=float) / d - cfg.penalty * np.array(seen_again, dtype=float) / d
         done = w.coverage >= cfg.target_coverage or w.metrics.known == known_before and moves == 0
         truncated = self.steps >= cfg.max_steps
         obs = self._observations()

@@ -1,7 +1,8 @@
 """ctypes bindings of the world's C kernels (``world/_scanc.c``, built by ``pip install``).
 
-Arguments are raw buffer addresses of C-contiguous numpy arrays; the wrappers below
-and :mod:`world.sensor` check and pass them.
+Arguments are raw buffer addresses of C-contiguous numpy arrays; the wrappers below,
+:mod:`world.sensor` and :mod:`world.sim` check and pass them. ``CDLL`` releases the GIL
+during every call, so a learner thread runs while the world senses.
 """
 
 from __future__ import annotations
@@ -26,6 +27,22 @@ lib.sc_observe.argtypes = [_P, _I, _P, _P, _P]
 lib.sc_observe.restype = None
 
 
+class ScanArgs(ctypes.Structure):
+    """A scanner's fixed kernel arguments, ``sc_scan_args`` in ``_scanc.c`` (built once, passed by reference)."""
+
+    _fields_ = [("padded", _P), ("ray_off", _P), ("ids", _P), ("lengths", _P), ("n_rays", _I), ("stride", _I),
+                ("hit", _P), ("n_cells", _I), ("cell_off_padded", _P), ("cell_off", _P),
+                ("free_value", _U8), ("unknown_value", _U8), ("range", _I), ("row_stride", _I)]
+
+
+lib.sc_sense.argtypes = [ctypes.POINTER(ScanArgs), _I, _I, _P, _P, _P, _P, _P]
+lib.sc_sense.restype = _I
+lib.sc_fuse.argtypes = [_P, _I, _P, _P, _P, _I, _I, _U8, _P]
+lib.sc_fuse.restype = None
+lib.sc_move_all.argtypes = [ctypes.POINTER(ScanArgs), _P, _I, _I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _P]
+lib.sc_move_all.restype = None
+
+
 def _check(dtype: type, *arrays: np.ndarray) -> None:
     if any(a.dtype != dtype or not a.flags.c_contiguous for a in arrays):
         raise TypeError(f"the C kernels need C-contiguous {np.dtype(dtype).name} arrays")
@@ -47,3 +64,9 @@ def observe(flat: np.ndarray, mine: np.ndarray, anyone: np.ndarray) -> tuple[int
     counts = np.zeros(2, dtype=np.int64)
     lib.sc_observe(flat.ctypes.data, flat.size, mine.ctypes.data, anyone.ctypes.data, counts.ctypes.data)
     return int(counts[0]), int(counts[1])
+
+
+def address(dtype: type, a: np.ndarray) -> int:
+    """The buffer address of ``a``, checked to be a C-contiguous ``dtype`` array (what a kernel may read flat)."""
+    _check(dtype, a)
+    return a.ctypes.data

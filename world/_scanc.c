@@ -67,3 +67,102 @@ void sc_observe(const int64_t *flat, int64_t k, uint8_t *mine, uint8_t *any, int
     counts[0] += own;
     counts[1] += all;
 }
+
+/* A scanner's fixed arguments (world/_native.py mirrors this layout as `ScanArgs`). */
+typedef struct {
+    const uint8_t *padded;          /* the ground truth padded by the range with UNKNOWN, flat */
+    const int64_t *ray_off, *ids, *lengths;
+    int64_t n_rays, stride;
+    uint8_t *hit;                   /* scratch, all zero between calls */
+    int64_t n_cells;
+    const int64_t *cell_off_padded, *cell_off;
+    uint8_t free_value, unknown_value;
+    int64_t range, row_stride;      /* the sensor range (the padding) and the padded map's row length */
+} sc_scan_args;
+
+/* One robot's sensing from one pose in one pass, as sc_rays, sc_gather, sc_reveal and sc_observe in a row would
+ * do it: every visible cell inside the map, in id order, is revealed in `local` (those that were UNKNOWN there
+ * listed in `out`) and flagged in `mine` and `any` (counts[0] = new to the robot, counts[1] = new to anyone).
+ * The two halves touch different arrays, so doing both per cell changes nothing. Returns how many cells `local`
+ * gained. */
+int64_t sc_sense(const sc_scan_args *a, int64_t base, int64_t origin, uint8_t *local, uint8_t *mine, uint8_t *any,
+                 int64_t *out, int64_t *counts) {
+    const uint8_t *padded = a->padded;
+    uint8_t *hit = a->hit;
+    sc_rays(padded, base, a->ray_off, a->ids, a->lengths, a->n_rays, a->stride, a->free_value, hit);
+    int64_t n = 0, own = 0, all = 0;
+    for (int64_t c = 0; c < a->n_cells; c++) {
+        if (!hit[c]) continue;
+        hit[c] = 0;
+        uint8_t s = padded[base + a->cell_off_padded[c]];
+        if (s == a->unknown_value) continue;
+        int64_t f = origin + a->cell_off[c];
+        if (local[f] == a->unknown_value) {
+            local[f] = s;
+            out[n++] = f;
+        }
+        if (!mine[f]) {
+            mine[f] = 1;
+            own++;
+            if (!any[f]) {
+                any[f] = 1;
+                all++;
+            }
+        }
+    }
+    counts[0] = own;
+    counts[1] = all;
+    return n;
+}
+
+/* Fusion of the `k` cells `cells` (each revealed by some robot) into the fused map and the `n` local maps of `hw`
+ * cells each: each takes its true state; map_version[u] goes up by one where robot u's map learned a cell. */
+void sc_fuse(const int64_t *cells, int64_t k, const uint8_t *truth, uint8_t *fused, uint8_t *local, int64_t n,
+             int64_t hw, uint8_t unknown_value, int64_t *map_version) {
+    for (int64_t i = 0; i < k; i++) fused[cells[i]] = truth[cells[i]];
+    for (int64_t u = 0; u < n; u++) {
+        uint8_t *map = local + u * hw;
+        int gained = 0;
+        for (int64_t i = 0; i < k; i++) {
+            int64_t f = cells[i];
+            if (map[f] == unknown_value) {
+                map[f] = truth[f];
+                gained = 1;
+            }
+        }
+        map_version[u] += gained;
+    }
+}
+
+/* Whether a robot may move from (ar, ac) to (br, bc) in one step on the (h, w) mask `free`: 8-connected, both cells
+ * free and inside, and a diagonal only with both orthogonal neighbours free (world.grid.is_valid_move). */
+static int valid_move(const uint8_t *free, int64_t h, int64_t w, int64_t ar, int64_t ac, int64_t br, int64_t bc) {
+    int64_t dr = br - ar, dc = bc - ac;
+    int64_t adr = dr < 0 ? -dr : dr, adc = dc < 0 ? -dc : dc;
+    if ((adr > adc ? adr : adc) != 1) return 0;
+    if (br < 0 || br >= h || bc < 0 || bc >= w || ar < 0 || ar >= h || ac < 0 || ac >= w) return 0;
+    if (!free[ar * w + ac] || !free[br * w + bc]) return 0;
+    if (dr && dc) return free[(ar + dr) * w + ac] && free[ar * w + ac + dc];
+    return 1;
+}
+
+/* One step of every robot u with has[u], in id order, as World.move would take them: if the move from
+ * (moves[4u], moves[4u+1]) to (moves[4u+2], moves[4u+3]) is legal on the (h, w) mask `free`, the robot senses
+ * at its new cell (sc_sense into row u of `local` and `mine`; the cells its map gained go to out + u * n_cells,
+ * their number to n_new[u], its counts to counts[2u], counts[2u+1]) and status[u] = 1; otherwise status[u] = 0.
+ * Robots without a move get status 0 and are not touched. */
+void sc_move_all(const sc_scan_args *a, const uint8_t *free, int64_t h, int64_t w, int64_t n, const int64_t *moves,
+                 const uint8_t *has, uint8_t *local, uint8_t *mine, uint8_t *any, int64_t *out, int64_t *n_new,
+                 int64_t *counts, uint8_t *status) {
+    int64_t hw = h * w;
+    for (int64_t u = 0; u < n; u++) {
+        const int64_t *m = moves + 4 * u;
+        status[u] = has[u] && valid_move(free, h, w, m[0], m[1], m[2], m[3]);
+        n_new[u] = 0;
+        counts[2 * u] = counts[2 * u + 1] = 0;
+        if (!status[u]) continue;
+        int64_t base = (m[2] + a->range) * a->row_stride + m[3] + a->range;
+        n_new[u] = sc_sense(a, base, m[2] * w + m[3], local + u * hw, mine + u * hw, any, out + u * a->n_cells,
+                            counts + 2 * u);
+    }
+}

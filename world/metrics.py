@@ -42,6 +42,16 @@ class MetricsTracker:
         self.cells_observed[u] += own
         self.known += anyone
 
+    def masks(self) -> tuple[np.ndarray, np.ndarray]:
+        """The flags behind the counts: (robots, cells) observed by each robot, (cells,) by anyone (the world's
+        sensing kernel sets them in place and reports the counts to :meth:`credit`)."""
+        return self._seen_self, self._seen_any
+
+    def credit(self, u: int, own: int, anyone: int) -> None:
+        """Robot ``u`` observed ``own`` cells new to itself, ``anyone`` of them new to everyone (flags already set)."""
+        self.cells_observed[u] += own
+        self.known += anyone
+
     def add_robot(self) -> None:
         """Room for one more robot (a robot joining a running fleet)."""
         self.n += 1

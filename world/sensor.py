@@ -12,11 +12,13 @@ cell of every ray however early it is blocked.
 
 from __future__ import annotations
 
+import ctypes
 import functools
 from collections.abc import Iterator
 
 import numpy as np
 
+from world._native import ScanArgs
 from world._native import lib as _lib
 from world.grid import FREE, UNKNOWN, Cell
 
@@ -97,6 +99,12 @@ class Scanner:
         self._flat = np.empty(len(self._cell_off), dtype=np.int64)
         self._states = np.empty(len(self._cell_off), dtype=np.uint8)
         self._scratch = (self._hit.ctypes.data, self._flat.ctypes.data, self._states.ctypes.data)
+        self._args = ctypes.pointer(ScanArgs(*self._rays_args, self._scratch[0], *self._gather_args, FREE, UNKNOWN,
+                                             r, wp))
+        self.n_cells = len(self._cell_off)  # the most cells one scan can see
+        self._new = np.empty(self.n_cells, dtype=np.int64)  # what :meth:`sense` revealed
+        self._counts = np.zeros(2, dtype=np.int64)
+        self._sense_out = (self._new.ctypes.data, self._counts.ctypes.data)
 
     def __deepcopy__(self, memo: dict) -> Scanner:
         """A copied world shares its scanner: the kernels hold raw pointers to this one's arrays, so copies of
@@ -117,6 +125,19 @@ class Scanner:
         k = _lib.sc_gather(padded, base, pose[0] * self.shape[1] + pose[1], hit, n_cells,
                            cell_off_padded, cell_off, UNKNOWN, flat, states)
         return self._flat[:k].copy(), self._states[:k].copy()
+
+    def sense(self, pose: Cell, local: int, mine: int, anyone: int) -> tuple[np.ndarray, int, int]:
+        """Scan from ``pose`` straight into one robot's maps, given as raw addresses of flat arrays of this map's
+        size (``local`` uint8, ``mine`` and ``anyone`` bool): one kernel call doing what :meth:`scan`, then
+        revealing the cells in ``local`` and flagging them in ``mine`` and ``anyone``, would. Returns the cells
+        ``local`` gained (in scan order) and how many cells were new to ``mine`` and to ``anyone``."""
+        r = self.sensor.range
+        if not (0 <= pose[0] < self.shape[0] and 0 <= pose[1] < self.shape[1]):
+            raise ValueError(f"pose {pose} is outside the map {self.shape}")
+        base = (pose[0] + r) * self._row_stride + pose[1] + r
+        n = _lib.sc_sense(self._args, base, pose[0] * self.shape[1] + pose[1], local, mine, anyone, *self._sense_out)
+        own, new_to_anyone = self._counts.tolist()
+        return self._new[:n].copy(), own, new_to_anyone
 
 
 def resense(truth: np.ndarray, trails: list[list[Cell]], range_cells: int = DEFAULT_RANGE,

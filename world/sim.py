@@ -16,13 +16,15 @@ again. The fused map (what anyone knows: coverage, D90/D98) is unaffected.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.sparse.csgraph import connected_components
 
-from world._native import reveal
-from world.grid import UNKNOWN, Cell, is_valid_move, step_length
+from world._native import address, lib
+from world.grid import UNKNOWN, Cell, step_length
 from world.maps import GroundTruth, check_starts
 from world.metrics import MetricsTracker
 from world.sensor import DEFAULT_RANGE, Sensor
@@ -45,6 +47,59 @@ class WorldConfig:
 
 class InvalidMove(ValueError):
     """A robot was asked to move somewhere it cannot go in one step."""
+
+
+class Sensed(NamedTuple):
+    """What one robot's move and sensing gave: cells its map gained, new to its own observations, new to anyone."""
+
+    gained: int
+    own: int
+    anyone: int
+
+
+class _Buffers:
+    """Raw addresses of what the moving, sensing and fusing kernels read and write, and their scratch.
+
+    Taking an address costs about 2 us, as much as a small scan, so they are taken once and kept while
+    the world's maps, map versions and the metrics' masks stay the same objects (:meth:`World.add_robot`
+    and :meth:`World.restore` replace them; a copied world drops its buffers, see ``World.__getstate__``).
+    """
+
+    def __init__(self, world: World) -> None:
+        self.arrays = self._arrays(world)
+        local, fused, version, mine, anyone = self.arrays
+        n, cells = world.n, world.shape[0] * world.shape[1]
+        if (local.shape != (n, *world.shape) or fused.shape != world.shape or version.shape != (n,)
+                or mine.shape != (n, cells) or anyone.shape != (cells,)):
+            raise ValueError("the world's maps and metrics masks do not match its robots and map")
+        local_at, mine_at, anyone_at = address(np.uint8, local), address(np.bool_, mine), address(np.bool_, anyone)
+        self.robot = [(local_at + v * cells, mine_at + v * cells, anyone_at) for v in range(n)]
+        self.moves = np.zeros((n, 4), dtype=np.int64)  # per robot: from row, col, to row, col
+        self.has = np.zeros(n, dtype=np.uint8)
+        self.out = np.empty((n, world.scanner.n_cells), dtype=np.int64)
+        self.n_new = np.zeros(n, dtype=np.int64)
+        self.counts = np.zeros((n, 2), dtype=np.int64)
+        self.status = np.zeros(n, dtype=np.uint8)
+        self.move_args = (address(np.bool_, world._free), *world.shape, n, self.moves.ctypes.data, self.has.ctypes.data,
+                          local_at, mine_at, anyone_at, self.out.ctypes.data, self.n_new.ctypes.data,
+                          self.counts.ctypes.data, self.status.ctypes.data)
+        # sc_fuse's arguments after the cells: truth, fused, local maps, their count and size, UNKNOWN, versions.
+        self.fuse_args = (address(np.uint8, world._truth_flat), address(np.uint8, fused), local_at, n, cells, UNKNOWN,
+                          address(np.int64, version))
+        self.grow_fusing(n * world.scanner.n_cells)
+
+    def grow_fusing(self, size: int) -> None:
+        """Room for ``size`` cells waiting to be fused (one scan per robot fits from the start)."""
+        self.fusing = np.empty(size, dtype=np.int64)
+        self.fusing_at = self.fusing.ctypes.data
+
+    @staticmethod
+    def _arrays(world: World) -> tuple[np.ndarray, ...]:
+        return (world.local, world.fused, world.map_version, *world.metrics.masks())
+
+    def current(self, world: World) -> bool:
+        """Whether these addresses still point into ``world``'s arrays."""
+        return all(a is b for a, b in zip(self.arrays, self._arrays(world), strict=True))
 
 
 class World:
@@ -79,6 +134,8 @@ class World:
         self._sensed_out: list[list[np.ndarray]] = [[] for _ in range(self.n)]
         self._fused_out: list[list[np.ndarray]] = [[] for _ in range(self.n)]
         self.groups = np.zeros(self.n, dtype=np.int64)  # link group of each robot at the last fusion
+        self._free = np.ascontiguousarray(self._free, dtype=np.bool_)
+        self._buffers: _Buffers | None = None  # see _kernel_buffers
         for u in range(self.n):
             self._sense(u)
         if self.config.fusion_period:
@@ -103,14 +160,44 @@ class World:
     def move(self, u: int, cell: Cell) -> int:
         """Move robot ``u`` one cell, sense there, and return how many cells its map gained."""
         cell = (int(cell[0]), int(cell[1]))
+        targets: list[Cell | None] = [None] * self.n
+        targets[u] = cell
         if not self.alive[u]:
             raise InvalidMove(f"robot {u} is not alive")
-        if not is_valid_move(self._free, self.poses[u], cell):
+        sensed = self.move_all(targets)[u]
+        if sensed is None:
             raise InvalidMove(f"robot {u} cannot move from {self.poses[u]} to {cell} in one step")
-        self.metrics.add_distance(u, step_length(self.poses[u], cell))
-        self.poses[u] = cell
-        self.trails[u].append(cell)
-        return self._sense(u)
+        return sensed.gained
+
+    def move_all(self, targets: Sequence[Cell | None]) -> list[Sensed | None]:
+        """Move every robot ``u`` whose ``targets[u]`` is a cell there, in id order, as :meth:`move` one robot after
+        the other would; per robot what it sensed, ``None`` where it had no target or the move was refused (not
+        alive, or not one legal step: nothing raised, nothing changed). One kernel call checks, and senses for,
+        every robot: the environments step several robots many times per decision."""
+        n = self.n
+        if len(targets) != n:
+            raise ValueError(f"{len(targets)} targets for {n} robots")
+        buf = self._kernel_buffers()
+        for u, t in enumerate(targets):
+            if t is None or not self.alive[u]:
+                buf.has[u] = 0
+                continue
+            buf.has[u] = 1
+            buf.moves[u] = (*self.poses[u], t[0], t[1])
+        lib.sc_move_all(self.scanner._args, *buf.move_args)
+        out: list[Sensed | None] = [None] * n
+        m = self.metrics
+        for u, (ok, k, (own, anyone)) in enumerate(zip(buf.status.tolist(), buf.n_new.tolist(), buf.counts.tolist(),
+                                                      strict=True)):
+            if not ok:
+                continue
+            cell = (int(targets[u][0]), int(targets[u][1]))
+            m.add_distance(u, step_length(self.poses[u], cell))
+            self.poses[u] = cell
+            self.trails[u].append(cell)
+            self._sensed(u, buf.out[u, :k].copy(), own, anyone)
+            out[u] = Sensed(k, own, anyone)
+        return out
 
     def end_step(self) -> None:
         """Close a step: fuse maps when due, record metrics."""
@@ -219,20 +306,37 @@ class World:
             lst[u] = []
         return out[0], out[1]
 
+    def __getstate__(self) -> dict:
+        """A copy or pickle of the world drops the kernels' buffers: their addresses point into this world's arrays."""
+        return {**self.__dict__, "_buffers": None}
+
+    def _kernel_buffers(self) -> _Buffers:
+        """The kernels' buffers for the arrays the world holds now (made again after they were replaced)."""
+        if self._buffers is None or not self._buffers.current(self):
+            self._buffers = _Buffers(self)
+        return self._buffers
+
     def _sense(self, u: int) -> int:
-        flat, states = self.scanner.scan(self.poses[u])
-        new = reveal(flat, self._truth_flat, self.local[u].reshape(-1), UNKNOWN)
+        """Robot ``u`` senses where it stands: its local map and the metrics learn what it sees."""
+        new, own, anyone = self.scanner.sense(self.poses[u], *self._kernel_buffers().robot[u])
+        self._sensed(u, new, own, anyone)
+        return int(new.size)
+
+    def _sensed(self, u: int, new: np.ndarray, own: int, anyone: int) -> None:
+        """Book what robot ``u``'s sensing gave: the cells ``new`` to its map, and the metrics' counts."""
+        self.metrics.credit(u, own, anyone)
         self._pending[u].append(new)
         if self.track_changes:
             self._sensed_out[u].append(new)
         self.map_version[u] += bool(new.size)
-        self.metrics.observe(u, flat)
-        return int(new.size)
 
     def _fuse(self) -> None:
         """Share every robot's new cells with the fused map and with every local map."""
         batches = [b for pending in self._pending for b in pending]
         self._pending = [[] for _ in range(self.n)]
+        if not self.config.degraded and not self.track_changes:
+            self._fuse_all(batches)
+            return
         new = np.concatenate(batches) if batches else np.zeros(0, dtype=np.int64)
         values = self._truth_flat[new]
         self.fused.reshape(-1)[new] = values
@@ -244,10 +348,21 @@ class World:
         local = self.local.reshape(self.n, -1)
         gained = local[:, new] == UNKNOWN
         self.map_version += gained.any(axis=1)
-        if self.track_changes:
-            for u in range(self.n):
-                self._fused_out[u].append(new[gained[u]])
+        for u in range(self.n):
+            self._fused_out[u].append(new[gained[u]])
         local[:, new] = values
+
+    def _fuse_all(self, batches: list[np.ndarray]) -> None:
+        """:meth:`_fuse` without degraded links or change tracking: one kernel pass over the new cells ``batches``
+        (numpy's gathers and scatters over (robots, cells) and their temporaries cost several times more)."""
+        size = sum(b.size for b in batches)
+        if not size:
+            return
+        buf = self._kernel_buffers()
+        if size > buf.fusing.size:
+            buf.grow_fusing(size)
+        np.concatenate(batches, out=buf.fusing[:size])
+        lib.sc_fuse(buf.fusing_at, size, *buf.fuse_args)
 
     def _fuse_groups(self) -> None:
         """Degraded links: each group of linked robots merges its members' whole local maps."""
