@@ -45,7 +45,16 @@ import numpy as np
 from pettingzoo import ParallelEnv
 
 from agents.navigation import Surveyor
-from agents.observation import DIRECTION_WEIGHT, EGO_SCALES, OBS_KINDS, ObsSpec, encode_map, frontier_for
+from agents.observation import (
+    DIRECTION_WEIGHT,
+    EGO_SCALES,
+    OBS_KINDS,
+    ObsSpec,
+    block_counts,
+    encode_counts,
+    frontier_for,
+    pooled_vector,
+)
 from world.grid import Cell
 from world.maps import GroundTruth, jittered_starts, random_starts
 from world.sim import World, WorldConfig
@@ -127,6 +136,7 @@ class ExplorationEnv(ParallelEnv):
         self.world: World | None = None
         self.steps = 0
         self.track_changes = track_changes  # a distributed arena serves robots their map changes
+        self._pooled: tuple | None = None  # see _shared_counts
 
     def observation_space(self, agent: str):
         return self._obs_space
@@ -137,7 +147,23 @@ class ExplorationEnv(ParallelEnv):
     # --------------------------------------------------------------- encoding
 
     def observe(self, u: int) -> np.ndarray:
-        return self.obs_spec.encode(self.world.local_map(u), self.world.poses[u])
+        w = self.world
+        pooled = self._shared_counts() if self.obs_spec.kind == "pooled" else None
+        if pooled is None:
+            return self.obs_spec.encode(w.local_map(u), w.poses[u])
+        return pooled_vector(pooled, w.shape, w.poses[u], self.config.obs_size)
+
+    def _shared_counts(self) -> tuple[np.ndarray, int, int] | None:
+        """The fused map's :func:`block_counts` while every local map equals it (``None`` otherwise): counted once
+        per step, it serves every robot's pooled observation and the state (the same map gives the same counts).
+        Kept while the world and its robot 0's map version stay the same (any change to the map bumps it)."""
+        w = self.world
+        if not w.maps_agree():
+            return None
+        key = (w, int(w.map_version[0]))
+        if self._pooled is None or self._pooled[0] != key:
+            self._pooled = (key, block_counts(w.fused, self.config.obs_size))
+        return self._pooled[1]
 
     def state(self) -> np.ndarray:
         """The critics' input: the fused map pooled with every robot's position, then every robot's location.
@@ -149,7 +175,8 @@ class ExplorationEnv(ParallelEnv):
         state per critic, n times the size.)
         """
         w = self.world
-        grid = encode_map(w.fused, w.poses, self.config.obs_size).ravel()
+        pooled = self._shared_counts() or block_counts(w.fused, self.config.obs_size)
+        grid = encode_counts(pooled, w.poses, self.config.obs_size).ravel()
         locs = np.array([[r / max(w.shape[0] - 1, 1), c / max(w.shape[1] - 1, 1)] for r, c in w.poses],
                         dtype=np.float32).ravel()
         return np.concatenate([grid, locs])

@@ -34,7 +34,12 @@ def block_counts(known: np.ndarray, size: int) -> tuple[np.ndarray, int, int]:
 
 def encode_map(known: np.ndarray, positions: list[Cell], size: int) -> np.ndarray:
     """(4, size, size) float32: the fraction of each block that is free, occupied, unknown; 1 where a robot is."""
-    counts, bh, bw = block_counts(known, size)
+    return encode_counts(block_counts(known, size), positions, size)
+
+
+def encode_counts(pooled: tuple[np.ndarray, int, int], positions: list[Cell], size: int) -> np.ndarray:
+    """:func:`encode_map` from the map's :func:`block_counts` (one count serves every robot whose map it is)."""
+    counts, bh, bw = pooled
     block = bh * bw
     out = np.zeros((4, size, size), dtype=np.float32)
     np.divide(counts, np.float32(block), out=out[:3], dtype=np.float32)
@@ -49,9 +54,14 @@ def encode_map(known: np.ndarray, positions: list[Cell], size: int) -> np.ndarra
 
 def observation_vector(known: np.ndarray, pose: Cell, obs_size: int) -> np.ndarray:
     """A robot's observation: pooled map channels with its own position, then its location in [0, 1]."""
-    h, w = known.shape
+    return pooled_vector(block_counts(known, obs_size), known.shape, pose, obs_size)
+
+
+def pooled_vector(pooled: tuple[np.ndarray, int, int], shape: tuple[int, int], pose: Cell, obs_size: int) -> np.ndarray:
+    """:func:`observation_vector` from the :func:`block_counts` of a map of ``shape``."""
+    h, w = shape
     loc = np.array([pose[0] / max(h - 1, 1), pose[1] / max(w - 1, 1)], dtype=np.float32)
-    return np.concatenate([encode_map(known, [pose], obs_size).ravel(), loc])
+    return np.concatenate([encode_counts(pooled, [pose], obs_size).ravel(), loc])
 
 
 OBS_KINDS = ("pooled", "egocentric")

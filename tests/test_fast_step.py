@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from agents.env import EnvConfig, ExplorationEnv
+from agents.observation import encode_map
 from world._native import reveal
 from world.generate import generate_indoor
 from world.grid import MOVES, UNKNOWN, Cell, is_valid_move, step_length
@@ -70,7 +71,17 @@ class ReferenceWorld(World):
 
 
 class ReferenceEnv(ExplorationEnv):
-    """The environment on :class:`ReferenceWorld`, with ``advance`` as it was."""
+    """The environment on :class:`ReferenceWorld`, with ``advance`` and the encodings as they were."""
+
+    def observe(self, u: int) -> np.ndarray:
+        return self.obs_spec.encode(self.world.local_map(u), self.world.poses[u])
+
+    def state(self) -> np.ndarray:
+        w = self.world
+        grid = encode_map(w.fused, w.poses, self.config.obs_size).ravel()
+        locs = np.array([[r / max(w.shape[0] - 1, 1), c / max(w.shape[1] - 1, 1)] for r, c in w.poses],
+                        dtype=np.float32).ravel()
+        return np.concatenate([grid, locs])
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed, options=options)
@@ -217,7 +228,7 @@ def test_world_moves_equal_the_step_by_step_path(setting: dict) -> None:
     starts = random_starts(truth, 3, np.random.default_rng(1))
     worlds = [World(truth, starts, cfg, track), ReferenceWorld(truth, starts, cfg, track)]
     rng = np.random.default_rng(2)
-    refused = 0
+    refused = agreed = 0
     for step in range(160):
         if step == 40:
             for w in worlds:
@@ -250,6 +261,9 @@ def test_world_moves_equal_the_step_by_step_path(setting: dict) -> None:
             w.end_step()
         assert results[0] == results[1], step
         refused += results[0].count(None)
+        agree = all(np.array_equal(m, worlds[0].fused) for m in worlds[0].local) and not any(worlds[0]._pending)
+        assert not worlds[0].maps_agree() or agree, step  # when it says so, every local map is the fused one
+        agreed += worlds[0].maps_agree()
         assert_same_world(*worlds)
         if track:
             for u in range(worlds[0].n):
@@ -259,6 +273,8 @@ def test_world_moves_equal_the_step_by_step_path(setting: dict) -> None:
         w.flush()
     assert_same_world(*worlds)
     assert refused > 60 and worlds[0].n == 4  # the dead robot's moves, the jumps and walls were all refused
+    # Over perfect links the maps agree after every fusion until the restore (steps 0-129), never otherwise.
+    assert agreed == (130 // cfg.fusion_period if cfg.fusion_period and not cfg.degraded else 0)
 
 
 def test_move_all_equals_moves_one_by_one() -> None:

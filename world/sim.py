@@ -66,7 +66,7 @@ class _Buffers:
     """
 
     def __init__(self, world: World) -> None:
-        self.arrays = self._arrays(world)
+        self.arrays = (world.local, world.fused, world.map_version, *world.metrics.masks())
         local, fused, version, mine, anyone = self.arrays
         n, cells = world.n, world.shape[0] * world.shape[1]
         if (local.shape != (n, *world.shape) or fused.shape != world.shape or version.shape != (n,)
@@ -93,13 +93,12 @@ class _Buffers:
         self.fusing = np.empty(size, dtype=np.int64)
         self.fusing_at = self.fusing.ctypes.data
 
-    @staticmethod
-    def _arrays(world: World) -> tuple[np.ndarray, ...]:
-        return (world.local, world.fused, world.map_version, *world.metrics.masks())
-
     def current(self, world: World) -> bool:
         """Whether these addresses still point into ``world``'s arrays."""
-        return all(a is b for a, b in zip(self.arrays, self._arrays(world), strict=True))
+        local, fused, version, mine, anyone = self.arrays
+        m_mine, m_anyone = world.metrics.masks()
+        return (local is world.local and fused is world.fused and version is world.map_version and mine is m_mine
+                and anyone is m_anyone)
 
 
 class World:
@@ -136,6 +135,8 @@ class World:
         self.groups = np.zeros(self.n, dtype=np.int64)  # link group of each robot at the last fusion
         self._free = np.ascontiguousarray(self._free, dtype=np.bool_)
         self._buffers: _Buffers | None = None  # see _kernel_buffers
+        # Whether every local map equalled the fused map after the last fusion (see maps_agree).
+        self._agreed = True
         for u in range(self.n):
             self._sense(u)
         if self.config.fusion_period:
@@ -145,6 +146,15 @@ class World:
     @property
     def coverage(self) -> float:
         return self.metrics.coverage
+
+    def maps_agree(self) -> bool:
+        """Whether every robot's local map equals the fused map now: so one encoding of it serves every robot.
+
+        True between steps when maps fuse every step over perfect links: a fusion gives every local map
+        all the cells sensed since the previous one, so maps that agreed then agree again, and they all
+        started unknown. Degraded links end it for the run; a restored world is not trusted with it.
+        """
+        return self._agreed and not any(self._pending)
 
     def local_map(self, u: int) -> np.ndarray:
         """Robot ``u``'s own map (a view; do not modify)."""
@@ -237,6 +247,7 @@ class World:
         w.alive = a["alive"].astype(bool).copy()
         w.map_version = a["map_version"].astype(np.int64).copy()
         w.steps = int(a["steps"])
+        w._agreed = False  # the saved maps may come from anywhere
         w.groups = w.link_groups()
         w._pending = [[p] for p in np.split(a["pending"], np.cumsum(a["pending_lengths"])[:-1])]
         w.metrics.restore(a)
@@ -341,6 +352,7 @@ class World:
         values = self._truth_flat[new]
         self.fused.reshape(-1)[new] = values
         if self.config.degraded:
+            self._agreed = False
             self._fuse_groups()
             return
         if not new.size:
