@@ -3,14 +3,15 @@
  * Each ray is a row of precomputed cell offsets into the padded ground truth; a ray
  * sees its cells in order up to and including the first cell that is not free.
  * Every cell seen is marked in `hit` by its id (several rays share a cell), so the
- * caller gets each visible cell once, in id order, exactly as the numpy version did.
+ * caller gets each visible cell once, in id order, exactly as the numpy version did. The rays' offsets and ids
+ * are int32 (world/sensor.py checks they fit): half the memory to walk, and the walk is most of a scan.
  */
 #include <stdint.h>
 
-void sc_rays(const uint8_t *padded, int64_t base, const int64_t *ray_off, const int64_t *ids,
+void sc_rays(const uint8_t *padded, int64_t base, const int32_t *ray_off, const int32_t *ids,
              const int64_t *lengths, int64_t n_rays, int64_t stride, uint8_t free_value, uint8_t *hit) {
     for (int64_t i = 0; i < n_rays; i++) {
-        const int64_t *off = ray_off + i * stride, *id = ids + i * stride;
+        const int32_t *off = ray_off + i * stride, *id = ids + i * stride;
         for (int64_t j = 0; j < lengths[i]; j++) {
             hit[id[j]] = 1;
             if (padded[base + off[j]] != free_value) break;
@@ -71,7 +72,8 @@ void sc_observe(const int64_t *flat, int64_t k, uint8_t *mine, uint8_t *any, int
 /* A scanner's fixed arguments (world/_native.py mirrors this layout as `ScanArgs`). */
 typedef struct {
     const uint8_t *padded;          /* the ground truth padded by the range with UNKNOWN, flat */
-    const int64_t *ray_off, *ids, *lengths;
+    const int32_t *ray_off, *ids;
+    const int64_t *lengths;
     int64_t n_rays, stride;
     uint8_t *hit;                   /* scratch, all zero between calls */
     int64_t n_cells;

@@ -60,7 +60,7 @@ class Sensor:
         # Every distinct offset gets an id so a scan can report each visible cell once.
         uniq, ids = np.unique(offsets.reshape(-1, 2), axis=0, return_inverse=True)
         self.offsets = uniq
-        self._ids = np.ascontiguousarray(ids.reshape(valid.shape), dtype=np.int64)
+        self._ids = np.ascontiguousarray(ids.reshape(valid.shape), dtype=np.int32)  # fewer than (2 * 500 + 1)^2
         self._lengths = valid.sum(axis=1).astype(np.int64)
         self._rays = offsets
 
@@ -86,7 +86,10 @@ class Scanner:
         wp = padded.shape[1]
         self._padded = padded.ravel()
         self._row_stride = wp
-        self._ray_off = np.ascontiguousarray(sensor._rays[..., 0] * wp + sensor._rays[..., 1], dtype=np.int64)
+        ray_off = sensor._rays[..., 0] * wp + sensor._rays[..., 1]
+        if np.abs(ray_off).max() >= 2**31:
+            raise ValueError(f"a map {wp} cells wide (padded) is too wide for the sensor's kernels")
+        self._ray_off = np.ascontiguousarray(ray_off, dtype=np.int32)
         self._cell_off_padded = np.ascontiguousarray(sensor.offsets[:, 0] * wp + sensor.offsets[:, 1], dtype=np.int64)
         self._cell_off = np.ascontiguousarray(sensor.offsets[:, 0] * truth.shape[1] + sensor.offsets[:, 1],
                                               dtype=np.int64)
