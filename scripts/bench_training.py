@@ -3,7 +3,9 @@
 Every row is a real ``fleet train`` command on ``room`` (2 robots, the paper's starts),
 timed from outside as a whole process (start-up and the final one-episode evaluation
 included), and in steady state (between the first and the last logged episode, from
-train.csv). ``--baseline-tree`` adds the same command run from another checkout.
+train.csv). ``--baseline-tree`` adds the same command run from another checkout;
+``--before-tree`` the default row from another checkout, with the same episodes, just
+before this one's (a change's before and after on the same machine in the same minutes).
 Distributed rows start a trainer process and K arena processes, each with its robot
 processes, and report steady-state transitions and updates per second at the trainer
 and the mean policy lag (how many updates old the weights were that a transition
@@ -69,6 +71,9 @@ def main() -> None:
     p.add_argument("--arenas", type=int, nargs="*", default=[1, 2, 4])
     p.add_argument("--baseline-tree", type=Path, help="another checkout of this project (e.g. a `git worktree` of "
                    "an earlier commit, with its C kernels built) whose in-process training runs first, as it was")
+    p.add_argument("--before-tree", type=Path, help="another checkout (e.g. the commit before a change, C kernels "
+                   "built) whose default in-process row runs, with the same episodes, just before this checkout's: "
+                   "a before/after in one run")
     args = p.parse_args()
     results = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -79,6 +84,11 @@ def main() -> None:
                             run(args, Path(tmp) / "base", [], args.episodes // 3, args.baseline_tree.resolve())))
         results.append(("in-process, the paper's schedule (--paper: 1 env, 1 update per transition)",
                         run(args, Path(tmp) / "paper", ["--paper"], args.episodes // 3)))
+        if args.before_tree:
+            rev = subprocess.run(["git", "-C", str(args.before_tree), "rev-parse", "--short", "HEAD"],
+                                 capture_output=True, text=True).stdout.strip()
+            results.append((f"in-process, default, checkout {rev}",
+                            run(args, Path(tmp) / "before", [], args.episodes, args.before_tree.resolve())))
         results.append(("in-process, default (8 envs, 1 update per 4 transitions)",
                         run(args, Path(tmp) / "default", [], args.episodes)))
         per_arena = max(args.episodes // 4, 8)

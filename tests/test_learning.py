@@ -71,16 +71,17 @@ def test_reward_matches_eq3_on_a_hand_checked_step() -> None:
     w = env.world
     known0, own0, dist0 = w.metrics.known, w.metrics.cells_observed.copy(), w.metrics.distance.copy()
     gains, overlaps = np.zeros(2), np.zeros(2)
-    orig_move = w.move
+    orig_move_all = w.move_all
 
-    def move(u, cell):  # record g and o of every move as the environment makes it
-        k, o = w.metrics.known, int(w.metrics.cells_observed[u])
-        out = orig_move(u, cell)
-        gains[u] += w.metrics.known - k
-        overlaps[u] += int(w.metrics.cells_observed[u]) - o - (w.metrics.known - k)
+    def move_all(targets):  # record g and o of every move as the environment makes it
+        out = orig_move_all(targets)
+        for u, sensed in enumerate(out):
+            if sensed is not None:
+                gains[u] += sensed.anyone
+                overlaps[u] += sensed.own - sensed.anyone
         return out
 
-    w.move = move
+    w.move_all = move_all
     _, rew, *_ = env.step({"robot_0": np.array([0.0], np.float32), "robot_1": np.array([math.pi], np.float32)})
     d = np.maximum(w.metrics.distance - dist0, 1.0)
     expected = gains / d - 2.0 * overlaps / d
