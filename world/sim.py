@@ -102,7 +102,8 @@ class _Buffers:
 
 
 class World:
-    """Ground truth plus the state of every robot; advance it with :meth:`move` and :meth:`end_step`."""
+    """Ground truth plus the state of every robot; advance it with :meth:`move` (or :meth:`move_all`) and
+    :meth:`end_step`."""
 
     def __init__(self, truth: GroundTruth, starts: list[Cell], config: WorldConfig | None = None,
                  track_changes: bool = False) -> None:
@@ -116,7 +117,7 @@ class World:
         self.n = len(starts)
         self.shape = truth.shape
         self._truth_flat = truth.cells.ravel()
-        self._free = truth.free
+        self._free = np.ascontiguousarray(truth.free, dtype=np.bool_)  # the move kernel reads it flat
         self.scanner = Sensor.shared(self.config.sensor_range).bind(truth.cells)
         self.local = np.full((self.n, *self.shape), UNKNOWN, dtype=np.uint8)
         self.fused = np.full(self.shape, UNKNOWN, dtype=np.uint8)
@@ -133,7 +134,6 @@ class World:
         self._sensed_out: list[list[np.ndarray]] = [[] for _ in range(self.n)]
         self._fused_out: list[list[np.ndarray]] = [[] for _ in range(self.n)]
         self.groups = np.zeros(self.n, dtype=np.int64)  # link group of each robot at the last fusion
-        self._free = np.ascontiguousarray(self._free, dtype=np.bool_)
         self._buffers: _Buffers | None = None  # see _kernel_buffers
         # Whether every local map equalled the fused map after the last fusion (see maps_agree).
         self._agreed = True
@@ -170,10 +170,10 @@ class World:
     def move(self, u: int, cell: Cell) -> int:
         """Move robot ``u`` one cell, sense there, and return how many cells its map gained."""
         cell = (int(cell[0]), int(cell[1]))
-        targets: list[Cell | None] = [None] * self.n
-        targets[u] = cell
         if not self.alive[u]:
             raise InvalidMove(f"robot {u} is not alive")
+        targets: list[Cell | None] = [None] * self.n
+        targets[u] = cell
         sensed = self.move_all(targets)[u]
         if sensed is None:
             raise InvalidMove(f"robot {u} cannot move from {self.poses[u]} to {cell} in one step")
