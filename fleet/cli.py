@@ -101,6 +101,11 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--partition", action="append", default=[], metavar="ID@WHEN:SECONDS",
                    help="stall robot ID's link WHEN seconds into the run for SECONDS, then heal it "
                         "(ID@WHEN:SECONDS:cut closes its connections instead); repeatable")
+    u.add_argument("--link-via", choices=("relay", "netns"), default="relay",
+                   help="how --link and --partition act: 'relay', a userspace relay process per robot (no "
+                        "privileges), or 'netns', each robot in a network namespace of its own behind a veth pair "
+                        "shaped by tc (netem for delay, jitter and loss, where the kernel has it; tbf for a rate "
+                        "alone) and set down for a partition (needs root and iproute2)")
     u.add_argument("--dashboard", type=port, nargs="?", const=WatchSettings.port, default=None, metavar="PORT",
                    help=f"serve a live web dashboard on 127.0.0.1:PORT (default {WatchSettings.port}); the token that "
                         f"guards kill and add is ${TOKEN_ENV} if set, else a fresh random one")
@@ -399,8 +404,19 @@ def cmd_up(args: argparse.Namespace) -> int:
         partitions = [Partition.parse(p) for p in args.partition]
         if bad := [p.robot for p in partitions if p.robot >= args.robots]:
             raise ValueError(f"--partition names robot {bad[0]}, but the fleet has robots 0..{args.robots - 1}")
+        if args.link_via == "netns" and any(p.cut for p in partitions):
+            raise ValueError("--partition ...:cut closes a relay's connections; with --link-via netns a partition "
+                             "sets the robot's veth down, its connections open as in a real outage: leave out ':cut'")
     except ValueError as exc:
         raise MapError(str(exc)) from None
+    if args.link_via == "netns":
+        from fleet.netns import NetnsError, check
+
+        try:
+            check(link)  # root, iproute2 and, for delay, jitter or loss, the kernel's netem: before anything starts
+        except NetnsError as exc:
+            print(f"fleet: error: {exc}", file=sys.stderr)
+            return 2
     truth = open_map(args.map, keep_largest=args.keep_largest)  # fail here, clearly, before spawning anything
     if args.starts:
         if len(args.starts) != args.robots:
@@ -417,7 +433,8 @@ def cmd_up(args: argparse.Namespace) -> int:
                     robot=settings_from(RobotSettings, args, POLICY_OPTIONS),
                     speeds=args.speeds, run=args.run, listen=args.listen, connect=args.connect, kills=kills,
                     quiet=args.quiet, timeout_s=args.timeout, dashboard_port=args.dashboard, link=link,
-                    partitions=partitions, link_seed=args.seed, foxglove_port=args.foxglove, map=str(args.map))
+                    partitions=partitions, link_seed=args.seed, link_via=args.link_via, foxglove_port=args.foxglove,
+                    map=str(args.map))
     try:
         code, metrics = up(launch)
     except RuntimeError as exc:
@@ -745,6 +762,10 @@ def _fmt(v: float | None, unit: str = "") -> str:
 
 
 def _summary(m: dict, out: Path, to) -> None:
+    if "wall_s" not in m:  # a run stopped before every robot came up has no exploration to sum up
+        print(f"{m['reason']}: {m.get('note', 'no exploration')}", file=to)
+        print(f"outputs in {out}/", file=to)
+        return
     print(f"{m['reason']}: coverage {m['coverage']:.1%} after {m['steps']} steps, {m['wall_s']:.2f} s", file=to)
     print(f"D90 {_fmt(m['d90'])}  D98 {_fmt(m['d98'])} cells  overlap S_o {m['overlap']:.1%}  "
           f"decisions {m['decisions']}", file=to)

@@ -6,7 +6,9 @@ coverage progress, carries out ``--kill ID@WHEN`` fault injections with real
 SIGKILLs, and on exit (or Ctrl-C) stops the fleet, reaps every child and adds each
 process's PID and exit status to the run's ``metrics.json``. With ``--link`` or
 ``--partition`` each robot reaches the world through its own :mod:`fleet.link` relay
-process (userspace link emulation: delay, jitter, rate, loss over UDP, partitions).
+process (userspace link emulation: delay, jitter, rate, loss over UDP, partitions); with
+``--link-via netns`` each robot runs in a network namespace of its own instead, behind a veth
+pair that the kernel shapes (:mod:`fleet.netns`).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 from fleet import messages as msg
-from fleet import report
+from fleet import netns, report
 from fleet.link import MECHANISM, LinkSettings, LinkSpec, Partition
 from fleet.options import TOKEN_ENV, option_words, settings_argv
 from fleet.settings import LiveSettings, RobotSettings, WatchSettings, WorldSettings
@@ -44,7 +46,10 @@ DASHBOARD_START_S = 60.0  # how long the launcher waits for its dashboard (or Fo
 # --partition heals one after that (heals due more than HEAL_WAIT_S after the world's end are not waited for).
 END_GRACE_S = 10.0
 HEAL_WAIT_S = 60.0
-STOP_EVERY_S = 0.5  # how often the stand-in on the world's endpoint repeats its stop
+# After Ctrl-C, how long robots still running when the world has ended get to end by themselves before SIGTERM:
+# one that missed the world's last message behind a lossy link would otherwise wait out its whole lease.
+INTERRUPT_GRACE_S = 3.0
+STOP_EVERY_S = 0.5  # how often a stop is repeated: to a world that may not listen yet, by the stand-in after it
 
 
 class ChildFailed(RuntimeError):
@@ -141,11 +146,17 @@ class Launch:
     link: LinkSpec | None = None  # impair every robot's link to the world (a relay per robot)
     partitions: list[Partition] = field(default_factory=list)
     link_seed: int = 0
+    link_via: str = "relay"  # how links are impaired: "relay" (fleet.link processes) or "netns" (fleet.netns)
 
     @property
     def relayed(self) -> bool:
         """Whether robots reach the world through :mod:`fleet.link` relays."""
-        return self.link is not None or bool(self.partitions)
+        return (self.link is not None or bool(self.partitions)) and self.link_via == "relay"
+
+    @property
+    def in_netns(self) -> bool:
+        """Whether each robot runs in a network namespace of its own (:mod:`fleet.netns`)."""
+        return self.link_via == "netns"
     foxglove_port: int | None = None  # serve the run live to Foxglove (fleet.live) on 127.0.0.1:PORT
     map: str = ""  # the run's --map (the Foxglove server reads its resolution and origin)
 
@@ -176,17 +187,21 @@ class Fleet:
         self.logs = launch.out / "logs"
         self.logs.mkdir(parents=True, exist_ok=True)
         self.kills: list[dict] = []
-        self.world_ep = ""  # the endpoint the world process listens on (the robots connect to it)
+        self.world_eps: list[str] = []  # the endpoints the world process listens on (the robots connect to them)
+        self.proto = "tcp"  # the Zenoh link between the robots and the world
+        self.plane: netns.Plane | None = None  # the robots' namespaces and veths, with --link-via netns
+        self.plane_stats: dict[str, dict] = {}  # their qdiscs' counters, read just before they are removed
         self.world_env: dict[str, str] | None = None  # what the world's environment adds (restarts too)
         self.lease_s: float | None = None  # the world's and robots' Zenoh lease where it is not the default
         self.restarts: list[dict] = []
         self.stopping = False  # the launcher asked the world to end the run
+        self.next_stop = 0.0  # when that stop is sent again (the world may not have subscribed yet)
         self.relays: dict[int, Child] = {}  # robot id -> its link relay
         self.started: float | None = None  # when the world's first status arrived: the run is on
         self.ended_after_world: list[int] = []  # robots still running when the world ended, then exited 0
         self.partitions: list[dict] = [{"robot": p.robot, "start_s": p.start_s, "seconds": p.seconds,
-                                        "mode": "cut" if p.cut else "stall", "began_s": None, "healed_s": None}
-                                       for p in launch.partitions]
+                                        "mode": "link down" if launch.in_netns else "cut" if p.cut else "stall",
+                                        "began_s": None, "healed_s": None} for p in launch.partitions]
         self.node.subscribe(msg.key(self.run, "world", "status"), "status")
         self.node.subscribe(msg.key(self.run, "world", "result"), "result")
         self.node.subscribe(msg.key(self.run, "control"), "control")
@@ -222,17 +237,30 @@ class Fleet:
         # The world listens on a port of its own and the robots connect to it directly: one
         # hop per message instead of two through the router. The world also joins the
         # launcher's router, through which the launcher and 'fleet kill/join' reach the run.
-        # With a link spec the robots connect to a relay each, which forwards to the world's port.
-        proto = la.link.transport if la.link is not None else "tcp"
-        self.world_ep = world_ep = f"{proto}/127.0.0.1:{free_port()}"
+        # With a link spec the robots connect to a relay each, which forwards to the world's port. In
+        # namespaces (--link-via netns) the world listens on its port at each veth's host end instead, and
+        # each robot connects across its own veth pair (plain TCP: the kernel drops packets, TCP resends them).
+        proto = self.proto = la.link.transport if la.link is not None and la.relayed else "tcp"
+        port = free_port()
+        if la.in_netns:
+            self.plane = netns.Plane(la.robots, la.link)
+            self.plane.build()
+            self.world_eps = self.plane.endpoints(proto, port)
+        else:
+            self.world_eps = [f"{proto}/127.0.0.1:{port}"]
         env = self.link_tls() if proto == "quic" else None
         self.world_env = env
-        self.lease_s = LOSSY_LEASE_S if proto == "quic" else None
+        lossy = la.link is not None and la.link.loss > 0
+        self.lease_s = LOSSY_LEASE_S if lossy else None
         self.world = self.spawn("world", self.world_command(), env=env)
         for u in range(la.robots):
-            ep = self.spawn_relay(u, proto, world_ep) if la.relayed else world_ep
-            self.spawn(f"robot-{u}", python_module("fleet.robot_node", *settings_argv(la.robot_settings(self.run, u)),
-                                                   *option_words(connect=[ep], lease=self.lease_s)), robot=u, env=env)
+            if la.relayed:
+                ep = self.spawn_relay(u, proto, self.world_eps[0])
+            else:
+                ep = self.plane.endpoint(u, proto, port) if self.plane else self.world_eps[0]
+            cmd = python_module("fleet.robot_node", *settings_argv(la.robot_settings(self.run, u)),
+                                *option_words(connect=[ep], lease=self.lease_s))
+            self.spawn(f"robot-{u}", self.plane.command(u, cmd) if self.plane else cmd, robot=u, env=env)
         if fox is not None:
             from fleet.live import ready_key
 
@@ -261,7 +289,7 @@ class Fleet:
         """The world process's command line (``resume``: a restart from this saved state)."""
         world = replace(self.launch.world_settings(self.run), resume=resume)
         return python_module("fleet.world_node", *settings_argv(world),
-                             *option_words(listen=[self.world_ep], connect=self.endpoints, lease=self.lease_s))
+                             *option_words(listen=self.world_eps, connect=self.endpoints, lease=self.lease_s))
 
     def spawn_relay(self, robot: int, proto: str, world_ep: str) -> str:
         """Start robot ``robot``'s link relay to ``world_ep``; the endpoint the robot connects to instead."""
@@ -273,21 +301,34 @@ class Fleet:
         return ep
 
     def partition_step(self, running: float, heal_only: bool = False) -> None:
-        """Stall (or cut) and heal the robots' relays as ``--partition`` says, ``running`` seconds into the run
+        """Stall (or cut) and heal the robots' links as ``--partition`` says, ``running`` seconds into the run
         (``heal_only``: the run has ended, no partition begins)."""
         for part in self.partitions:
-            relay = self.relays.get(part["robot"])
-            if relay is None or relay.proc.poll() is not None:
-                continue
-            if part["began_s"] is None and running >= part["start_s"] and not heal_only:
-                relay.proc.send_signal(signal.SIGUSR1)
+            begins = part["began_s"] is None and running >= part["start_s"] and not heal_only
+            heals = part["began_s"] is not None and part["healed_s"] is None and \
+                running >= part["start_s"] + part["seconds"]
+            if begins and self.set_link(part["robot"], up=False):
                 part["began_s"] = round(running, 3)
                 self.say(f"partition: robot {part['robot']}'s link {part['mode']} for {part['seconds']:g} s")
-            elif part["began_s"] is not None and part["healed_s"] is None and \
-                    running >= part["start_s"] + part["seconds"]:
-                relay.proc.send_signal(signal.SIGUSR2)
+            elif heals and self.set_link(part["robot"], up=True):
                 part["healed_s"] = round(running, 3)
                 self.say(f"partition: robot {part['robot']}'s link healed")
+
+    def set_link(self, robot: int, up: bool) -> bool:
+        """Heal (``up``) or partition robot ``robot``'s link: its veth end up or down, or a signal to its relay
+        (SIGUSR2 heals, SIGUSR1 stalls or cuts); whether it was done (a relay that has ended cannot be)."""
+        if self.plane is not None:
+            try:
+                self.plane.set_up(robot, up)
+            except netns.NetnsError as exc:
+                log.warning(f"fleet: {exc}")
+                return False
+            return True
+        relay = self.relays.get(robot)
+        if relay is None or relay.proc.poll() is not None:
+            return False
+        relay.proc.send_signal(signal.SIGUSR2 if up else signal.SIGUSR1)
+        return True
 
     def link_record(self) -> dict:
         """How the links were emulated, for the results: the mechanism, the spec, each relay's counters."""
@@ -298,6 +339,9 @@ class Fleet:
                     if line.startswith('{"link_stats"'):
                         relays[str(robot)] = json.loads(line)["link_stats"]
         spec = self.launch.link or LinkSpec()
+        if self.launch.in_netns:
+            return {"mechanism": netns.MECHANISM, "spec": spec.text(), "transport": self.proto,
+                    "qdisc": " ".join(netns.qdisc(self.launch.link)) or None, "links": self.plane_stats}
         return {"mechanism": MECHANISM, "spec": spec.text(), "transport": spec.transport,
                 "seed": self.launch.link_seed, "relays": relays}
 
@@ -412,6 +456,8 @@ class Fleet:
                 self.launch.timeout_s = 0.0
             if started is not None:
                 self.partition_step(running)
+            if self.stopping and time.monotonic() >= self.next_stop:
+                self.stop()
             for rule in self.launch.kills:
                 if started is not None and not rule.done and rule.due(coverage, running):
                     rule.done = True
@@ -456,7 +502,8 @@ class Fleet:
         A robot whose link was partitioned past the end of the run never got the world's done tick, and the
         world is gone when its link heals. The launcher then opens a Zenoh session of its own on the world's
         endpoint (the port its relay forwards to), so the robot's session reconnects to it, and repeats a
-        ``stop`` there: the robot ends as after any stop, exit 0 with its stats line.
+        ``stop`` there: the robot ends as after any stop, exit 0 with its stats line. After Ctrl-C the wait
+        is :data:`INTERRUPT_GRACE_S` at most (then SIGTERM): the user is waiting.
         """
         robots = [c for c in self.children if c.robot is not None and c.proc.poll() is None]
         if not robots or self.started is None:
@@ -465,6 +512,8 @@ class Fleet:
         heals = [p["start_s"] + p["seconds"] for p in self.partitions
                  if p["began_s"] is not None and p["healed_s"] is None]
         wait = min(max([h - running for h in heals], default=0.0), HEAL_WAIT_S) + grace_s + (self.lease_s or LEASE_S)
+        if self.stopping:
+            wait = min(wait, INTERRUPT_GRACE_S)
         deadline = time.monotonic() + wait
         stand_in: Node | None = None
         next_stop = 0.0
@@ -485,17 +534,21 @@ class Fleet:
         return True
 
     def stand_in(self) -> Node | None:
-        """A Zenoh session listening on the ended world's endpoint (``None`` if it cannot: the port is taken)."""
+        """A Zenoh session listening on the ended world's endpoints (``None`` if it cannot: a port is taken)."""
         tls = (self.world_env or {}).get(LINK_TLS_ENV)
         try:
-            return Node(make_config("peer", listen=[self.world_ep], link_tls=tls, lease_s=self.lease_s))
+            return Node(make_config("peer", listen=self.world_eps, link_tls=tls, lease_s=self.lease_s))
         except Exception as exc:  # zenoh raises its own error type for a listener it cannot open
-            log.warning(f"fleet: cannot listen on the world's endpoint {self.world_ep} after the run: {exc}")
+            log.warning(f"fleet: cannot listen on the world's endpoints {', '.join(self.world_eps)} after the run: "
+                        f"{exc}")
             return None
 
     def stop(self) -> None:
-        """Ask the world to end the run (it still writes its results)."""
+        """Ask the world to end the run (it still writes its results); :meth:`watch` asks again every
+        :data:`STOP_EVERY_S` until the world has ended: a stop published before the world process has
+        subscribed (a Ctrl-C while it starts) reaches no one, and the run would go on to its end."""
         self.stopping = True
+        self.next_stop = time.monotonic() + STOP_EVERY_S
         self.node.put(msg.key(self.run, "control"), msg.Control("stop"), must_arrive=True)
 
     def reap(self, grace_s: float = END_GRACE_S, ended: bool = False) -> None:
@@ -510,6 +563,12 @@ class Fleet:
 
     def close(self) -> None:
         self.node.close()
+
+    def remove_links(self) -> None:
+        """Read the robots' qdisc counters, then delete their namespaces and veths (every child has ended)."""
+        if self.plane is not None:
+            self.plane_stats = self.plane.stats()
+            self.plane.remove()
 
 
 class _Progress:
@@ -550,12 +609,17 @@ def up(launch: Launch) -> tuple[int, dict]:
             fleet.say("interrupted: stopping the fleet")
             fleet.stop()
             result = fleet.watch()
+            if fleet.started is None:
+                grace_s = 0.0  # stopped before the run began: no robot has a run to finish, stop them at once
     except ChildFailed:
         grace_s = 0.0  # nothing to wait for: stop the other children at once
         raise
     finally:
-        fleet.reap(grace_s, ended=result is not None)
-        fleet.close()
+        try:
+            fleet.reap(grace_s, ended=result is not None)
+            fleet.close()
+        finally:
+            fleet.remove_links()  # after the reaping: no process of the run is left in a namespace
     metrics_path = launch.out / "metrics.json"
     if result is None and metrics_path.exists():
         result = json.loads(metrics_path.read_text())
@@ -568,7 +632,7 @@ def up(launch: Launch) -> tuple[int, dict]:
     result["kills"] = fleet.kills
     result["world_restarts"] = fleet.restarts
     result["robot_stats"] = fleet.robot_stats()
-    if launch.relayed:
+    if launch.relayed or launch.in_netns:
         result["link"] = fleet.link_record()
         result["partitions"] = fleet.partitions
         result["ended_after_world"] = fleet.ended_after_world

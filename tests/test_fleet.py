@@ -177,6 +177,39 @@ def test_ctrl_c_stops_the_fleet_and_writes_results(tmp_path: Path, room_yaml: Pa
 
 @pytest.mark.slow
 @pytest.mark.e2e
+def test_ctrl_c_while_the_world_is_starting_still_stops_the_run(tmp_path: Path, room_yaml: Path) -> None:
+    """Ctrl-C as soon as the processes are spawned, before the world has subscribed: a lone stop reached no one
+    and the run went on to its end (minutes at 5 cells/s); the launcher repeats it until the world ends."""
+    out = tmp_path / "early"
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen([*FLEET, "up", "--map", str(room_yaml), "--robots", "2", "--clock", "realtime",
+                                 "--speeds", "5", "--out", str(out), "--json", "--no-plot", "--quiet"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    finally:
+        signal.signal(signal.SIGINT, before)
+    try:
+        deadline = time.monotonic() + 60
+        while not (out / "fleet.json").exists():
+            assert time.monotonic() < deadline and proc.poll() is None, "fleet did not start"
+            time.sleep(0.05)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=90)
+        took = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, stderr[-3000:]
+    assert took < 30, f"fleet up took {took:.1f} s to end after Ctrl-C"
+    r = json.loads(stdout.strip().splitlines()[-1])
+    assert r["reason"] == "stopped"
+    assert_no_orphans(r)
+
+
+@pytest.mark.slow
+@pytest.mark.e2e
 def test_malformed_traffic_on_every_key_is_dropped(tmp_path: Path, room_yaml: Path) -> None:
     run, port = "fuzzrun", free_port()
     ep = f"tcp/127.0.0.1:{port}"
