@@ -72,12 +72,13 @@ def check(spec: LinkSpec | None) -> None:
     the kernel has it (a throwaway namespace's loopback is given one), so that a kernel without
     ``sch_netem`` is named with its own answer instead of failing half-way through a launch.
     """
-    relay = "use the default userspace relay instead (--link-via relay), which needs neither"
+    relay = "use the default userspace relay instead (--link-via relay, or no --link-via)"
     if os.geteuid() != 0:
-        raise NetnsError(f"--link-via netns needs root (network namespaces, veth pairs, tc); {relay}")
+        raise NetnsError(f"--link-via netns needs root (network namespaces, veth pairs, tc); {relay}, which "
+                         f"needs no privileges")
     for tool in ("ip", "tc"):
         if shutil.which(tool) is None:
-            raise NetnsError(f"--link-via netns needs '{tool}' (iproute2) on PATH; {relay}")
+            raise NetnsError(f"--link-via netns needs '{tool}' (iproute2) on PATH; {relay}, which needs neither")
     if not needs_netem(spec):
         return
     probe = f"flprobe{os.getpid()}"
@@ -92,7 +93,7 @@ def check(spec: LinkSpec | None) -> None:
         raise NetnsError(f"--link {spec.text()!r} needs the kernel's netem qdisc for delay, jitter and loss, and "
                          f"'tc qdisc add ... {' '.join(qdisc(spec))}' answered: {answer.stderr.strip()!r} "
                          f"(this kernel has no sch_netem; only a rate, which tbf shapes, works with --link-via "
-                         f"netns here); {relay}")
+                         f"netns here); {relay}, which emulates delay, jitter and loss itself")
 
 
 def _alive(pid: int) -> bool:
