@@ -71,6 +71,20 @@ def test_a_cut_partition_is_refused_with_netns(tmp_path: Path, room_yaml: Path) 
     assert not (tmp_path / "logs").exists()
 
 
+@needs_netns
+def test_a_plane_that_fails_half_way_removes_what_it_made() -> None:
+    """netem asked of a kernel without it fails at the first qdisc, after a namespace and veth were made: both
+    go (where the kernel has netem the plane is built, then removed)."""
+    plane = netns.Plane(2, LinkSpec.parse("delay 5ms"))
+    try:
+        plane.build()
+    except netns.NetnsError as exc:
+        assert "qdisc" in str(exc)
+    finally:
+        plane.remove()
+    assert netns.leftovers(os.getpid()) == []
+
+
 # ----------------------------------------------------------------------------- fleets in namespaces
 
 @needs_netns
