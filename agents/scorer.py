@@ -53,6 +53,7 @@ from agents.frontiers import disk_cells
 from agents.maddpg import (
     CheckpointError,
     TrainLog,
+    flushed_denormals,
     load_checkpoint,
     log_episodes,
     note_losses,
@@ -462,7 +463,8 @@ def train(cfg: ScorerConfig, env: ExplorationEnv, eval_env: ExplorationEnv, out:
     trainer, log = start(cfg, env, out, resume, TRAIN_FIELDS)
     envs = [env] + [ExplorationEnv(env.maps, env.config, seed=[cfg.seed, e]) for e in range(1, cfg.envs)]
     slots = [Slot(e, cfg.k_max, cfg=cfg) for e in envs]
-    log_episodes(trainer, lambda: step_slots(trainer, slots, learn=True),
-                 lambda: evaluate_and_save(trainer, eval_env, out, held_out), log, progress, time.perf_counter())
+    with flushed_denormals():
+        log_episodes(trainer, lambda: step_slots(trainer, slots, learn=True),
+                     lambda: evaluate_and_save(trainer, eval_env, out, held_out), log, progress, time.perf_counter())
     return trainer
 

@@ -50,6 +50,7 @@ from agents.maddpg import (
     actor_meta,
     evaluate_and_save,
     export_actors,
+    flushed_denormals,
     owed_updates,
 )
 from fleet import messages as msg
@@ -307,8 +308,9 @@ class TrainerNode:
         """Run until ``episodes`` episodes arrived (or ``should_stop``); tell the arenas to stop; a summary."""
         self.publish_weights()
         try:
-            while self.trainer.episode < self.cfg.episodes and not (should_stop and should_stop()):
-                self.step(progress)
+            with flushed_denormals():
+                while self.trainer.episode < self.cfg.episodes and not (should_stop and should_stop()):
+                    self.step(progress)
         finally:  # Ctrl-C too: keep what was learned
             self.trainer.checkpoint(self.out / "checkpoint.pt")
             self.learner.export()

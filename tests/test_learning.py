@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +24,7 @@ from agents.maddpg import (
     deployed_run,
     evaluate_and_save,
     export_actors,
+    flushed_denormals,
     soft_update,
     train,
 )
@@ -354,3 +356,30 @@ def test_learned_policy_uses_the_rule_weight_its_actor_was_trained_with(tmp_path
     s = survey(obs.known, obs.pose, 5)
     d = pol.decide(obs)  # weight 0: the nearest cluster, whatever direction the actor gives
     assert d.goal == divmod(int(s.cluster_goal[int(np.argmin(s.cluster_cost))]), obs.known.shape[1])
+
+
+def _flushes() -> bool:
+    """Whether this thread flushes subnormal floats to zero now."""
+    return float((torch.tensor([1e-39], dtype=torch.float32) * 1.0)[0]) == 0.0
+
+
+def test_training_flushes_denormals_and_restores_them(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Subnormals (Adam's underflowing second moments) are flushed only while training runs, learner thread included."""
+    seen: list[bool] = []
+    in_updates: list[tuple[str, bool]] = []
+    updates = Trainer._updates
+
+    def watched(self: Trainer, k: int) -> None:
+        in_updates.append((threading.current_thread().name, _flushes()))
+        updates(self, k)
+
+    monkeypatch.setattr(Trainer, "_updates", watched)
+    assert not _flushes()
+    trainer = train(Config(episodes=2, eval_every=2, eval_episodes=1, batch_size=8, hidden=(16, 8)), small_env(),
+                    small_env(), tmp_path / "run", progress=lambda episode, row: seen.append(_flushes()))
+    assert seen == [True, True] and trainer.updates > 0
+    assert in_updates and all(flushed and name.startswith("learner") for name, flushed in in_updates)
+    assert not _flushes()
+    with flushed_denormals():
+        assert _flushes()
+    assert not _flushes()
