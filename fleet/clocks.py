@@ -132,6 +132,7 @@ class LockstepClock:
         self.begin()  # the next ticks first: saving, status and the bag can wait while the robots decide
         core.maybe_save()
         core.status()
+        core.publish_view()
         core.record()
 
     def stop(self) -> None:
@@ -170,6 +171,7 @@ class RealtimeClock:
                 core.maybe_save()
                 core.admit_joiners()
                 core.status()
+                core.publish_view()
                 core.record()
                 idle = all(m.last_action is not None and m.last_action.move is None for m in core.live())
                 quiet_s = time.monotonic() - self.last_move

@@ -2,8 +2,8 @@
 
 The server (aiohttp: a small, well-kept async HTTP and websocket library) joins the
 fleet as one more Zenoh client. It fetches the fused map once (the world's
-queryable), then follows the robots' actions (moves, goals, map deltas), the
-world's status and the robots' liveliness tokens. Every websocket client gets the
+queryable), then follows the world's views (map changes, poses, trails, goals,
+status: :class:`fleet.feed.Feed`) and the robots' liveliness tokens. Every websocket client gets the
 whole map once and then, ten times a second, only the cells that changed, the
 robots' poses, goals and new trajectory cells, frontier clusters (once a second),
 coverage and distance, each robot's liveness and message rate, and fault events.

@@ -1,7 +1,10 @@
 """What a watcher knows of a running fleet, built only from its Zenoh messages.
 
-:class:`Feed` fetches the fused map once (the world's queryable), then follows the robots'
-actions (moves, goals, map deltas), the world's status and the robots' liveliness tokens.
+:class:`Feed` fetches the fused map once (the world's queryable), then follows the world's views (map
+changes, poses, trails, goals and status, at most ten a second: :class:`fleet.messages.View`) and the
+robots' liveliness tokens. It does not subscribe to the robots' actions: a watcher would then receive
+(and decode, on the cores the fleet runs on) every robot's every action, and the world builds a view
+only while someone subscribes to it.
 The web dashboard (:mod:`fleet.dashboard`) and the live ROS 2 / Foxglove bridge
 (:mod:`fleet.live`) both draw from one; it lives apart from both so that neither imports
 the other's module for it.
@@ -30,7 +33,8 @@ class Feed:
         self.goals: dict[int, tuple[int, int] | None] = {}
         self.new_trail: dict[int, list[tuple[int, int]]] = {}
         self.alive: set[int] = set()
-        self.counts: dict[int, int] = {}
+        self.totals: dict[int, int] = {}  # actions the world took from each robot, as of the last view
+        self.rate_base: dict[int, int] = {}  # the same at the start of the rate window
         self.rates: dict[int, float] = {}
         self.rate_t = time.monotonic()
         self.status: msg.Status | None = None
@@ -38,8 +42,7 @@ class Feed:
         self.frontiers: list[list[int]] = []
         self.frontier_t = 0.0
         self.rejected = 0
-        node.subscribe(msg.key(run, "robot", "*", "action"), "action")
-        node.subscribe(msg.key(run, "world", "status"), "status")
+        node.subscribe(msg.key(run, "world", "view"), "view")
         node.watch_liveliness(msg.key(run, "alive", "robot", "*"), "alive")
 
     def fetch_map(self) -> bool:
@@ -54,12 +57,10 @@ class Feed:
         """Apply everything that arrived."""
         while (item := self.node.inbox.get(timeout=0)) is not None:
             try:
-                if item.tag == "action":
-                    self._on_action(msg.decode(item.payload, msg.Action, n_cells=None if self.map is None
-                                               else self.map.size, shape=None if self.map is None else
-                                               self.map.shape))
-                elif item.tag == "status":
-                    self.status = msg.decode(item.payload, msg.Status)
+                if item.tag == "view":
+                    shape = None if self.map is None else self.map.shape
+                    self._on_view(msg.decode(item.payload, msg.View, shape=shape,
+                                             n_cells=None if shape is None else self.map.size))
                 elif item.tag == "alive":
                     rid = msg.key_id(item.key, "alive/robot")
                     (self.alive.add if item.alive else self.alive.discard)(rid)
@@ -69,20 +70,29 @@ class Feed:
                 self.rejected += 1
         now = time.monotonic()
         if now - self.rate_t >= 1.0:
-            self.rates = {r: c / (now - self.rate_t) for r, c in self.counts.items()}
-            self.counts, self.rate_t = {}, now
+            self.rates = {r: (n - self.rate_base.get(r, n)) / (now - self.rate_t) for r, n in self.totals.items()}
+            self.rate_base, self.rate_t = dict(self.totals), now
 
-    def _on_action(self, a: msg.Action) -> None:
-        self.counts[a.robot] = self.counts.get(a.robot, 0) + 1
-        if a.move is not None:
-            self.poses[a.robot] = a.move
-            self.new_trail.setdefault(a.robot, []).append(a.move)
-        self.goals[a.robot] = a.goal
-        if self.map is not None and len(a.delta):
+    def _on_view(self, v: msg.View) -> None:
+        """Take a view: its status, map cells (or whole map), and each robot's pose, goal and new trail cells."""
+        self.status = v.status
+        if self.map is not None:
             flat = self.map.reshape(-1)
-            fresh = a.delta.index[flat[a.delta.index] != a.delta.state]
-            flat[a.delta.index] = a.delta.state
-            self.changed.append(fresh)
+            if v.map:
+                new = np.frombuffer(v.map, np.uint8)
+                fresh = np.flatnonzero(flat != new)
+                flat[:] = new
+            else:
+                fresh = v.changed.index[flat[v.changed.index] != v.changed.state]
+                flat[v.changed.index] = v.changed.state
+            if fresh.size:
+                self.changed.append(fresh)
+        for r in v.robots:
+            self.poses[r.robot] = r.pose
+            self.goals[r.robot] = r.goal
+            self.totals[r.robot] = r.actions
+            if r.trail:
+                self.new_trail.setdefault(r.robot, []).extend(r.trail)
 
     def init_frame(self) -> dict:
         h, w = self.map.shape

@@ -1,12 +1,12 @@
 """Live ROS 2 views of a running fleet: a Foxglove WebSocket server, and (experimental) rmw_zenoh topics.
 
 A :class:`Bridge` joins the fleet as one more Zenoh client, as the dashboard does (it reuses the dashboard's
-:class:`fleet.feed.Feed`: the world's map queryable, the robots' actions, the world's status, the robots'
+:class:`fleet.feed.Feed`: the world's map queryable, the world's views (ten a second at most), the robots'
 liveliness), and ten times a second turns what changed into ROS 2 messages with the bag's builders
 (:class:`fleet.rosbag.RosMessages`, Jazzy types, CDR): the same topics and bytes as ``fleet explore --rosbag``.
 ``/map`` goes out at most once a second (only when it changed), paths every two seconds, poses and ``/tf`` for
 every live robot, coverage and distance when the world's status moves on, goals when they change. Stamps are
-the step clock of the bags (step k is ``k * dt`` s), the step being the world's last status (5 a second).
+the step clock of the bags (step k is ``k * dt`` s), the step being the world's last view's.
 
 Links (where the messages go):
 

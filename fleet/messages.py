@@ -21,6 +21,8 @@ Key expressions, all under ``fleet/<run>/``:
 - ``world/map``          queryable: the fused map, for a joining robot
 - ``world/members``      queryable: the robots in the run (a :class:`Status`), for ``fleet join``
 - ``world/status``       world -> anyone: coverage, step, live robots
+- ``world/view``         world -> watchers (dashboard, Foxglove bridge): map changes, poses, trails, goals, at
+  most ten a second and only while someone subscribes (:class:`View`)
 - ``world/result``       world -> launcher: final metrics
 - ``control``            anyone -> world/robots: stop, kill
 - ``alive/robot/<id>``, ``alive/world``  liveliness tokens (and ``alive/live/<pid>``: a live bridge is up)
@@ -113,7 +115,7 @@ ID = "<id>"  # where a key's template holds a number: a robot, an arena or a pro
 KEY_TEMPLATES: tuple[tuple[str, ...], ...] = (
     ("robot", ID, "tick"), ("robot", ID, "action"), ("robot", ID, "hello"), ("robot", ID, "decide"),
     ("robot", ID, "plan"),
-    ("world", "map"), ("world", "members"), ("world", "status"), ("world", "result"),
+    ("world", "map"), ("world", "members"), ("world", "status"), ("world", "view"), ("world", "result"),
     ("control",),
     ("alive", "robot", ID), ("alive", "world"), ("alive", "trainer"), ("alive", "arena", ID), ("alive", "live", ID),
     ("train", "transition", ID), ("train", "weights", ID), ("train", "ack"), ("train", "control"),
@@ -433,6 +435,46 @@ class Result(Message, tag="result"):
 
     def _check(self, n_cells, shape) -> None:
         _json_like(self.metrics, "metrics")
+
+
+MAX_TRAIL = 4096  # trail cells of one robot in one view (a robot's older cells are left out)
+
+
+class RobotView(msgspec.Struct, frozen=True, array_like=True):
+    """One robot in a :class:`View`: where it is, where it goes, the cells it moved through since the last view."""
+
+    robot: RobotId
+    pose: GridCell
+    goal: GridCell | None
+    trail: Annotated[list[GridCell], Meta(max_length=MAX_TRAIL)]
+    actions: Count  # actions the world took from it so far (watchers derive its rate)
+
+
+class View(Message, tag="view"):
+    """World -> watchers: what changed since the last view, at most ten a second, only while someone subscribes.
+
+    ``changed`` holds the fused map's cells that changed since the previous view; ``map`` (when not empty) is the
+    whole map instead, when that is smaller or the first. ``status`` is the run's progress at the view.
+    """
+
+    shape: Shape
+    status: Status
+    changed: Cells
+    map: Annotated[bytes, Meta(max_length=MAX_CELLS)] = b""
+    robots: Annotated[list[RobotView], Meta(max_length=MAX_ROBOTS)] = field(default_factory=list)
+
+    def _check(self, n_cells, shape) -> None:
+        _same_shape(self.shape, shape)
+        n = self.shape[0] * self.shape[1]
+        _within(self.changed.index, n, "changed")
+        if self.map and len(self.map) != n:
+            raise MessageError("view map must be empty or rows*cols bytes", ErrorCode.BAD_FIELD)
+        if self.map.translate(None, _STATES):
+            raise MessageError("view map: a state is not 0, 1 or 2", ErrorCode.BAD_FIELD)
+        for r in self.robots:
+            for name, cells in (("pose", [r.pose]), ("goal", [r.goal]), ("trail", r.trail)):
+                for c in cells:
+                    _inside(c, self.shape, name)
 
 
 def _json_like(obj: object, name: str) -> None:
@@ -803,8 +845,9 @@ def scorer_weights_message(version: int, robot: int, arrays: dict[str, np.ndarra
                          prior, k_max)
 
 
-MESSAGE_TYPES: tuple[type[Message], ...] = (Tick, Action, Hello, Status, Control, MapSnapshot, Result, Decide, Plan,
-                                            Transition, EpisodeEnd, Weights, Ack, ScorerTransitions, ScorerWeights)
+MESSAGE_TYPES: tuple[type[Message], ...] = (Tick, Action, Hello, Status, Control, MapSnapshot, Result, View, Decide,
+                                            Plan, Transition, EpisodeEnd, Weights, Ack, ScorerTransitions,
+                                            ScorerWeights)
 """Every message the fleet exchanges."""
 TAGS: dict[type[Message], str] = {t: t.__struct_config__.tag for t in MESSAGE_TYPES}
 """Each message type's ``t`` on the wire."""

@@ -219,6 +219,10 @@ class Node:
         waits for room instead of being dropped: a peer that forwards a flood of large messages
         would otherwise drop it and stall a lock-step run for its action timeout.
         """
+        self._publisher(key_expr, must_arrive).put(payload)
+
+    def _publisher(self, key_expr: str, must_arrive: bool) -> zenoh.Publisher:
+        """The publisher of ``key_expr`` (declared on first use; see :meth:`put_raw` for ``must_arrive``)."""
         pub = self._publishers.get((key_expr, must_arrive))
         if pub is None:
             block = self.block or must_arrive
@@ -227,7 +231,12 @@ class Node:
             pub = self.session.declare_publisher(key_expr, express=True, congestion_control=cc, priority=prio)
             self._publishers[(key_expr, must_arrive)] = pub
             self._entities.append(pub)
-        pub.put(payload)
+        return pub
+
+    def matched(self, key_expr: str, must_arrive: bool = False) -> bool:
+        """Whether some subscriber matches ``key_expr`` now (Zenoh's matching status of its publisher): a sender
+        can skip building a message nobody would receive."""
+        return self._publisher(key_expr, must_arrive).matching_status.matching
 
     def serve(self, key_expr: str, answer: Callable[[], bytes]) -> None:
         """A queryable that replies with ``answer()``; failures become query errors, never crashes."""

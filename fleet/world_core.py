@@ -32,6 +32,8 @@ from world.sim import InvalidMove, World
 
 log = logging.getLogger(__name__)
 
+VIEW_PERIOD_S = 0.1  # at most ten views a second of wall time (watchers draw ten frames a second)
+
 
 def check_bag_path(out: Path) -> None:
     """Refuse a bag folder that exists or has no parent folder, before the run starts."""
@@ -77,6 +79,11 @@ class WorldCore:
         self.recorder: WorldRecorder | None = None
         self.goal_log = report.GoalLog()  # the robots' goals over the run, for goals.csv
         self.bag: dict = {}  # the bag's summary (or why it failed) for the results
+        self.action_counts: Counter[int] = Counter()  # actions taken, by robot id (watchers' rates)
+        self.views = 0  # views built: only while a watcher subscribes
+        self.last_view = -1e9
+        self._view_map: np.ndarray | None = None  # the map as the last view left it (flat)
+        self._view_trails: dict[int, int] = {}  # trail length per world index at the last view
         if settings.rosbag is not None and settings.resume is None:
             check_bag_path(settings.rosbag)  # before any robot waits on this world
         run = settings.run
@@ -191,6 +198,7 @@ class WorldCore:
             self.rejected["action: delta holds cells the world never served"] += 1
         m.last_action = a
         self.actions[a.robot] = a
+        self.action_counts[a.robot] += 1
 
     def _on_liveliness(self, item: Item) -> None:
         try:
@@ -377,6 +385,41 @@ class WorldCore:
                         now - self.t0, done, reason)
         self.node.put(msg.key(self.s.run, "world", "status"), st)
 
+    def publish_view(self, force: bool = False, done: bool = False, reason: str = "") -> None:
+        """Publish a :class:`~fleet.messages.View` for watchers, at most every ``VIEW_PERIOD_S`` unless ``force``,
+        and only while one subscribes: a fleet nobody watches builds none."""
+        now = time.monotonic()
+        if not force and now - self.last_view < VIEW_PERIOD_S:
+            return
+        self.last_view = now
+        key = msg.key(self.s.run, "world", "view")
+        if not self.node.matched(key, must_arrive=force):
+            return
+        self.node.put(key, self.view(now, done, reason), must_arrive=force)
+
+    def view(self, now: float, done: bool = False, reason: str = "") -> msg.View:
+        """What changed since the last view: the map's cells (or the whole map if smaller), poses, trails, goals."""
+        w = self.world
+        flat = (w.fused if w.config.fusion_period else w.known_map()).reshape(-1)
+        whole, changed = b"", msg.Cells.empty()
+        idx = None if self._view_map is None else np.flatnonzero(flat != self._view_map)
+        if idx is None or 5 * idx.size >= flat.size:  # 4 index bytes and 1 state byte a cell
+            whole = flat.tobytes()
+        elif idx.size:
+            changed = msg.Cells(idx, flat[idx])
+        self._view_map = flat.copy()
+        robots = []
+        for rid, m in sorted(self.members.items()):
+            trail = w.trails[m.index]
+            since = max(self._view_trails.get(m.index, len(trail) - 1), len(trail) - msg.MAX_TRAIL)
+            self._view_trails[m.index] = len(trail)
+            goal = m.last_action.goal if m.last_action is not None else None
+            robots.append(msg.RobotView(rid, w.poses[m.index], goal, trail[since:], self.action_counts[rid]))
+        st = msg.Status(w.steps, w.coverage, w.metrics.total_distance, [m.robot for m in self.live()],
+                        now - self.t0, done, reason)
+        self.views += 1
+        return msg.View(shape=w.shape, status=st, changed=changed, map=whole, robots=robots)
+
     def finished(self) -> str:
         """Why the run should end now, or ``""``."""
         w = self.world
@@ -472,6 +515,7 @@ class WorldCore:
         if not w.metrics.curve or w.metrics.curve[-1][1:] != (w.metrics.total_distance, w.coverage):
             w.metrics.record(w.steps)  # realtime: moves since the last world step count too
         self.status(force=True, done=True, reason=reason)
+        self.publish_view(force=True, done=True, reason=reason)
         self.send_ticks(self.live(), done=True)
         self.node.put(msg.key(self.s.run, "control"), msg.Control("stop"), must_arrive=True)
         self.stop_recording()
@@ -499,7 +543,7 @@ class WorldCore:
                         "events": self.events, "rejected": dict(self.rejected),
                         "rejected_total": sum(self.rejected.values()), "early_hellos": self.roster.early_hellos,
                         "inbox_dropped": self.node.inbox.dropped,
-                        "messages_sent": self.sent, "messages_received": self.received})
+                        "messages_sent": self.sent, "messages_received": self.received, "views": self.views})
         if self.bag:
             metrics["rosbag"] = dict(self.bag)
         decisions = 0

@@ -1,4 +1,4 @@
-"""A stand-in world for the live-bridge tests: the map queryable, status and one robot's actions over real Zenoh."""
+"""A stand-in world for the live-bridge tests: the map queryable and the world's views of one robot over real Zenoh."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ def fake_map() -> np.ndarray:
 
 
 class FakeWorld:
-    """A stand-in world on a loopback router: the map queryable, status and one robot's actions."""
+    """A stand-in world on a loopback router: the map queryable and views of one robot walking a row."""
 
     def __init__(self) -> None:
         self.ep = f"tcp/127.0.0.1:{free_port()}"
@@ -39,9 +39,10 @@ class FakeWorld:
         while not self.stop.is_set():
             step += 1
             cell = (5, 3 + step % 10)
-            self.node.put(msg.key(RUN, "robot", 0, "action"),
-                          msg.Action(step, 0, cell, (5, 12), msg.Cells.empty()))
-            self.node.put(msg.key(RUN, "world", "status"), msg.Status(step, 0.5, float(step), [0], 0.1 * step))
+            st = msg.Status(step, 0.5, float(step), [0], 0.1 * step)
+            robot = msg.RobotView(0, cell, (5, 12), [cell], step)
+            self.node.put(msg.key(RUN, "world", "view"),
+                          msg.View(shape=self.cells.shape, status=st, changed=msg.Cells.empty(), robots=[robot]))
             self.stop.wait(0.05)
 
     def close(self) -> None:

@@ -176,6 +176,19 @@ def maps(draw) -> m.MapSnapshot:
     return m.MapSnapshot(shape, cells, draw(SMALL))
 
 
+@st.composite
+def views(draw) -> m.View:
+    shape = draw(SHAPES)
+    n = shape[0] * shape[1]
+    whole = bytes(draw(st.lists(st.integers(0, 2), min_size=n, max_size=n))) if draw(st.booleans()) else b""
+    robot = st.builds(m.RobotView, ROBOT, cell_in(shape), st.none() | cell_in(shape),
+                      st.lists(cell_in(shape), max_size=5), SMALL)
+    status = st.builds(m.Status, SMALL, finite(0.0, 1.0), finite(0.0), st.lists(ROBOT, max_size=5), finite(0.0),
+                       st.booleans(), TEXT)
+    return m.View(shape=shape, status=draw(status), changed=draw(cells_in(n)), map=whole,
+                  robots=draw(st.lists(robot, max_size=4)))
+
+
 JSON = st.recursive(st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1) | finite() | TEXT,
                     lambda inner: st.lists(inner, max_size=5) | st.dictionaries(TEXT, inner, max_size=5),
                     max_leaves=30)
@@ -273,6 +286,7 @@ MESSAGES: dict[type, st.SearchStrategy] = {
     m.Control: st.builds(m.Control, st.sampled_from(m.COMMANDS), st.integers(-1, m.MAX_ROBOTS - 1)),
     m.MapSnapshot: maps(),
     m.Result: st.builds(m.Result, st.dictionaries(TEXT, JSON, max_size=10)),
+    m.View: views(),
     m.Decide: decides(),
     m.Plan: plans(),
     m.Transition: transitions(),

@@ -214,3 +214,69 @@ def test_a_saved_state_reads_back_and_a_foreign_one_is_refused(tmp_path: Path) -
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(MapError, match="not a readable world state"):
         read_state(tmp_path / "bad.npz", (10, 20))
+
+
+def test_no_view_is_built_without_a_watcher(world: WorldCore) -> None:
+    """A fleet nobody watches pays nothing for views: none is built, however often the clock asks."""
+    for _ in range(3):
+        world.publish_view(force=True)
+    assert world.views == 0
+
+
+def test_views_carry_the_map_changes_poses_and_trails_and_are_throttled(
+        world: WorldCore, robots: tuple[Node, Node]) -> None:
+    """The first view holds the whole map, the next only the cells changed (and the trail since); at most one a
+    ``VIEW_PERIOD_S``; a watcher's Feed rebuilds the world's map and poses from them."""
+    from fleet.feed import Feed
+    from fleet.world_core import VIEW_PERIOD_S
+
+    _, watcher = robots
+    feed = Feed(watcher, RUN)
+    wait_until(lambda: world.node.matched(m.key(RUN, "world", "view")), what="the world seeing the watcher")
+    first = m.decode(m.encode(world.view(time.monotonic())), m.View, shape=world.truth.shape)
+    assert len(first.map) == world.truth.cells.size and not len(first.changed)
+    assert [r.robot for r in first.robots] == [0, 1] and first.robots[0].trail == [world.world.poses[0]]
+    world.apply(world.members[0], legal_step(world, 0))
+    world.world.end_step()
+    second = world.view(time.monotonic())
+    assert not second.map and len(second.changed) and second.robots[0].trail == [world.world.poses[0]]
+    assert second.robots[1].trail == [] and second.status.step == 1
+    assert feed.fetch_map()  # the map as of the views built (not sent) above; sent views follow it
+    world.publish_view()
+    world.publish_view()  # within the period of the first: not built
+    assert world.views == 3
+    time.sleep(VIEW_PERIOD_S)
+    world.apply(world.members[1], legal_step(world, 1))
+    world.world.end_step()
+    world.publish_view()
+    assert world.views == 4
+
+    def caught_up() -> bool:
+        feed.poll()
+        return feed.status is not None and feed.status.step == 2
+
+    wait_until(caught_up, what="the watcher's Feed taking the world's view")
+    assert np.array_equal(feed.map, world.world.fused) and feed.poses == {0: world.world.poses[0],
+                                                                          1: world.world.poses[1]}
+    assert feed.new_trail[1] == [world.world.poses[1]]
+
+
+def test_a_feed_counts_and_drops_malformed_views(robots: tuple[Node, Node]) -> None:
+    """Garbage and views that do not fit the watcher's map are counted, never fatal."""
+    from fleet.feed import Feed
+
+    sender, watcher = robots
+    feed = Feed(watcher, RUN)
+    feed.map = np.full((5, 5), 2, np.uint8)
+    bad_shape = m.View(shape=(6, 6), status=m.Status(1, 0.1, 1.0, [0], 1.0), changed=m.Cells.empty())
+    key = m.key(RUN, "world", "view")
+    wait_until(lambda: sender.matched(key), what="the watcher's subscription")
+    for raw in (b"\x00garbage", m.encode(bad_shape), m.encode(m.Control("stop"))):
+        sender.put_raw(key, raw, must_arrive=True)
+
+    def counted() -> bool:
+        feed.poll()
+        return feed.rejected == 3
+
+    wait_until(counted, what="three rejected views")
+    assert feed.status is None and feed.poses == {}

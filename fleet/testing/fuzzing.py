@@ -34,7 +34,8 @@ def payloads(run: str, robots: int, shape: tuple[int, int], rng: np.random.Gener
     fuzz sends them once a run, not every round).
     """
     h, w = shape
-    keys = [m.key(run, "control"), m.key(run, "world", "status"), m.key(run, "world", "result")]
+    keys = [m.key(run, "control"), m.key(run, "world", "status"), m.key(run, "world", "result"),
+            m.key(run, "world", "view")]
     for u in range(robots):
         keys += [m.key(run, "robot", u, k) for k in ("action", "hello", "tick")]
     out: list[tuple[str, str, bytes]] = []
