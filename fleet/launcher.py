@@ -147,6 +147,8 @@ class Launch:
     partitions: list[Partition] = field(default_factory=list)
     link_seed: int = 0
     link_via: str = "relay"  # how links are impaired: "relay" (fleet.link processes) or "netns" (fleet.netns)
+    foxglove_port: int | None = None  # serve the run live to Foxglove (fleet.live) on 127.0.0.1:PORT
+    map: str = ""  # the run's --map (the Foxglove server reads its resolution and origin)
 
     @property
     def relayed(self) -> bool:
@@ -157,8 +159,6 @@ class Launch:
     def in_netns(self) -> bool:
         """Whether each robot runs in a network namespace of its own (:mod:`fleet.netns`)."""
         return self.link_via == "netns"
-    foxglove_port: int | None = None  # serve the run live to Foxglove (fleet.live) on 127.0.0.1:PORT
-    map: str = ""  # the run's --map (the Foxglove server reads its resolution and origin)
 
     def world_settings(self, run: str) -> WorldSettings:
         """The world process's settings in run ``run``: ``world`` with this launch's robots, folder and policy."""

@@ -380,10 +380,13 @@ class WorldCore:
         if not force and now - self.last_status < 0.2:
             return
         self.last_status = now
+        self.node.put(msg.key(self.s.run, "world", "status"), self._status_now(now, done, reason))
+
+    def _status_now(self, now: float, done: bool, reason: str) -> msg.Status:
+        """The run's status at monotonic time ``now`` (the status message's, and every view's)."""
         w = self.world
-        st = msg.Status(w.steps, w.coverage, w.metrics.total_distance, [m.robot for m in self.live()],
-                        now - self.t0, done, reason)
-        self.node.put(msg.key(self.s.run, "world", "status"), st)
+        return msg.Status(w.steps, w.coverage, w.metrics.total_distance, [m.robot for m in self.live()],
+                          now - self.t0, done, reason)
 
     def publish_view(self, force: bool = False, done: bool = False, reason: str = "") -> None:
         """Publish a :class:`~fleet.messages.View` for watchers, at most every ``VIEW_PERIOD_S`` unless ``force``,
@@ -415,10 +418,9 @@ class WorldCore:
             self._view_trails[m.index] = len(trail)
             goal = m.last_action.goal if m.last_action is not None else None
             robots.append(msg.RobotView(rid, w.poses[m.index], goal, trail[since:], self.action_counts[rid]))
-        st = msg.Status(w.steps, w.coverage, w.metrics.total_distance, [m.robot for m in self.live()],
-                        now - self.t0, done, reason)
         self.views += 1
-        return msg.View(shape=w.shape, status=st, changed=changed, map=whole, robots=robots)
+        return msg.View(shape=w.shape, status=self._status_now(now, done, reason), changed=changed, map=whole,
+                        robots=robots)
 
     def finished(self) -> str:
         """Why the run should end now, or ``""``."""

@@ -38,9 +38,7 @@ class MetricsTracker:
 
     def observe(self, u: int, flat: np.ndarray) -> None:
         """Robot ``u``'s sensor saw the cells ``flat`` (flat indices, each once)."""
-        own, anyone = observe(np.asarray(flat, dtype=np.int64), self._seen_self[u], self._seen_any)
-        self.cells_observed[u] += own
-        self.known += anyone
+        self.credit(u, *observe(np.asarray(flat, dtype=np.int64), self._seen_self[u], self._seen_any))
 
     def masks(self) -> tuple[np.ndarray, np.ndarray]:
         """The flags behind the counts: (robots, cells) observed by each robot, (cells,) by anyone (the world's
