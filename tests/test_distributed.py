@@ -296,12 +296,13 @@ def test_training_survives_malformed_traffic_on_every_key(tmp_path: Path, room_y
 def test_distributed_scorer_training_end_to_end(tmp_path: Path, room_yaml: Path) -> None:
     out = tmp_path / "scorer"
     p = subprocess.run([*FLEET, "train", "--algo", "scorer", "--distributed", "--arenas", "2",
-                        *env_args(room_yaml, "sc"), "--episodes", "4", "--eval-every", "2", "--eval-episodes", "1",
+                        *env_args(room_yaml, "sc"), "--episodes", "8", "--eval-every", "4", "--eval-episodes", "1",
                         "--batch-size", "16", "--out", str(out), "--quiet"],
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     log = rows(out)
-    assert [int(r["episode"]) for r in log] == [1, 2, 3, 4]
+    assert [int(r["episode"]) for r in log] == list(range(1, 9))
+    # Eight episodes, as the MADDPG test runs: with 4, a fast arena could end them all before the other's first.
     assert {r["arena"] for r in log} == {"0", "1"}
     s = json.loads((out / "trainer.json").read_text())
     assert s["rejected"] == 0 and s["updates"] > 0
