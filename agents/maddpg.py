@@ -21,9 +21,10 @@ import json
 import sys
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -127,9 +128,31 @@ def wrap(a: np.ndarray) -> np.ndarray:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+class UpdateRunner(Protocol):
+    """Runs a :class:`Trainer`'s gradient updates elsewhere than its own threads (``fleet.learner`` runs them in
+    a child process, away from the GIL the environments hold). Made for one trainer: the updates read the
+    transitions in ``trainer.buffer``, and leave their actor weights in ``trainer.nets.actor``."""
+
+    def start(self, k: int) -> None:
+        """Begin ``k`` updates on the transitions stored so far (the trainer stores none until :meth:`finish`)."""
+
+    def finish(self) -> list[dict[str, float]]:
+        """Wait for the updates begun: their losses; ``trainer.nets.actor`` then holds the weights they made."""
+
+    def pull(self) -> None:
+        """Give the trainer the learner's state (:meth:`Trainer.learner_state`), to checkpoint it."""
+
+    def close(self) -> None:
+        """Stop the learner."""
+
+
 @dataclass
 class Trainer:
-    """MADDPG or DDPG learners for the robots of one environment."""
+    """MADDPG or DDPG learners for the robots of one environment.
+
+    With a ``runner`` (:class:`UpdateRunner`), the updates run there and this trainer acts, evaluates and
+    checkpoints; without, they run here (on a second thread with ``cfg.overlap``).
+    """
 
     cfg: Config
     n: int
@@ -143,6 +166,7 @@ class Trainer:
     update_credit: float = 0.0  # updates owed at the ratio ``utd``, carried between transitions
     best: tuple[int, float] = (1 << 30, float("inf"))  # selection_score of the best evaluation so far
     best_episode: int = -1
+    runner: UpdateRunner | None = field(default=None, init=False)
 
     def __post_init__(self) -> None:
         torch.manual_seed(self.cfg.seed)
@@ -244,23 +268,18 @@ class Trainer:
         of the updates since the previous summary.
 
         With ``learn``: noisy actions, and the updates owed for the transitions stored so far run
-        while the environments step (on a second thread with ``overlap``: the environments' C
-        kernels and torch's both release the GIL); then this step's transitions go to the buffer
-        as one block and the acting actors take the new weights. So robots act with weights one
-        step old, and the thread changes only the speed, never the result.
+        while the environments step (at the ``runner``, or on a second thread with ``overlap``: the
+        environments' C kernels and torch's both release the GIL); then this step's transitions go
+        to the buffer as one block and the acting actors take the new weights. So robots act with
+        weights one step old, and where the updates run changes only the speed, never the result.
         """
         actions = self.act(venv.obs, explore=learn)
         obs, state = venv.obs.copy(), venv.state.copy()
         owed = owed_updates(self) if learn else 0
-        pending = None
-        if owed and self.cfg.overlap:
-            self._pool = self._pool or ThreadPoolExecutor(1, thread_name_prefix="learner")
-            pending = self._pool.submit(self._updates, owed)
-        elif owed:
-            self._updates(owed)
+        pending = self._start_updates(owed) if owed else None
         st = venv.step(actions)
-        if pending is not None:
-            pending.result()
+        if owed:
+            self._finish_updates(pending)
         if learn:
             self.buffer.add_block(obs, state, actions, st.rewards, st.next_obs, st.next_state,
                                   st.terminated.astype(np.float32))
@@ -272,14 +291,37 @@ class Trainer:
         note_losses(st.finished, self._losses)
         return st.finished
 
+    def _start_updates(self, k: int) -> Future | None:
+        """Begin ``k`` updates: at the runner, on the learner thread (its future) or, without overlap, done now."""
+        if self.runner is not None:
+            self.runner.start(k)
+        elif self.cfg.overlap:
+            self._pool = self._pool or ThreadPoolExecutor(1, thread_name_prefix="learner")
+            return self._pool.submit(self._updates, k)
+        else:
+            self._updates(k)
+        return None
+
+    def _finish_updates(self, pending: Future | None) -> None:
+        """Wait for the updates begun; the runner's are counted here (the others count themselves)."""
+        if self.runner is not None:
+            losses = self.runner.finish()
+            self.updates += len(losses)
+            self._losses.extend(losses)
+        elif pending is not None:
+            pending.result()
+
     def _updates(self, k: int) -> None:
         self._losses.extend(self.update() for _ in range(k))
 
     def close(self) -> None:
-        """Stop the learner thread (if one was started)."""
+        """Stop the learner thread or runner (if one was started)."""
         if self._pool is not None:
             self._pool.shutdown()
             self._pool = None
+        if self.runner is not None:
+            self.runner.close()
+            self.runner = None
 
     def run_episode(self, env: ExplorationEnv, learn: bool, seed: int | None = None) -> dict:
         """One whole episode of ``env`` (from ``env.reset(seed)``); its summary."""
@@ -308,15 +350,26 @@ class Trainer:
 
     # ------------------------------------------------------------- persistence
 
+    def learner_state(self) -> dict:
+        """What the updates change: every network and optimizer, and the replay sampling RNG."""
+        return {"nets": {k: getattr(self.nets, k).state_dict() for k in Networks.PARTS},
+                "sample_rng": json.dumps(self.sample_rng.bit_generator.state)}
+
+    def load_learner_state(self, state: dict) -> None:
+        """Take a :meth:`learner_state` (the networks' shapes must fit: ``RuntimeError``, ``KeyError`` otherwise)."""
+        for k in Networks.PARTS:
+            getattr(self.nets, k).load_state_dict(state["nets"][k])
+        self.sample_rng.bit_generator.state = json.loads(state["sample_rng"])
+
     def checkpoint(self, path: Path) -> Path:
-        """Everything needed to resume: networks, optimizers, counters, RNG states."""
+        """Everything needed to resume: networks, optimizers, counters, RNG states (the runner's, with one)."""
+        if self.runner is not None:
+            self.runner.pull()
         blob = {"format": CHECKPOINT_FORMAT, "config": json.dumps(asdict(self.cfg)),
                 "counters": {"episode": self.episode, "updates": self.updates, "env_steps": self.env_steps,
                              "best": list(self.best), "best_episode": self.best_episode},
                 "numpy_rng": json.dumps(self.rng.bit_generator.state), "torch_rng": torch.get_rng_state(),
-                "sample_rng": json.dumps(self.sample_rng.bit_generator.state),
-                "n": self.n, "update_credit": self.update_credit,
-                "nets": {k: getattr(self.nets, k).state_dict() for k in Networks.PARTS}}
+                "n": self.n, "update_credit": self.update_credit, **self.learner_state()}
         return save_checkpoint(blob, path)
 
     def restore(self, path: Path) -> None:
@@ -330,8 +383,7 @@ class Trainer:
         if blob["n"] != self.n:
             raise CheckpointError(f"{path}: holds {blob['n']} robots, this run has {self.n}")
         try:
-            for k in Networks.PARTS:
-                getattr(self.nets, k).load_state_dict(blob["nets"][k])
+            self.load_learner_state(blob)
         except (RuntimeError, KeyError, ValueError) as exc:
             raise CheckpointError(f"{path}: networks do not fit this run ({exc})") from None
         c = blob["counters"]
@@ -339,7 +391,6 @@ class Trainer:
         self.best, self.best_episode = (int(c["best"][0]), float(c["best"][1])), int(c["best_episode"])
         self.update_credit = float(blob["update_credit"])
         self.rng.bit_generator.state = json.loads(blob["numpy_rng"])
-        self.sample_rng.bit_generator.state = json.loads(blob["sample_rng"])
         self.sync_behaviour()
         torch.set_rng_state(blob["torch_rng"])
 
@@ -411,12 +462,16 @@ def deployed_run(env: ExplorationEnv, actors: list[NumpyActor], seed: int) -> di
 
     A robot re-decides on reaching its goal or losing it as a frontier, not every
     ``max_moves`` cells as in a training step, so only this run shows what ``fleet eval`` will.
+    Ctrl-C during the run is a ``KeyboardInterrupt``, as anywhere else in training.
     """
     cfg = env.config
     truth, starts = env.draw(np.random.default_rng(seed))
     world = World(truth, starts, WorldConfig(cfg.sensor_range, 1))
     policies = [Learned(cfg.min_frontier, actor, robot=u) for u, actor in enumerate(actors)]
-    return Explorer(world, policies, ExploreConfig(target_coverage=cfg.target_coverage)).run().metrics
+    result = Explorer(world, policies, ExploreConfig(target_coverage=cfg.target_coverage)).run()
+    if result.reason == "interrupted":  # the Explorer stops on Ctrl-C; training must stop too, not go on
+        raise KeyboardInterrupt
+    return result.metrics
 
 
 def _mean_or_none(values: list[float | None]) -> float | None:
@@ -466,8 +521,13 @@ def evaluate_and_save(trainer: Trainer, eval_env: ExplorationEnv, out: Path) -> 
 
 
 def train(cfg: Config, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path, *, resume: Path | None = None,
-          progress: Callable[[int, dict], None] | None = None) -> Trainer:
-    """Train for ``cfg.episodes`` episodes; log ``train.csv``, checkpoint and export actors in ``out``."""
+          progress: Callable[[int, dict], None] | None = None,
+          runner: Callable[[Trainer], UpdateRunner] | None = None) -> Trainer:
+    """Train for ``cfg.episodes`` episodes; log ``train.csv``, checkpoint and export actors in ``out``.
+
+    ``runner`` makes the :class:`UpdateRunner` the updates run in (given the trainer, after any resume); the
+    default runs them on a learner thread. Either gives the same results.
+    """
     torch.set_num_threads(cfg.torch_threads)
     out.mkdir(parents=True, exist_ok=True)
     trainer = Trainer(cfg, len(env.possible_agents), env.obs_dim, env.state_dim)
@@ -478,10 +538,11 @@ def train(cfg: Config, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path,
     venv.reset()
     t0 = time.perf_counter()
     switch = sys.getswitchinterval()
-    if cfg.overlap:  # the learner thread gets the GIL back sooner after each C call (5 ms by default)
+    if cfg.overlap and runner is None:  # the learner thread gets the GIL back sooner after each C call (5 ms)
         sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:
         with flushed_denormals():
+            trainer.runner = runner(trainer) if runner is not None else None
             log_episodes(trainer, lambda: trainer.step_envs(venv, learn=True),
                          lambda: evaluate_and_save(trainer, eval_env, out), log, progress, t0)
     finally:

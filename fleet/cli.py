@@ -156,6 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--distributed", action="store_true",
                    help="a trainer process fed by --arenas arena processes (world + robots) over Zenoh")
     t.add_argument("--arenas", type=nonnegative_int, default=1, help="with --distributed: local arenas to start")
+    t.add_argument("--learner-thread", action="store_true",
+                   help="MADDPG and DDPG in process: run the updates on a second thread of this process instead of "
+                        "in a learner process (same results)")
     add_endpoints_argument(t, "--listen", "with --distributed: the trainer's endpoints (default: a free loopback port)")
     t.set_defaults(func=cmd_train)
 
@@ -527,7 +530,11 @@ def cmd_train(args: argparse.Namespace) -> int:
                 learn = train_rollout if rollout else train_scorer
                 trainer = learn(cfg, env, eval_env, out, resume=args.resume, progress=progress, held_out=held_out)
             else:
-                trainer = train(cfg, env, eval_env, out, resume=args.resume, progress=progress)
+                from fleet.learner import ProcessLearner
+
+                # the updates in a child process beside the environments (no GIL shared), unless told otherwise
+                runner = ProcessLearner if cfg.overlap and not args.learner_thread else None
+                trainer = train(cfg, env, eval_env, out, resume=args.resume, progress=progress, runner=runner)
             episodes, transitions, updates = trainer.episode, trainer.env_steps, trainer.updates
             done = f"{transitions} transitions, {updates} updates"
     except CheckpointError as exc:

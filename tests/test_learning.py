@@ -294,6 +294,20 @@ def test_validate_actors_script_runs_the_shipped_actors_as_deployed(room_yaml: P
     assert f"| 0 | {d98:.1f} ± " in row
 
 
+def test_ctrl_c_in_a_deployed_run_stops_training(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The Explorer ends a run on Ctrl-C as "interrupted"; an evaluation's run passes the interrupt on."""
+    env = small_env()
+    t = Trainer(Config(hidden=(8,)), 2, env.obs_dim, env.state_dim)
+    actors = [t.actor_numpy(u, actor_meta(env)) for u in range(2)]
+
+    def interrupted(self: Explorer) -> bool:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Explorer, "step", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        deployed_run(env, actors, seed=10_000)
+
+
 def test_best_evaluation_actors_are_kept_apart(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """out/best holds the actors of the best evaluation so far: short of 98% counts first, then D98."""
     env = small_env()
