@@ -8,7 +8,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +19,7 @@ from agents.maddpg import Config, Trainer, train
 from fleet import learner
 from fleet.learner import LearnerError, ProcessLearner
 
-from .conftest import FLEET, open_room, small_env
+from .conftest import FLEET, open_room, small_env, wait_until
 
 CFG = {"eval_every": 2, "eval_episodes": 1, "batch_size": 16, "hidden": (8,), "envs": 2, "utd": 0.5}
 
@@ -138,13 +137,6 @@ def gone(pid: int) -> bool:
         return True
 
 
-def wait_gone(pid: int, timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not gone(pid) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    return gone(pid)
-
-
 ORPHAN = """
 import os, signal
 from tests.test_learner_process import filled_trainer
@@ -160,7 +152,8 @@ def test_the_learner_exits_when_its_parent_dies() -> None:
     p = subprocess.run([sys.executable, "-c", ORPHAN], capture_output=True, text=True, timeout=60, cwd=root,
                        env={**os.environ, "PYTHONPATH": str(root)})
     assert p.returncode == -signal.SIGKILL, p.stderr
-    assert wait_gone(int(p.stdout.split()[0]))
+    pid = int(p.stdout.split()[0])
+    wait_until(lambda: gone(pid), 10, f"the orphaned learner {pid} to exit")
 
 
 @pytest.mark.slow
@@ -171,16 +164,15 @@ def test_ctrl_c_stops_training_and_its_learner(tmp_path: Path) -> None:
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
                          preexec_fn=_hear_ctrl_c)
     try:
-        deadline = time.monotonic() + 120
-        while not (tmp_path / "checkpoint.pt").exists() and time.monotonic() < deadline:
-            time.sleep(0.2)
+        wait_until((tmp_path / "checkpoint.pt").exists, 120, "the first checkpoint", interval=0.2)
         assert len(_members(p.pid)) == 2  # fleet train and its learner
         os.killpg(p.pid, signal.SIGINT)
         _, err = p.communicate(timeout=60)
     finally:
         p.kill()
     assert p.returncode == 130 and "interrupted" in err, err
-    assert all(wait_gone(pid, 10) for pid in _members(p.pid))
+    for pid in _members(p.pid):
+        wait_until(lambda pid=pid: gone(pid), 10, f"process {pid} of the training's group to exit")
 
 
 def _members(group: int) -> list[int]:
