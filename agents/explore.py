@@ -92,8 +92,13 @@ class Explorer:
         w.end_step()
         return True
 
-    def run(self, progress: Callable[[float, int], None] | None = None) -> ExplorationResult:
-        """Explore until done; ``progress(coverage, step)`` is called after every step."""
+    def run(self, progress: Callable[[float, int], None] | None = None, *,
+            stop_on_interrupt: bool = False) -> ExplorationResult:
+        """Explore until done; ``progress(coverage, step)`` is called after every step.
+
+        Ctrl-C propagates as ``KeyboardInterrupt`` (a run inside a training, an evaluation or a sweep must stop
+        the whole job), unless ``stop_on_interrupt``: then it ends this run with the reason "interrupted" and
+        what was explored so far (a user's single run, as ``fleet explore`` does)."""
         t0 = time.perf_counter()
         w = self.world
         reason = "step_limit"
@@ -111,7 +116,9 @@ class Explorer:
                 if progress is not None:
                     progress(w.coverage, w.steps)
         except KeyboardInterrupt:
-            reason = "interrupted"  # Ctrl-C: stop cleanly and report what was explored so far
+            if not stop_on_interrupt:
+                raise
+            reason = "interrupted"
         if reason == "step_limit" and w.coverage >= self.config.target_coverage:
             reason = "coverage"
         return ExplorationResult(

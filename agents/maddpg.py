@@ -468,10 +468,7 @@ def deployed_run(env: ExplorationEnv, actors: list[NumpyActor], seed: int) -> di
     truth, starts = env.draw(np.random.default_rng(seed))
     world = World(truth, starts, WorldConfig(cfg.sensor_range, 1))
     policies = [Learned(cfg.min_frontier, actor, robot=u) for u, actor in enumerate(actors)]
-    result = Explorer(world, policies, ExploreConfig(target_coverage=cfg.target_coverage)).run()
-    if result.reason == "interrupted":  # the Explorer stops on Ctrl-C; training must stop too, not go on
-        raise KeyboardInterrupt
-    return result.metrics
+    return Explorer(world, policies, ExploreConfig(target_coverage=cfg.target_coverage)).run().metrics
 
 
 def _mean_or_none(values: list[float | None]) -> float | None:

@@ -702,7 +702,7 @@ def cmd_explore(args: argparse.Namespace) -> int:
         recorder = ExploreRecorder(args.rosbag, explorer, dt=args.rosbag_dt, every=args.rosbag_every,
                                    path_every=args.rosbag_path_every)
         progress = _recording(recorder, progress)
-    result = explorer.run(progress=progress)
+    result = explorer.run(progress=progress, stop_on_interrupt=True)
     if recorder is not None:
         bag = recorder.close()
         print(f"recorded {bag['messages']} messages to {bag['bag']}", file=sys.stderr)

@@ -294,18 +294,42 @@ def test_validate_actors_script_runs_the_shipped_actors_as_deployed(room_yaml: P
     assert f"| 0 | {d98:.1f} ± " in row
 
 
-def test_ctrl_c_in_a_deployed_run_stops_training(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The Explorer ends a run on Ctrl-C as "interrupted"; an evaluation's run passes the interrupt on."""
-    env = small_env()
-    t = Trainer(Config(hidden=(8,)), 2, env.obs_dim, env.state_dim)
-    actors = [t.actor_numpy(u, actor_meta(env)) for u in range(2)]
-
+def _ctrl_c_on_first_step(monkeypatch: pytest.MonkeyPatch) -> None:
     def interrupted(self: Explorer) -> bool:
         raise KeyboardInterrupt
 
     monkeypatch.setattr(Explorer, "step", interrupted)
+
+
+def test_ctrl_c_ends_a_users_run_as_interrupted(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``stop_on_interrupt`` (``fleet explore``): Ctrl-C ends the run with what was explored so far."""
+    env = small_env()
+    truth, starts = env.draw(np.random.default_rng(0))
+    explorer = Explorer(World(truth, starts), [make_policy("greedy") for _ in starts])
+    _ctrl_c_on_first_step(monkeypatch)
+    result = explorer.run(stop_on_interrupt=True)
+    assert result.reason == "interrupted" and result.steps == 0
+
+
+@pytest.mark.parametrize("job", ["maddpg_deployed", "scorer_deployed", "scorer_held_out", "protocol_episode"])
+def test_ctrl_c_in_a_run_inside_a_job_stops_the_job(job: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every run inside a training or an evaluation passes Ctrl-C on, so the whole job stops, not just one run."""
+    from agents import scorer
+    from fleet.generalization import run_episode
+    from world.splits import episodes
+
+    env = small_env()
+    ep = episodes([env.maps[0]], robots=(2,), seeds=1)[0]
+    shipped = make_policy("scorer").actor
+    run = {"maddpg_deployed": lambda: deployed_run(env, [Trainer(Config(hidden=(8,)), 2, env.obs_dim,
+                                                                 env.state_dim).actor_numpy(u, actor_meta(env))
+                                                         for u in range(2)], seed=10_000),
+           "scorer_deployed": lambda: scorer.deployed_run(env, shipped, seed=10_000),
+           "scorer_held_out": lambda: scorer.held_out_run(ep, shipped, min_frontier=1),
+           "protocol_episode": lambda: run_episode(ep, lambda u, n: make_policy("greedy"))}[job]
+    _ctrl_c_on_first_step(monkeypatch)
     with pytest.raises(KeyboardInterrupt):
-        deployed_run(env, actors, seed=10_000)
+        run()
 
 
 def test_best_evaluation_actors_are_kept_apart(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
