@@ -62,12 +62,20 @@ class ReplayBuffer:
     """Transitions (o, s, a, r, o', s', done) in preallocated tensors on the training device, oldest
     overwritten first; written in blocks of transitions, sampled without a host-side copy."""
 
-    def __init__(self, size: int, n: int, obs_dim: int, state_dim: int, device: torch.device | None = None) -> None:
+    def __init__(self, size: int, n: int, obs_dim: int, state_dim: int, device: torch.device | None = None,
+                 data: dict[str, torch.Tensor] | None = None) -> None:
+        """``data``: tensors to hold the transitions (a learner process's shared memory); None allocates them."""
         self.size, self.n, self.count, self.pos = size, n, 0, 0
         dev = device or torch.device("cpu")
         shapes = {"obs": (n, obs_dim), "state": (state_dim,), "actions": (n,), "rewards": (n,),
                   "next_obs": (n, obs_dim), "next_state": (state_dim,), "done": ()}
-        self.data = {k: torch.zeros((size, *shape), dtype=torch.float32, device=dev) for k, shape in shapes.items()}
+        if data is not None:
+            got = {k: tuple(t.shape) for k, t in data.items()}
+            if got != {k: (size, *shape) for k, shape in shapes.items()}:
+                raise ValueError(f"replay buffer tensors of shapes {got} do not fit {size} transitions of {shapes}")
+            self.data = data
+        else:
+            self.data = {k: torch.zeros((size, *shape), dtype=torch.float32, device=dev) for k, shape in shapes.items()}
 
     def add(self, obs, state, actions, rewards, next_obs, next_state, done) -> None:
         """One transition."""
@@ -167,6 +175,7 @@ class Trainer:
     best: tuple[int, float] = (1 << 30, float("inf"))  # selection_score of the best evaluation so far
     best_episode: int = -1
     runner: UpdateRunner | None = field(default=None, init=False)
+    buffer_data: dict[str, torch.Tensor] | None = field(default=None, repr=False)  # see ReplayBuffer's ``data``
 
     def __post_init__(self) -> None:
         torch.manual_seed(self.cfg.seed)
@@ -180,7 +189,8 @@ class Trainer:
         self.behaviour = Actors(self.n, self.obs_dim, self.cfg.hidden).to(self.device)  # the actors that act
         self.sync_behaviour()
         self._pool: ThreadPoolExecutor | None = None
-        self.buffer = ReplayBuffer(self.cfg.buffer_size, self.n, self.obs_dim, self.state_dim, self.device)
+        self.buffer = ReplayBuffer(self.cfg.buffer_size, self.n, self.obs_dim, self.state_dim, self.device,
+                                   self.buffer_data)
         self._eye = torch.eye(self.n, device=self.device)
         self._losses: list[dict[str, float]] = []
 

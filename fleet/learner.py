@@ -159,8 +159,7 @@ def serve(conn: Connection, parent_end: Connection, cfg: Config, n: int, obs_dim
     torch.set_num_threads(cfg.torch_threads)
     torch.set_flush_denormal(True)  # as the learner thread runs (agents.maddpg.flushed_denormals)
     try:
-        trainer = Trainer(cfg, n, obs_dim, state_dim)
-        trainer.buffer.data = buffer
+        trainer = Trainer(cfg, n, obs_dim, state_dim, buffer_data=buffer)
         while answer(conn, trainer, actor):
             pass
     except (EOFError, BrokenPipeError):

@@ -421,3 +421,15 @@ def test_training_flushes_denormals_and_restores_them(tmp_path: Path, monkeypatc
     with flushed_denormals():
         assert _flushes()
     assert not _flushes()
+
+
+def test_replay_buffer_over_given_tensors() -> None:
+    """A buffer over given tensors (a learner process's shared memory) writes into them; wrong shapes are refused."""
+    from agents.maddpg import ReplayBuffer
+
+    own = ReplayBuffer(4, 2, 3, 5)
+    shared = ReplayBuffer(4, 2, 3, 5, data=own.data)
+    shared.add(np.ones((2, 3)), np.ones(5), np.ones(2), np.ones(2), np.ones((2, 3)), np.ones(5), 0.0)
+    assert own.data["obs"][0].sum().item() == 6.0 and shared.count == 1
+    with pytest.raises(ValueError, match="do not fit"):
+        ReplayBuffer(8, 2, 3, 5, data=own.data)
