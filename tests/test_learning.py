@@ -19,6 +19,7 @@ from agents.frontiers import unknown_within
 from agents.maddpg import (
     CheckpointError,
     Config,
+    ReplayBuffer,
     Trainer,
     actor_meta,
     deployed_run,
@@ -425,8 +426,6 @@ def test_training_flushes_denormals_and_restores_them(tmp_path: Path, monkeypatc
 
 def test_replay_buffer_over_given_tensors() -> None:
     """A buffer over given tensors (a learner process's shared memory) writes into them; wrong shapes are refused."""
-    from agents.maddpg import ReplayBuffer
-
     own = ReplayBuffer(4, 2, 3, 5)
     shared = ReplayBuffer(4, 2, 3, 5, data=own.data)
     shared.add(np.ones((2, 3)), np.ones(5), np.ones(2), np.ones(2), np.ones((2, 3)), np.ones(5), 0.0)
