@@ -208,35 +208,38 @@ class Node:
         replies = self.session.liveliness().get(key_expr, timeout=timeout)
         return [str(r.ok.key_expr) for r in replies if r.ok is not None]
 
-    def put(self, key_expr: str, msg: object, must_arrive: bool = False) -> None:
-        self.put_raw(key_expr, messages.encode(msg), must_arrive)
+    def put(self, key_expr: str, msg: object, must_arrive: bool = False, in_order: bool = False) -> None:
+        self.put_raw(key_expr, messages.encode(msg), must_arrive, in_order)
 
-    def put_raw(self, key_expr: str, payload: bytes, must_arrive: bool = False) -> None:
+    def put_raw(self, key_expr: str, payload: bytes, must_arrive: bool = False, in_order: bool = False) -> None:
         """Publish on ``key_expr`` through a publisher declared once per key (much cheaper per put).
 
         ``must_arrive``: a message the protocol waits for (a tick, an action, a stop). It goes
         ahead of ordinary data (Zenoh priority ``INTERACTIVE_HIGH``) and, on a congested link,
         waits for room instead of being dropped: a peer that forwards a flood of large messages
         would otherwise drop it and stall a lock-step run for its action timeout.
+        ``in_order`` (with ``must_arrive``): it waits for room too, but at the ordinary data's priority, so it
+        arrives after everything published on the key before it (Zenoh orders messages within one priority
+        only): the last message of a stream, such as the world's final view.
         """
-        self._publisher(key_expr, must_arrive).put(payload)
+        self._publisher(key_expr, must_arrive, in_order).put(payload)
 
-    def _publisher(self, key_expr: str, must_arrive: bool) -> zenoh.Publisher:
-        """The publisher of ``key_expr`` (declared on first use; see :meth:`put_raw` for ``must_arrive``)."""
-        pub = self._publishers.get((key_expr, must_arrive))
+    def _publisher(self, key_expr: str, must_arrive: bool, in_order: bool = False) -> zenoh.Publisher:
+        """The publisher of ``key_expr`` (declared on first use; see :meth:`put_raw` for the flags)."""
+        pub = self._publishers.get((key_expr, must_arrive, in_order))
         if pub is None:
             block = self.block or must_arrive
             cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DEFAULT
-            prio = zenoh.Priority.INTERACTIVE_HIGH if must_arrive else zenoh.Priority.DEFAULT
+            prio = zenoh.Priority.INTERACTIVE_HIGH if must_arrive and not in_order else zenoh.Priority.DEFAULT
             pub = self.session.declare_publisher(key_expr, express=True, congestion_control=cc, priority=prio)
-            self._publishers[(key_expr, must_arrive)] = pub
+            self._publishers[(key_expr, must_arrive, in_order)] = pub
             self._entities.append(pub)
         return pub
 
-    def matched(self, key_expr: str, must_arrive: bool = False) -> bool:
+    def matched(self, key_expr: str, must_arrive: bool = False, in_order: bool = False) -> bool:
         """Whether some subscriber matches ``key_expr`` now (Zenoh's matching status of its publisher): a sender
         can skip building a message nobody would receive."""
-        return self._publisher(key_expr, must_arrive).matching_status.matching
+        return self._publisher(key_expr, must_arrive, in_order).matching_status.matching
 
     def serve(self, key_expr: str, answer: Callable[[], bytes]) -> None:
         """A queryable that replies with ``answer()``; failures become query errors, never crashes."""

@@ -396,9 +396,11 @@ class WorldCore:
             return
         self.last_view = now
         key = msg.key(self.s.run, "world", "view")
-        if not self.node.matched(key, must_arrive=force):
+        if not self.node.matched(key, must_arrive=force, in_order=True):
             return
-        self.node.put(key, self.view(now, done, reason), must_arrive=force)
+        # in order: a forced view (the last one) must not overtake the ordinary views before it, or a watcher
+        # would take an older view for the last and miss the end of the run
+        self.node.put(key, self.view(now, done, reason), must_arrive=force, in_order=True)
 
     def view(self, now: float, done: bool = False, reason: str = "") -> msg.View:
         """What changed since the last view: the map's cells (or the whole map if smaller), poses, trails, goals."""

@@ -129,6 +129,30 @@ def test_must_arrive_puts_survive_a_flood_forwarded_by_the_same_peer() -> None:
     assert [i for i in got if i >= 0] == list(range(1000))
 
 
+def test_an_in_order_put_arrives_after_every_ordinary_put_before_it() -> None:
+    """The world's last view (``must_arrive, in_order``) follows a stream of ordinary views: it must arrive
+    last, or a watcher takes an older view for the last one and misses the end of the run (a flaky
+    Foxglove test whose bridge waited for the end until it was killed)."""
+    from fleet.transport import Node, free_port, make_config
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    got: list[bytes] = []
+    with (Node(make_config("peer", listen=[ep])) as world,
+          Node(make_config("client", connect=[ep])) as watcher):
+        watcher.subscribe("t/view", "view", direct=lambda item: got.append(bytes(item.payload[:4])) or True)
+        wait_until(lambda: world.matched("t/view"), 10, "the watcher's subscription to reach the world")
+        view = b"\0" * 200_000
+        for round_ in range(20):
+            for _ in range(20):
+                world.put_raw("t/view", b"data" + view)
+            world.put_raw("t/view", b"last", must_arrive=True, in_order=True)
+            wait_until(lambda: got and got[-1] == b"last", 10, "the last view")  # noqa: B023
+            time.sleep(0.05)  # anything still on its way would arrive now
+            assert got[-1] == b"last", f"round {round_}: an ordinary view arrived after the last one"
+            got.clear()
+        assert world._publisher("t/view", True, True).priority == world._publisher("t/view", False).priority
+
+
 _THREADS_SCRIPT = """
 import collections, json, os, time
 from fleet.transport import Node, free_port, make_config
