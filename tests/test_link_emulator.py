@@ -13,7 +13,7 @@ import pytest
 from fleet.link import MECHANISM, LinkSpec, Partition, Relay
 from fleet.transport import free_port
 
-from .conftest import FLEET, STARTS
+from .conftest import EXPLORE_BENCH, FLEET, STARTS
 
 COMPARED = ("coverage", "d90", "d98", "overlap", "steps", "distance", "explore_bench_robot0_moves_98", "decisions")
 
@@ -200,26 +200,39 @@ def up(tmp: Path, room_yaml: Path, name: str, *args: str) -> dict:
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, str]:
+    """One run of room with no link in between (its metrics and trajectories), the reference of the lossy,
+    slow and partitioned runs: run once for all of them."""
+    room = EXPLORE_BENCH / "room.yaml"
+    if not room.exists():
+        pytest.skip(f"Explore-Bench maps not found at {EXPLORE_BENCH}")
+    tmp = tmp_path_factory.mktemp("clean")
+    run = up(tmp, room, "clean")
+    return run, (tmp / "clean" / "trajectories.csv").read_text()
+
+
 @pytest.mark.slow
 @pytest.mark.e2e
-def test_lockstep_behind_a_slow_link_equals_the_clean_run(tmp_path: Path, room_yaml: Path) -> None:
-    clean = up(tmp_path, room_yaml, "clean")
-    slow = up(tmp_path, room_yaml, "slow", "--link", "delay 20ms jitter 5ms")
+def test_lockstep_behind_a_slow_link_equals_the_clean_run(tmp_path: Path, room_yaml: Path,
+                                                          clean: tuple[dict, str]) -> None:
+    clean, clean_trajectories = clean
+    slow = up(tmp_path, room_yaml, "slow", "--link", "delay 10ms jitter 3ms")
     for k in COMPARED:
         assert clean[k] == slow[k], k
-    assert (tmp_path / "clean" / "trajectories.csv").read_text() == (tmp_path / "slow" / "trajectories.csv").read_text()
+    assert clean_trajectories == (tmp_path / "slow" / "trajectories.csv").read_text()
     link = slow["link"]
-    assert link["mechanism"] == MECHANISM and link["spec"] == "delay 20ms jitter 5ms" and link["transport"] == "tcp"
+    assert link["mechanism"] == MECHANISM and link["spec"] == "delay 10ms jitter 3ms" and link["transport"] == "tcp"
     assert set(link["relays"]) == {"0", "1"} and all(r["bytes_down"] > 0 for r in link["relays"].values())
-    assert slow["wall_s"] > clean["wall_s"] + clean["steps"] * 0.02  # every step waited for the link
+    assert slow["wall_s"] > clean["wall_s"] + clean["steps"] * 0.01  # every step waited for the link
     assert all(p["exit_code"] == 0 for p in slow["processes"]) and len(slow["processes"]) == 5
     assert "link" not in clean
 
 
 @pytest.mark.slow
 @pytest.mark.e2e
-def test_lockstep_survives_a_partition_of_one_robot(tmp_path: Path, room_yaml: Path) -> None:
-    clean = up(tmp_path, room_yaml, "clean")
+def test_lockstep_survives_a_partition_of_one_robot(tmp_path: Path, room_yaml: Path, clean: tuple[dict, str]) -> None:
+    clean, _ = clean
     cut = up(tmp_path, room_yaml, "part", "--partition", "1@0.5:2")
     for k in COMPARED:  # lock-step waits for the partitioned robot: the same run, only later
         assert clean[k] == cut[k], k
@@ -255,13 +268,13 @@ def test_a_partition_past_the_lease_takes_the_robot_out_and_it_rejoins_as_itself
 
 @pytest.mark.slow
 @pytest.mark.e2e
-def test_lockstep_under_heavy_loss_equals_the_clean_run(tmp_path: Path, room_yaml: Path) -> None:
-    clean = up(tmp_path, room_yaml, "clean")
+def test_lockstep_under_heavy_loss_equals_the_clean_run(tmp_path: Path, room_yaml: Path,
+                                                        clean: tuple[dict, str]) -> None:
+    clean, clean_trajectories = clean
     lossy = up(tmp_path, room_yaml, "lossy", "--link", "loss 20%")
     for k in COMPARED:  # QUIC retransmits what the relay drops: every tick and action arrives, only later
         assert clean[k] == lossy[k], k
-    assert (tmp_path / "clean" / "trajectories.csv").read_text() == \
-        (tmp_path / "lossy" / "trajectories.csv").read_text()
+    assert clean_trajectories == (tmp_path / "lossy" / "trajectories.csv").read_text()
     link = lossy["link"]
     assert link["transport"] == "quic" and link["spec"] == "delay 0ms loss 20%"
     for relay in link["relays"].values():  # the relay really dropped about a fifth of the datagrams

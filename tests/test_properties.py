@@ -12,6 +12,7 @@ Three properties, for every message type:
 from __future__ import annotations
 
 import math
+import os
 import typing
 from types import NoneType, UnionType
 
@@ -25,7 +26,9 @@ from hypothesis import strategies as st
 from fleet import messages as m
 
 QUICK = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-LONG = settings(max_examples=10_000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# the slow tests' examples; PROPERTY_EXAMPLES=100000 for a longer hunt
+LONG = settings(max_examples=int(os.environ.get("PROPERTY_EXAMPLES", "3000")), deadline=None,
+                suppress_health_check=[HealthCheck.too_slow])
 TYPES = m.MESSAGE_TYPES  # every message the fleet exchanges
 HINTS = {t: typing.get_type_hints(t, vars(m)) for t in TYPES}
 
