@@ -472,7 +472,6 @@ def deployed_run(env: ExplorationEnv, actors: list[NumpyActor], seed: int) -> di
 
     A robot re-decides on reaching its goal or losing it as a frontier, not every
     ``max_moves`` cells as in a training step, so only this run shows what ``fleet eval`` will.
-    Ctrl-C during the run is a ``KeyboardInterrupt``, as anywhere else in training.
     """
     cfg = env.config
     truth, starts = env.draw(np.random.default_rng(seed))

@@ -226,6 +226,7 @@ class Node:
 
     def _publisher(self, key_expr: str, must_arrive: bool, in_order: bool = False) -> zenoh.Publisher:
         """The publisher of ``key_expr`` (declared on first use; see :meth:`put_raw` for the flags)."""
+        in_order = in_order and must_arrive  # ordinary data is in order already: one publisher for both
         pub = self._publishers.get((key_expr, must_arrive, in_order))
         if pub is None:
             block = self.block or must_arrive

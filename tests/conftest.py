@@ -29,7 +29,7 @@ def explore_bench_maps() -> list[Path]:
     return sorted(EXPLORE_BENCH.glob("*.yaml"))
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def room_yaml() -> Path:
     path = EXPLORE_BENCH / "room.yaml"
     if not path.exists():

@@ -13,7 +13,7 @@ import pytest
 from fleet.link import MECHANISM, LinkSpec, Partition, Relay
 from fleet.transport import free_port
 
-from .conftest import EXPLORE_BENCH, FLEET, STARTS
+from .conftest import FLEET, STARTS
 
 COMPARED = ("coverage", "d90", "d98", "overlap", "steps", "distance", "explore_bench_robot0_moves_98", "decisions")
 
@@ -201,14 +201,11 @@ def up(tmp: Path, room_yaml: Path, name: str, *args: str) -> dict:
 
 
 @pytest.fixture(scope="module")
-def clean(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, str]:
+def clean(tmp_path_factory: pytest.TempPathFactory, room_yaml: Path) -> tuple[dict, str]:
     """One run of room with no link in between (its metrics and trajectories), the reference of the lossy,
     slow and partitioned runs: run once for all of them."""
-    room = EXPLORE_BENCH / "room.yaml"
-    if not room.exists():
-        pytest.skip(f"Explore-Bench maps not found at {EXPLORE_BENCH}")
     tmp = tmp_path_factory.mktemp("clean")
-    run = up(tmp, room, "clean")
+    run = up(tmp, room_yaml, "clean")
     return run, (tmp / "clean" / "trajectories.csv").read_text()
 
 
