@@ -120,7 +120,8 @@ class ProcessLearner:
             raise self._died() from None
         if reply[0] == "error":
             raise LearnerError(f"the learner process failed:\n{reply[1]}")
-        assert reply[0] == kind, f"learner replied {reply[0]!r} to a {kind!r} request"
+        if reply[0] != kind:
+            raise LearnerError(f"the learner process replied {reply[0]!r} to a {kind!r} request")
         return reply
 
     def _receive_bytes(self) -> bytes:

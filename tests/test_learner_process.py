@@ -120,6 +120,16 @@ def test_an_error_in_the_learner_is_raised_in_the_parent() -> None:
         runner.close()
 
 
+def test_an_out_of_turn_reply_is_a_clear_error() -> None:
+    runner = ProcessLearner(filled_trainer())
+    try:
+        runner.start(1)  # its reply is "updated", not the "state" that pull() waits for
+        with pytest.raises(LearnerError, match="replied 'updated' to a 'state' request"):
+            runner.pull()
+    finally:
+        runner.close()
+
+
 def test_no_shared_memory_is_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
     def full(self: torch.Tensor) -> torch.Tensor:
         raise RuntimeError("No space left on device")
