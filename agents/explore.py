@@ -131,3 +131,13 @@ def default_max_steps(world: World) -> int:
     """A step limit no sane exploration reaches: a safety net, not a target."""
     h, w = world.shape
     return 20 * (h + w) + 4 * world.truth.n_explorable // max(world.n, 1)
+
+
+RunMap = Callable[[Callable[[int], dict], int], list[dict]]
+"""How a learner runs its ``n`` independent evaluation runs: ``run_map(run, n)`` is ``[run(0), ..., run(n - 1)]``,
+in that order, however they are spread (``fleet.workers.fork_map`` runs them on worker processes)."""
+
+
+def run_in_turn(run: Callable[[int], dict], n: int) -> list[dict]:
+    """The runs one after another, here (the default :data:`RunMap`)."""
+    return [run(i) for i in range(n)]

@@ -32,7 +32,7 @@ import torch
 from agents.actor_numpy import NumpyActor
 from agents.config import Config
 from agents.env import ExplorationEnv
-from agents.explore import ExploreConfig, Explorer
+from agents.explore import ExploreConfig, Explorer, RunMap, run_in_turn
 from agents.networks import Actors, Critics
 from agents.policies.learned import Learned
 from agents.vector_env import VectorEnv
@@ -342,17 +342,22 @@ class Trainer:
             pass
         return rows[0]
 
-    def evaluate(self, env: ExplorationEnv) -> dict:
-        """Noise-free evaluation on ``eval_episodes`` fixed seeds.
+    def evaluate(self, env: ExplorationEnv, run_map: RunMap = run_in_turn) -> dict:
+        """Noise-free evaluation on ``eval_episodes`` fixed seeds, each seed's runs spread by ``run_map``.
 
         The reward comes from environment episodes (the learning curve); coverage, D98 and
         overlap from running the same starts as ``fleet eval`` runs a shipped actor
         (:func:`deployed_run`), so the best evaluation is picked by what Table I measures.
         """
         seeds = [10_000 + i for i in range(self.cfg.eval_episodes)]
-        rewards = [self.run_episode(env, learn=False, seed=s)["reward"] for s in seeds]
         actors = [self.actor_numpy(u, actor_meta(env)) for u in range(self.n)]
-        runs = [deployed_run(env, actors, s) for s in seeds]
+
+        def one(i: int) -> dict:  # draws nothing from the trainer's random streams: the runs are independent
+            return {"reward": self.run_episode(env, learn=False, seed=seeds[i])["reward"],
+                    "run": deployed_run(env, actors, seeds[i])}
+
+        both = run_map(one, len(seeds))
+        rewards, runs = [b["reward"] for b in both], [b["run"] for b in both]
         return {"eval_reward": float(np.mean(rewards)), "eval_reward_std": float(np.std(rewards)),
                 "eval_coverage": float(np.mean([r["coverage"] for r in runs])),
                 "eval_d98": _mean_or_none([r["d98"] for r in runs]),
@@ -509,14 +514,14 @@ def selection_score(figures: dict) -> tuple[int, float]:
     return int(figures["eval_short"]), figures["eval_d98"] if figures["eval_d98"] is not None else float("inf")
 
 
-def evaluate_and_save(trainer: Trainer, eval_env: ExplorationEnv, out: Path) -> dict:
+def evaluate_and_save(trainer: Trainer, eval_env: ExplorationEnv, out: Path, run_map: RunMap = run_in_turn) -> dict:
     """The periodic work: evaluate without noise, checkpoint, export the actors; the evaluation figures.
 
     The actors of the best evaluation so far (:func:`selection_score`) are also kept in
     ``out/best``: exports ten episodes apart can differ by a quarter in D98, so the last one
     is not necessarily the one to use.
     """
-    figures = trainer.evaluate(eval_env)
+    figures = trainer.evaluate(eval_env, run_map)
     score = selection_score(figures)
     if score < trainer.best:
         trainer.best, trainer.best_episode = score, trainer.episode
@@ -529,11 +534,12 @@ def evaluate_and_save(trainer: Trainer, eval_env: ExplorationEnv, out: Path) -> 
 
 def train(cfg: Config, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path, *, resume: Path | None = None,
           progress: Callable[[int, dict], None] | None = None,
-          runner: Callable[[Trainer], UpdateRunner] | None = None) -> Trainer:
+          runner: Callable[[Trainer], UpdateRunner] | None = None, run_map: RunMap = run_in_turn) -> Trainer:
     """Train for ``cfg.episodes`` episodes; log ``train.csv``, checkpoint and export actors in ``out``.
 
     ``runner`` makes the :class:`UpdateRunner` the updates run in (given the trainer, after any resume); the
-    default runs them on a learner thread. Either gives the same results.
+    default runs them on a learner thread. ``run_map`` spreads each evaluation's runs (default: one after
+    another, here). Any choice gives the same results.
     """
     torch.set_num_threads(cfg.torch_threads)
     out.mkdir(parents=True, exist_ok=True)
@@ -551,7 +557,7 @@ def train(cfg: Config, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path,
         with flushed_denormals():
             trainer.runner = runner(trainer) if runner is not None else None
             log_episodes(trainer, lambda: trainer.step_envs(venv, learn=True),
-                         lambda: evaluate_and_save(trainer, eval_env, out), log, progress, t0)
+                         lambda: evaluate_and_save(trainer, eval_env, out, run_map), log, progress, t0)
     finally:
         trainer.close()
         sys.setswitchinterval(switch)

@@ -48,7 +48,7 @@ from torch import nn
 from agents.candidates import FEATURES, N_FEATURES, Candidates, observe
 from agents.config import ScorerConfig
 from agents.env import ExplorationEnv
-from agents.explore import ExploreConfig, Explorer
+from agents.explore import ExploreConfig, Explorer, RunMap, run_in_turn
 from agents.frontiers import disk_cells
 from agents.maddpg import (
     CheckpointError,
@@ -419,15 +419,15 @@ def held_out_run(ep: Episode, actor: NumpyScorer, min_frontier: int) -> dict:
 
 
 def evaluate_and_save(trainer: ScorerTrainer, eval_env: ExplorationEnv, out: Path,
-                      held_out: list[Episode] | None = None) -> dict:
-    """Deployed noise-free runs on fixed seeds of ``eval_env`` (or on the ``held_out`` episodes, when given);
-    checkpoint, export (the best so far also to ``out/best``)."""
+                      held_out: list[Episode] | None = None, run_map: RunMap = run_in_turn) -> dict:
+    """Deployed noise-free runs on fixed seeds of ``eval_env`` (or on the ``held_out`` episodes, when given),
+    spread by ``run_map``; checkpoint, export (the best so far also to ``out/best``)."""
     meta = scorer_meta(eval_env, trainer)
     actor = trainer.numpy_actor(meta)
     if held_out:
-        runs = [held_out_run(ep, actor, eval_env.config.min_frontier) for ep in held_out]
+        runs = run_map(lambda i: held_out_run(held_out[i], actor, eval_env.config.min_frontier), len(held_out))
     else:
-        runs = [deployed_run(eval_env, actor, 10_000 + i) for i in range(trainer.cfg.eval_episodes)]
+        runs = run_map(lambda i: deployed_run(eval_env, actor, 10_000 + i), trainer.cfg.eval_episodes)
     d98 = [r["d98"] for r in runs if r["d98"] is not None]
     figures = {"eval_coverage": float(np.mean([r["coverage"] for r in runs])),
                "eval_d98": float(np.mean(d98)) if d98 else None,
@@ -458,13 +458,15 @@ def start(cfg: ScorerConfig, env: ExplorationEnv, out: Path, resume: Path | None
 
 def train(cfg: ScorerConfig, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path, *,
           resume: Path | None = None, progress: Callable[[int, dict], None] | None = None,
-          held_out: list[Episode] | None = None) -> ScorerTrainer:
-    """Train ``cfg.episodes`` episodes; ``train.csv``, ``checkpoint.pt``, ``scorer.npz`` (and ``best/``) in ``out``."""
+          held_out: list[Episode] | None = None, run_map: RunMap = run_in_turn) -> ScorerTrainer:
+    """Train ``cfg.episodes`` episodes; ``train.csv``, ``checkpoint.pt``, ``scorer.npz`` (and ``best/``) in ``out``;
+    ``run_map`` spreads each evaluation's runs (the same results however)."""
     trainer, log = start(cfg, env, out, resume, TRAIN_FIELDS)
     envs = [env] + [ExplorationEnv(env.maps, env.config, seed=[cfg.seed, e]) for e in range(1, cfg.envs)]
     slots = [Slot(e, cfg.k_max, cfg=cfg) for e in envs]
     with flushed_denormals():
         log_episodes(trainer, lambda: step_slots(trainer, slots, learn=True),
-                     lambda: evaluate_and_save(trainer, eval_env, out, held_out), log, progress, time.perf_counter())
+                     lambda: evaluate_and_save(trainer, eval_env, out, held_out, run_map), log, progress,
+                     time.perf_counter())
     return trainer
 

@@ -27,7 +27,7 @@ import torch
 
 from agents.candidates import candidate_set
 from agents.env import ExplorationEnv
-from agents.explore import ExploreConfig, Explorer
+from agents.explore import ExploreConfig, Explorer, RunMap, run_in_turn
 from agents.navigation import Surveyor
 from agents.policies.scorer import Scorer
 from agents.scorer import ScorerConfig, ScorerTrainer, evaluate_and_save, scorer_meta, start, team_cost
@@ -141,8 +141,9 @@ def fit(trainer: ScorerTrainer, rows: list, steps: int, rng: np.random.Generator
 
 def train(cfg: ScorerConfig, env: ExplorationEnv, eval_env: ExplorationEnv, out: Path, *,
           resume: Path | None = None, progress: Callable[[int, dict], None] | None = None,
-          held_out: list[Episode] | None = None) -> ScorerTrainer:
-    """``cfg.episodes`` taught runs; ``train.csv``, ``checkpoint.pt``, ``scorer.npz`` (and ``best/``) in ``out``.
+          held_out: list[Episode] | None = None, run_map: RunMap = run_in_turn) -> ScorerTrainer:
+    """``cfg.episodes`` taught runs; ``train.csv``, ``checkpoint.pt``, ``scorer.npz`` (and ``best/``) in ``out``
+    (``run_map`` spreads each evaluation's runs).
 
     The labels live in memory only: a resumed run keeps its actor and counters, not its labels.
     """
@@ -168,7 +169,7 @@ def train(cfg: ScorerConfig, env: ExplorationEnv, eval_env: ExplorationEnv, out:
                "prior_regret": float(np.mean(regret)) if regret else None, "coverage": m["coverage"],
                "d98": m["d98"], "loss": loss, "wall_s": time.perf_counter() - t0}
         if trainer.episode % cfg.eval_every == 0 or trainer.episode == cfg.episodes:
-            row.update(evaluate_and_save(trainer, eval_env, out, held_out))
+            row.update(evaluate_and_save(trainer, eval_env, out, held_out, run_map))
         log.write(row)
         if progress is not None:
             progress(trainer.episode, row)

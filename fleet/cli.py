@@ -524,17 +524,24 @@ def cmd_train(args: argparse.Namespace) -> int:
             done = (f"{summary['transitions']} transitions ({summary['transitions_per_s']:.1f}/s), "
                     f"{summary['updates']} updates ({summary['updates_per_s']:.1f}/s)")
         else:
+            from agents.explore import run_in_turn
+            from fleet.workers import fork_map
+
             env = ExplorationEnv(maps, env_cfg, seed=args.seed)
+            # evaluations on every core: forked workers, unless torch runs threads or a GPU (neither survives a fork)
+            run_map = fork_map if cfg.torch_threads == 1 and resolve_device(cfg.device).type == "cpu" else run_in_turn
             if scorer:
                 held_out = selection_episodes(cfg) if cfg.select_on == "validation" else None
                 learn = train_rollout if rollout else train_scorer
-                trainer = learn(cfg, env, eval_env, out, resume=args.resume, progress=progress, held_out=held_out)
+                trainer = learn(cfg, env, eval_env, out, resume=args.resume, progress=progress, held_out=held_out,
+                                run_map=run_map)
             else:
                 from fleet.learner import ProcessLearner
 
                 # the updates in a child process beside the environments (no GIL shared), unless told otherwise
                 runner = ProcessLearner if cfg.overlap and not args.learner_thread else None
-                trainer = train(cfg, env, eval_env, out, resume=args.resume, progress=progress, runner=runner)
+                trainer = train(cfg, env, eval_env, out, resume=args.resume, progress=progress, runner=runner,
+                                run_map=run_map)
             episodes, transitions, updates = trainer.episode, trainer.env_steps, trainer.updates
             done = f"{transitions} transitions, {updates} updates"
     except CheckpointError as exc:

@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from agents.env import ExplorationEnv
+from agents.explore import RunMap, run_in_turn
 from agents.maddpg import Config, Trainer, train
 from fleet import learner
 from fleet.learner import LearnerError, ProcessLearner
@@ -24,10 +25,13 @@ from .conftest import FLEET, open_room, small_env, wait_until
 CFG = {"eval_every": 2, "eval_episodes": 1, "batch_size": 16, "hidden": (8,), "envs": 2, "utd": 0.5}
 
 
-def run(out: Path, runner, episodes: int = 4, resume: Path | None = None, **kw) -> Trainer:
-    """A short training run on the small room, with the learner thread (``runner`` None) or ``runner``."""
+def run(out: Path, runner, episodes: int = 4, resume: Path | None = None, run_map: RunMap = run_in_turn,
+        **kw) -> Trainer:
+    """A short training run on the small room, with the learner thread (``runner`` None) or ``runner``, its
+    evaluations' runs spread by ``run_map``."""
     env = ExplorationEnv([open_room()], small_env().config, seed=0)
-    return train(Config(episodes=episodes, **{**CFG, **kw}), env, small_env(), out, resume=resume, runner=runner)
+    return train(Config(episodes=episodes, **{**CFG, **kw}), env, small_env(), out, resume=resume, runner=runner,
+                 run_map=run_map)
 
 
 def rows(out: Path) -> list[dict]:

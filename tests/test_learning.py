@@ -339,7 +339,7 @@ def test_best_evaluation_actors_are_kept_apart(tmp_path: Path, monkeypatch: pyte
     t = Trainer(Config(hidden=(8,)), 2, env.obs_dim, env.state_dim)
     figures = iter([{"eval_short": 1, "eval_d98": 50.0}, {"eval_short": 0, "eval_d98": 90.0},
                     {"eval_short": 0, "eval_d98": 120.0}, {"eval_short": 0, "eval_d98": None}])
-    monkeypatch.setattr(Trainer, "evaluate", lambda self, _env: next(figures))
+    monkeypatch.setattr(Trainer, "evaluate", lambda self, _env, _run_map: next(figures))
     best = []
     for episode in (10, 20, 30, 40):
         t.episode = episode
