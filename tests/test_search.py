@@ -460,9 +460,11 @@ def test_detect_frontiers_matches_reference(seed: int) -> None:
     np.testing.assert_array_equal(fr.mask, ref_mask)
     np.testing.assert_array_equal(frontier_mask(known), ref_mask)
     assert np.all(np.diff(fr.cells) > 0), "frontier cells must be listed once each, in raster order"
+    wide = known.astype(np.int16)
     for r in range(h):
         for c in range(w):
             assert is_frontier(known, (r, c)) == ref_mask[r, c], (r, c)
+            assert is_frontier(wide, (r, c)) == ref_mask[r, c], (r, c)  # the other dtypes' numpy path
     clusters = ref_clusters(ref_mask)
     assert len(fr) == len(clusters)
     cells = as_cells(fr, known.shape)
