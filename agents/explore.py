@@ -19,7 +19,7 @@ import numpy as np
 from agents.brain import Brain
 from agents.policies.base import Observation, Policy
 from world.grid import Cell
-from world.sim import World
+from world.sim import InvalidMove, World
 
 
 @dataclass(frozen=True)
@@ -85,10 +85,12 @@ class Explorer:
                 moves[int(u)] = cell
         if not moves:
             return False
+        before = list(w.poses)
+        sensed = w.move_all([moves.get(u) for u in range(w.n)])  # one kernel call, as moving them in turn
         for u, cell in moves.items():
-            frm = w.poses[u]
-            w.move(u, cell)
-            self.brains[u].moved(frm, cell)
+            if sensed[u] is None:
+                raise InvalidMove(f"robot {u} cannot move from {before[u]} to {cell} in one step")
+            self.brains[u].moved(before[u], cell)
         w.end_step()
         return True
 
