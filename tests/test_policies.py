@@ -10,9 +10,10 @@ import pytest
 from agents.explore import Explorer
 from agents.frontiers import is_frontier
 from agents.policies import CLASSICAL, Decision, Observation, make_policy
+from agents.policies.base import Policy
 from world.grid import FREE, OCCUPIED, UNKNOWN, Cell, is_valid_move, path_length
-from world.maps import load_map, random_starts
-from world.sim import World
+from world.maps import GroundTruth, load_map, random_starts
+from world.sim import InvalidMove, World
 
 from .conftest import EXPLORE_BENCH, explore_bench_maps
 
@@ -148,3 +149,20 @@ def test_explores_explore_bench_maps(name: str, map_path: Path) -> None:
     result = Explorer(world, [make_policy(name), make_policy(name)]).run()
     assert result.reason == "coverage"
     assert world.coverage >= 0.98
+
+
+def test_a_policy_path_that_jumps_is_refused_with_a_clear_error() -> None:
+    """The explorer moves every robot of a step in one call; a path that is not one legal step a cell is still
+    an InvalidMove naming the robot and the cells."""
+    class Jumper(Policy):
+        name = "jumper"
+
+        def decide(self, obs: Observation) -> Decision:
+            r, c = obs.pose
+            return Decision((r, c + 3), np.array([[r, c], [r, c + 3]]), 3.0)
+
+    known = np.zeros((9, 9), dtype=np.uint8)
+    known[0, :] = known[-1, :] = known[:, 0] = known[:, -1] = OCCUPIED
+    world = World(GroundTruth(known), [(4, 2), (6, 2)])
+    with pytest.raises(InvalidMove, match=r"robot 0 cannot move from \(4, 2\) to \(4, 5\)"):
+        Explorer(world, [Jumper(), Jumper()]).step()
