@@ -18,6 +18,7 @@ import numpy as np
 from agents.explore import Explorer
 from agents.policies import make_policy
 from fleet import report
+from fleet.workers import fork_map
 from world.grid import Cell
 from world.maps import GroundTruth, jittered_starts, load_map, random_starts
 from world.sim import World
@@ -97,20 +98,28 @@ def table(summary: dict[str, dict], paper: bool) -> str:
 
 
 def evaluate(maps: list[tuple[GroundTruth, list[Cell] | None]], methods: list[str], seeds: int, out: Path,
-             weights: dict[str, Path | None], progress=None) -> dict:
-    """Run every method on every (map, starts) for ``seeds`` seeds; figures into ``out``."""
+             weights: dict[str, Path | None], progress=None, workers: int | None = None) -> dict:
+    """Run every method on every (map, starts) for ``seeds`` seeds, on ``workers`` forked processes (default:
+    one per core; the runs are deterministic, so the results are one process's); figures into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
+    jobs = [(method, truth, base, seed) for method in methods for truth, base in maps for seed in range(seeds)]
+
+    def one(i: int) -> Run:
+        method, truth, base, seed = jobs[i]
+        starts = (jittered_starts(truth, base, seed) if base is not None
+                  else random_starts(truth, 2, np.random.default_rng(seed)))
+        run = run_one(truth, starts, method, weights)
+        run.seed = seed
+        return run
+
+    def done(i: int, _run: Run) -> None:
+        if progress is not None:
+            progress(jobs[i][0], jobs[i][1].name, jobs[i][3])
+
     runs: dict[str, list[Run]] = {m: [] for m in methods}
+    for job, run in zip(jobs, fork_map(one, len(jobs), workers, done), strict=True):
+        runs[job[0]].append(run)
     for method in methods:
-        for truth, base in maps:
-            for seed in range(seeds):
-                starts = (jittered_starts(truth, base, seed) if base is not None
-                          else random_starts(truth, 2, np.random.default_rng(seed)))
-                run = run_one(truth, starts, method, weights)
-                run.seed = seed
-                runs[method].append(run)
-                if progress is not None:
-                    progress(method, truth.name, seed)
         first = runs[method][0]
         m = first.metrics
         title = (f"{method} on {first.map} (seed 0): D90 {m['d90'] or float('nan'):.0f}, "

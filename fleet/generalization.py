@@ -44,6 +44,7 @@ from agents.policies.learned import TRAINED
 from agents.scorer_numpy import NumpyScorer, prior_only
 from fleet import report
 from fleet.stats import Estimate, bootstrap_mean, iqm
+from fleet.workers import fork_map
 from world.sim import World
 from world.splits import Episode, content_hash, episodes
 
@@ -242,15 +243,22 @@ def ablations(method: Method, search: list[Episode], inits: int = 3, grid: int =
 
 
 def evaluate(eps: list[Episode], methods: list[Method], reps: int = 2000, seed: int = 0,
-             progress: Callable[[str], None] | None = None) -> dict:
-    """Run every unit of every method on every episode; summaries, per-unit results and ablation verdicts."""
-    runs = []
-    for m in methods:
-        for unit, make in m.units.items():
-            for ep in eps:
-                runs.append({"method": m.name, "unit": unit, **run_episode(ep, make)})
-                if progress is not None:
-                    progress(f"{m.name} [{unit}] on {ep.truth.name}, {ep.robots} robots, seed {ep.seed}")
+             progress: Callable[[str], None] | None = None, workers: int | None = None) -> dict:
+    """Run every unit of every method on every episode, on ``workers`` forked processes (default: one per core;
+    every run is deterministic, so the results are those of one process); summaries, per-unit results and
+    ablation verdicts."""
+    jobs = [(m.name, unit, make, ep) for m in methods for unit, make in m.units.items() for ep in eps]
+
+    def one(i: int) -> dict:
+        name, unit, make, ep = jobs[i]
+        return {"method": name, "unit": unit, **run_episode(ep, make)}
+
+    def done(i: int, _run: dict) -> None:
+        if progress is not None:
+            name, unit, _, ep = jobs[i]
+            progress(f"{name} [{unit}] on {ep.truth.name}, {ep.robots} robots, seed {ep.seed}")
+
+    runs = fork_map(one, len(jobs), workers, done)
     summary = {m.name: summarize(m, [r for r in runs if r["method"] == m.name], reps, seed) for m in methods}
     verdicts = [compare(m, a, runs, reps, seed) for m in methods if m.kind == "learned"
                 for a in methods if a.of == m.name]

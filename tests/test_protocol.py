@@ -144,6 +144,17 @@ def protocol(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, list[gen.E
     return gen.evaluate(eps, methods, reps=200), eps
 
 
+def test_runs_on_workers_equal_runs_in_one_process(protocol: tuple[dict, list[gen.Episode]]) -> None:
+    """The protocol's runs spread over forked workers (the default) give what one process gives, in order."""
+    eps = protocol[1]
+    methods = [gen.baseline("greedy"), gen.baseline("cost_function@untuned")]
+    seen: list[str] = []
+    forked = gen.evaluate(eps, methods, reps=100, workers=2, progress=seen.append)
+    alone = gen.evaluate(eps, methods, reps=100, workers=1)
+    assert forked["runs"] == alone["runs"] and forked["summary"] == alone["summary"]
+    assert len(seen) == len(forked["runs"]) == 2 * len(eps) and seen[0].startswith("greedy [-]")
+
+
 @pytest.mark.slow
 def test_ablations_give_all_three_rows_on_the_methods_episodes(protocol) -> None:
     result, eps = protocol

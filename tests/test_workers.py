@@ -87,3 +87,14 @@ def test_workers_end_when_their_parent_is_killed() -> None:
     assert len(pids) == 2
     for pid in pids:
         wait_until(lambda pid=pid: gone(pid), 10, f"worker {pid} to exit")
+
+
+def test_table1_on_workers_equals_one_process(tmp_path: Path, room_yaml: Path) -> None:
+    from fleet.evaluate import evaluate, table1_maps
+
+    seen: list[tuple] = []
+    runs = {w: evaluate(table1_maps(room_yaml), ["greedy", "cost_function@untuned"], 2, tmp_path / str(w), {},
+                        progress=lambda *a: seen.append(a), workers=w) for w in (1, 2)}
+    assert runs[1] == runs[2] and len(runs[2]["runs"]) == 4
+    assert seen[:4] == seen[4:] == [("greedy", "room", 0), ("greedy", "room", 1), ("cost_function@untuned", "room", 0),
+                                    ("cost_function@untuned", "room", 1)]
