@@ -148,6 +148,11 @@ def constant_method(name: str, actors: list[NumpyActor], theta: float, spread: i
                   info={"theta": theta, "spread": spread})
 
 
+def search_d98(search: list[Episode], make: Factory) -> list[float]:
+    """D98 of every ``search`` episode run with ``make``'s policies, on every core."""
+    return [r["d98"] for r in fork_map(lambda i: run_episode(search[i], make), len(search))]
+
+
 def search_constant(name: str, actors: list[NumpyActor], search: list[Episode], grid: int = 8,
                     progress: Callable[[str], None] | None = None) -> tuple[Method, list[dict]]:
     """The constant-direction ablation with the least mean D98 on ``search`` (validation episodes, never test).
@@ -160,7 +165,7 @@ def search_constant(name: str, actors: list[NumpyActor], search: list[Episode], 
         theta = -math.pi + (k + 0.5) * 2 * math.pi / grid
         for spread in (0, 1):
             m = constant_method(name, actors, theta, spread)
-            d98 = [run_episode(ep, m.units["-"])["d98"] for ep in search]
+            d98 = search_d98(search, m.units["-"])
             scores.append({"theta": theta, "spread": spread, "mean_d98": float(np.mean(d98))})
             if progress is not None:
                 progress(f"{name}/constant search: theta {theta:+.2f}, spread {spread}: D98 {np.mean(d98):.1f}")
@@ -203,7 +208,7 @@ def scorer_ablations(method: Method, search: list[Episode], inits: int = 3, rank
     rand = {f"init{i}": scorer_policy(random_scorer(first, (i,))) for i in range(inits)}
     scores = []
     for rank in range(ranks):
-        d98 = [run_episode(ep, scorer_policy(RankChoice(rank, first)))["d98"] for ep in search]
+        d98 = search_d98(search, scorer_policy(RankChoice(rank, first)))
         scores.append({"rank": rank, "mean_d98": float(np.mean(d98))})
         if progress is not None:
             progress(f"{name}/constant search: rank {rank}: D98 {np.mean(d98):.1f}")
