@@ -19,6 +19,7 @@ import numpy as np
 from agents.actor_numpy import NumpyActor
 from agents.env import EnvConfig, ExplorationEnv
 from agents.maddpg import deployed_run
+from fleet.workers import fork_map
 from world.maps import load_map
 
 ROOM = Path(__file__).resolve().parents[2] / "shared" / "maps" / "explore-bench" / "room.yaml"
@@ -29,7 +30,7 @@ FIRST_SEED = 20_000
 def validate(folder: Path, env: ExplorationEnv, runs: int) -> dict:
     """Mean D98 and S_o of the actors in ``folder`` over ``runs`` validation runs."""
     actors = [NumpyActor.load(folder / f"actor_{u}.npz") for u in range(env.config.n_robots)]
-    results = [deployed_run(env, actors, FIRST_SEED + i) for i in range(runs)]
+    results = fork_map(lambda i: deployed_run(env, actors, FIRST_SEED + i), runs)  # on every core
     d98 = [r["d98"] for r in results if r["d98"] is not None]
     return {"folder": str(folder), "episode": actors[0].meta.get("episode"), "short": runs - len(d98),
             "d98": float(np.mean(d98)) if d98 else float("nan"), "d98_std": float(np.std(d98)) if d98 else 0.0,
