@@ -67,7 +67,7 @@ import os, signal, sys, time
 from fleet.workers import fork_map
 
 def run(i):
-    print(os.getpid(), flush=True)
+    os.write(1, f"{os.getpid()}\\n".encode())  # one write: the two workers' lines never interleave
     if i == 0:
         time.sleep(0.5)  # both workers have started
         os.kill(os.getppid(), signal.SIGKILL)
