@@ -8,6 +8,7 @@ over the known free cells of its local map; policies pick a goal from it and
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -36,6 +37,13 @@ class Survey:
 
     def __len__(self) -> int:
         return len(self.frontiers)
+
+    @cached_property
+    def goals(self) -> np.ndarray:
+        """(k, 2) row/col of ``cluster_goal``, the cell a robot would drive to (computed once per survey)."""
+        out = np.empty((len(self.cluster_goal), 2), dtype=np.int64)
+        np.divmod(self.cluster_goal, self.known.shape[1], out=(out[:, 0], out[:, 1]))
+        return out
 
 
 def survey(known: np.ndarray, pose: Cell, min_size: int = 1) -> Survey:
@@ -110,8 +118,9 @@ class Surveyor:
         st = self.search.state
         nc, nf = st.n_clusters, st.n_fcells
         ints, floats = np.empty(4 * nc + 2 * nf, dtype=np.int64), np.empty(3 * nc)
-        scratch = np.empty(2 * nc + nf, dtype=np.int32)
-        packed = lib.fx_survey_kept(self.search.ref, ptr(ints), ptr(floats), ptr(scratch), ptr(scratch[2 * nc:]))
+        scratch = _scratch(2 * nc + nf)
+        at = scratch.ctypes.data
+        packed = lib.fx_survey_kept(self.search.ref, ints.ctypes.data, floats.ctypes.data, at, at + 8 * nc)
         k, m = packed & 0xFFFFFFFF, packed >> 32
         fr = Frontiers(self.known.shape, ints[4 * k: 4 * k + m], ints[4 * k + m: 4 * k + 2 * m], ints[:k],
                        floats[: 2 * k].reshape(k, 2), ints[k: 3 * k].reshape(k, 2))
@@ -193,6 +202,14 @@ def count_big_clusters(known: np.ndarray, min_size: int) -> int:
 
 
 _LABELS: dict[int, np.ndarray] = {}
+_SCRATCH = [np.empty(0, dtype=np.int32)]
+
+
+def _scratch(n: int) -> np.ndarray:
+    """An int32 work array of at least ``n`` entries for :meth:`Surveyor.survey`, reused (grown as needed)."""
+    if _SCRATCH[0].size < n:
+        _SCRATCH[0] = np.empty(max(n, 2 * _SCRATCH[0].size), dtype=np.int32)
+    return _SCRATCH[0]
 
 
 def _label_scratch(n: int) -> np.ndarray:

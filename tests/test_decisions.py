@@ -203,6 +203,8 @@ def test_survey_matches_the_whole_map_survey(min_size: int) -> None:
         for f in ("dist", "cluster_cost", "cluster_goal"):
             x, y = getattr(a, f), getattr(b, f)
             assert x.dtype == y.dtype and np.array_equal(x, y), f
+        rows, cols = np.unravel_index(a.cluster_goal, known.shape)
+        assert np.array_equal(b.goals, np.stack([rows, cols], axis=1)) and b.goals is b.goals
 
 
 def test_surveyor_within_is_the_full_survey_cut_at_the_radius() -> None:

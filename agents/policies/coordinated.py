@@ -22,9 +22,8 @@ PAIR_MARGIN = 1e-3
 
 
 def goal_cells(s: Survey) -> np.ndarray:
-    """(k, 2) row/col of each cluster's nearest cell, the goal a robot would drive to."""
-    w = s.known.shape[1]
-    return np.stack([s.cluster_goal // w, s.cluster_goal % w], axis=1)
+    """(k, 2) row/col of each cluster's nearest cell, the goal a robot would drive to (``s.goals``)."""
+    return s.goals
 
 
 def visibility_loss(targets: np.ndarray, claimed: list[Cell], sensor_range: float) -> np.ndarray:
