@@ -118,9 +118,8 @@ class Surveyor:
         st = self.search.state
         nc, nf = st.n_clusters, st.n_fcells
         ints, floats = np.empty(4 * nc + 2 * nf, dtype=np.int64), np.empty(3 * nc)
-        scratch = _scratch(2 * nc + nf)
-        at = scratch.ctypes.data
-        packed = lib.fx_survey_kept(self.search.ref, ints.ctypes.data, floats.ctypes.data, at, at + 8 * nc)
+        at = ptr(_scratch(2 * nc + nf))  # order and renumbering (2 * nc int32), then the cells (nf)
+        packed = lib.fx_survey_kept(self.search.ref, ptr(ints), ptr(floats), at, at + 8 * nc)
         k, m = packed & 0xFFFFFFFF, packed >> 32
         fr = Frontiers(self.known.shape, ints[4 * k: 4 * k + m], ints[4 * k + m: 4 * k + 2 * m], ints[:k],
                        floats[: 2 * k].reshape(k, 2), ints[k: 3 * k].reshape(k, 2))

@@ -27,8 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.policies import POLICIES, make_policy, tuned
-from fleet.generalization import run_episode
-from fleet.workers import fork_map
+from fleet.generalization import search_d98
 from world import splits
 from world.maps import random_starts
 from world.splits import Episode
@@ -81,7 +80,7 @@ def score(method: str, params: dict, eps: list[Episode]) -> np.ndarray:
     def make(u: int, n: int):
         return make_policy(method, untuned=True, robot=u, **params)
 
-    return np.array([r["d98"] for r in fork_map(lambda i: run_episode(eps[i], make), len(eps))])
+    return np.array(search_d98(eps, make))
 
 
 def tune(method: str, eps: list[Episode], budget: int, rng: np.random.Generator) -> list[dict]:

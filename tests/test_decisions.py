@@ -18,7 +18,7 @@ from agents.gridsearch import Search, distance_field, extract_path
 from agents.navigation import Survey, Surveyor, cell_of, count_big_clusters, survey
 from agents.observation import block_counts, observation_vector, select_frontier
 from agents.policies import Decision, Observation, make_policy
-from agents.policies.coordinated import UNREACHABLE_COST, goal_cells, visibility_loss
+from agents.policies.coordinated import UNREACHABLE_COST, visibility_loss
 from world.grid import FREE, UNKNOWN, Cell
 from world.maps import load_map, random_starts
 from world.sim import World
@@ -59,7 +59,7 @@ def ref_cost_function(obs: Observation) -> Decision | None:
     s = ref_survey(obs.known, obs.pose, 5)
     if len(s) == 0:
         return None
-    goals = goal_cells(s)
+    goals = s.goals
     info = ref_unknown_within(obs.known, goals, 35)
     prox = visibility_loss(goals, list(obs.claimed.values()), 35)
     return go_to(s, tuple(goals[int(np.argmin(s.cluster_cost - 0.02 * info + 150.0 * prox))]))
@@ -69,7 +69,7 @@ def ref_coordinated(obs: Observation, beta: float = 1.0, sensor_range: float = 3
     s = ref_survey(obs.known, obs.pose, 5)
     if len(s) == 0:
         return None
-    targets = goal_cells(s)
+    targets = s.goals
     claimed = np.asarray(list(obs.claimed.values()), float).reshape(-1, 2)
     d = np.linalg.norm(targets[:, None, :] - claimed[None, :, :], axis=2)
     utility = 1.0 - np.clip(1.0 - d / sensor_range, 0.0, None).sum(axis=1)
@@ -84,7 +84,7 @@ def ref_assignment(obs: Observation, w_claim: float = 300.0) -> Decision | None:
     if len(s) == 0:
         return None
     robots = sorted([obs.robot, *(v for v, p in obs.teammates.items() if obs.known[p] == FREE)])
-    targets = goal_cells(s)
+    targets = s.goals
     cost = np.empty((len(robots), len(s)))
     for i, v in enumerate(robots):
         if v == obs.robot:

@@ -92,7 +92,6 @@ def test_cost_function_prior_chooses_as_the_cost_function(w_info: float, w_prox:
     """With every cluster a candidate, the prior's best candidate is the cost function's cluster."""
     from agents.candidates import candidate_set
     from agents.navigation import Surveyor
-    from agents.policies.coordinated import goal_cells
     from agents.policies.cost_function import CostFunction
     from agents.scorer import cost_function_prior
     from world.maps import load_map, random_starts
@@ -113,7 +112,7 @@ def test_cost_function_prior_chooses_as_the_cost_function(w_info: float, w_prox:
             if c.count == 0:
                 break
             if sv.complete:
-                want = tuple(goal_cells(survey)[int(np.argmin(cf.scores(survey, claimed)))])
+                want = tuple(survey.goals[int(np.argmin(cf.scores(survey, claimed)))])
                 got = int(np.argmax((c.features @ prior)[: c.count]))
                 assert tuple(c.goals[got]) == want
                 checked += 1

@@ -21,11 +21,6 @@ EPS, TOL = 1e-3, 1e-9
 PAIR_MARGIN = 1e-3
 
 
-def goal_cells(s: Survey) -> np.ndarray:
-    """(k, 2) row/col of each cluster's nearest cell, the goal a robot would drive to (``s.goals``)."""
-    return s.goals
-
-
 def visibility_loss(targets: np.ndarray, claimed: list[Cell], sensor_range: float) -> np.ndarray:
     """Burgard's utility reduction: sum_j P(||t - goal_j||) for every target t, P(d) = max(0, 1 - d / range).
 
@@ -75,7 +70,7 @@ class Coordinated(Policy):
             while True:  # the k nearest clusters, k growing, until the winner is certain or all are known
                 if len(s) == 0:
                     return None
-                targets = goal_cells(s)
+                targets = s.goals
                 utility = 1.0 - visibility_loss(targets, claimed, self.sensor_range)
                 if sv.complete:
                     break
@@ -159,7 +154,7 @@ class CoordinatedAssignment(Policy):
         """The goal the assignment gives this robot on the full survey ``s``."""
         mates = sorted(v for v, p in obs.teammates.items() if obs.known[p] == FREE)
         robots = sorted([obs.robot, *mates])
-        targets = goal_cells(s)
+        targets = s.goals
         if len(s) == 1:  # assigned or not, the robot goes to the only cluster
             return cell_of(s.cluster_goal[0], obs.known.shape)
         claim = [self.w_claim * visibility_loss(targets, [g for u, g in obs.claimed.items() if u != v],

@@ -7,7 +7,7 @@ import numpy as np
 from agents.frontiers import disk_cells, unknown_within
 from agents.navigation import Survey, Surveyor
 from agents.policies.base import Decision, Observation, Policy
-from agents.policies.coordinated import goal_cells, visibility_loss
+from agents.policies.coordinated import visibility_loss
 from world.sensor import DEFAULT_RANGE
 
 
@@ -54,11 +54,11 @@ class CostFunction(Policy):
             if len(s) == 0:
                 return None
             best = int(np.argmin(self.scores(s, claimed)))
-            return self.go_along(sv, tuple(goal_cells(s)[best]))
+            return self.go_along(sv, tuple(s.goals[best]))
 
     def scores(self, s: Survey, claimed: list) -> np.ndarray:
         """cost(c) of every cluster of ``s``."""
-        goals = goal_cells(s)
+        goals = s.goals
         info = unknown_within(s.known, goals, self.sensor_range)
         prox = visibility_loss(goals, claimed, self.sensor_range)
         return s.cluster_cost - self.w_info * info + self.w_prox * prox
