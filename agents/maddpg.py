@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from agents.actor_numpy import NumpyActor
+from agents.adam import FusedAdam
 from agents.config import Config
 from agents.env import ExplorationEnv
 from agents.explore import ExploreConfig, Explorer, RunMap, run_in_turn
@@ -106,8 +107,8 @@ class Networks:
     critic: Critics
     actor_target: Actors
     critic_target: Critics
-    actor_opt: torch.optim.Optimizer
-    critic_opt: torch.optim.Optimizer
+    actor_opt: FusedAdam
+    critic_opt: FusedAdam
 
     PARTS = ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt")
 
@@ -119,11 +120,8 @@ def make_networks(cfg: Config, n: int, obs_dim: int, critic_in: int, critic_act:
     critic_t = Critics(n, critic_in, critic_act, cfg.hidden).to(device)
     actor_t.load_state_dict(actor.state_dict())
     critic_t.load_state_dict(critic.state_dict())
-    # fused: one kernel per step for all parameters (foreach on CUDA would do too).
-    fused = device.type in ("cpu", "cuda")
-    return Networks(actor, critic, actor_t, critic_t,
-                    torch.optim.Adam(actor.parameters(), lr=cfg.lr_actor, fused=fused),
-                    torch.optim.Adam(critic.parameters(), lr=cfg.lr_critic, fused=fused))
+    return Networks(actor, critic, actor_t, critic_t, FusedAdam(actor.parameters(), lr=cfg.lr_actor),
+                    FusedAdam(critic.parameters(), lr=cfg.lr_critic))
 
 
 def soft_update(target: torch.nn.Module, source: torch.nn.Module, tau: float) -> None:
@@ -131,6 +129,10 @@ def soft_update(target: torch.nn.Module, source: torch.nn.Module, tau: float) ->
     from the learner thread waits for the GIL)."""
     with torch.no_grad():
         torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
+
+
+def _nothing() -> None:
+    pass
 
 
 def wrap(a: np.ndarray) -> np.ndarray:
@@ -177,6 +179,7 @@ class Trainer:
     best_episode: int = -1
     runner: UpdateRunner | None = field(default=None, init=False)
     buffer_data: dict[str, torch.Tensor] | None = field(default=None, repr=False)  # see ReplayBuffer's ``data``
+    phase_hook: Callable[[], None] | None = field(default=None, init=False, repr=False)  # see :meth:`update`
 
     def __post_init__(self) -> None:
         torch.manual_seed(self.cfg.seed)
@@ -238,19 +241,24 @@ class Trainer:
 
         All robots in one pass: robot u's loss depends on slice u of the networks alone, so the
         summed loss gives each robot exactly its own gradient, as one update per robot would.
+        ``phase_hook`` (if set) runs before each of its four phases: a learner process sets its thread
+        count there (:class:`fleet.learner.ThreadSwitch`).
         """
-        cfg, nets = self.cfg, self.nets
+        cfg, nets, phase = self.cfg, self.nets, self.phase_hook or _nothing
+        phase()
         b = self.buffer.sample(cfg.batch_size, self.sample_rng)
         x, x_next = self.critic_input(b, False), self.critic_input(b, True)
         with torch.no_grad():
             next_actions = nets.actor_target(b["next_obs"].transpose(0, 1)).transpose(0, 1)  # (B, n)
             y = b["rewards"].T + cfg.gamma * (1.0 - b["done"]) * nets.critic_target(
                 x_next, self.critic_actions(next_actions))
+        phase()
         q = nets.critic(x, self.critic_actions(b["actions"]))
         critic_loss = ((q - y) ** 2).mean(dim=1)
         nets.critic_opt.zero_grad()
         critic_loss.sum().backward()
         nets.critic_opt.step()
+        phase()
 
         mine = nets.actor(b["obs"].transpose(0, 1))  # (n, B)
         if cfg.algo == "maddpg":  # robot u's critic sees the joint actions with u's replaced by its actor's
@@ -264,6 +272,7 @@ class Trainer:
         with torch.no_grad():
             x_part = nets.critic.first_x(x)
         actor_loss = -nets.critic.judge(x_part, joint).mean(dim=1)
+        phase()
         nets.actor_opt.zero_grad()
         actor_loss.sum().backward()
         nets.actor_opt.step()

@@ -453,6 +453,9 @@ def cmd_up(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    # Before torch loads OpenMP: idle OpenMP threads sleep instead of spinning, so that the learner process's
+    # second thread (fleet.learner.ThreadSwitch) leaves the core to the environments when it is not needed.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     from agents.actor_numpy import NumpyActor
     from agents.env import ExplorationEnv
     from agents.maddpg import CheckpointError, resolve_device, train

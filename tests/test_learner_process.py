@@ -217,3 +217,46 @@ def test_fleet_train_learns_the_same_in_a_learner_process_and_thread(tmp_path: P
         assert p.returncode == 0, p.stderr
     assert_same_outputs(tmp_path / "process", tmp_path / "thread")
     assert int(rows(tmp_path / "process")[-1]["updates"]) > 0
+
+
+def _updated_weights(threads: list[int]) -> list[torch.Tensor]:
+    """Room-sized networks after updates whose phases ran on the given thread counts, in turn."""
+    n, obs_dim, state_dim = 2, 2306, 2308
+    t = Trainer(Config(batch_size=50), n, obs_dim, state_dim)
+    rng = np.random.default_rng(0)
+    shapes = [(n, obs_dim), (state_dim,), (n,), (n,), (n, obs_dim), (state_dim,), ()]
+    t.buffer.add_block(*(rng.random((200, *s), dtype=np.float32) for s in shapes))
+    turn = iter(threads * 100)
+    t.phase_hook = lambda: torch.set_num_threads(next(turn))
+    before = torch.get_num_threads()
+    try:
+        for _ in range(6):
+            t.update()
+    finally:
+        torch.set_num_threads(before)
+    return [p.detach().clone() for part in (t.nets.actor, t.nets.critic) for p in part.parameters()]
+
+
+def test_an_update_does_not_depend_on_its_thread_count() -> None:
+    """What lets the learner process widen to every core whenever the parent waits (ThreadSwitch)."""
+    one = _updated_weights([1])
+    for schedule in ([2], [1, 2, 2, 1], [2, 1]):
+        assert all(torch.equal(a, b) for a, b in zip(one, _updated_weights(schedule), strict=True))
+
+
+def test_thread_switch_widens_while_the_parent_waits() -> None:
+    import ctypes
+
+    idle, before = ctypes.c_byte(0), torch.get_num_threads()
+    switch = learner.ThreadSwitch(idle, 1)
+    try:
+        switch()
+        assert torch.get_num_threads() == 1
+        idle.value = 1
+        switch()
+        assert torch.get_num_threads() == max(1, len(os.sched_getaffinity(0)))
+        idle.value = 0
+        switch()
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
