@@ -57,7 +57,8 @@ class Config:
     hidden: tuple[int, ...] = (128, 64)
     seed: int = 0
     torch_threads: int = field(default=1, metadata={
-        "help": "torch's threads (1: the other core steps the environments meanwhile)", "check": "positive"})
+        "help": "torch's threads while the environments step (1: the other core steps them; a learner process "
+                "uses every core while they wait)", "check": "positive"})
     device: str = field(default="cpu", metadata={
         "help": "where the networks learn (auto: cuda when a GPU is present)", "choices": list(DEVICES)})
     overlap: bool = field(default=True, metadata={  # a step's updates on a second thread while the environments step
