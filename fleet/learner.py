@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import io
-import os
 import signal
 import traceback
 from multiprocessing.connection import Connection
@@ -31,6 +30,7 @@ import torch
 import torch.multiprocessing as mp
 
 from agents.maddpg import Config, Trainer
+from fleet.workers import cores
 
 STOP_WAIT_S = 5.0  # how long close() waits for the child to stop before it is terminated
 
@@ -192,7 +192,7 @@ class ThreadSwitch:
 
     def __init__(self, idle: ctypes.c_byte, base: int) -> None:
         self.idle, self.base, self.now = idle, base, base
-        self.wide = max(base, len(os.sched_getaffinity(0)))
+        self.wide = max(base, cores())
 
     def __call__(self) -> None:
         want = self.wide if self.idle.value else self.base

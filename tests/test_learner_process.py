@@ -19,6 +19,7 @@ from agents.explore import RunMap, run_in_turn
 from agents.maddpg import Config, Trainer, train
 from fleet import learner
 from fleet.learner import LearnerError, ProcessLearner
+from fleet.workers import cores
 
 from .conftest import FLEET, open_room, small_env, wait_until
 
@@ -254,7 +255,7 @@ def test_thread_switch_widens_while_the_parent_waits() -> None:
         assert torch.get_num_threads() == 1
         idle.value = 1
         switch()
-        assert torch.get_num_threads() == max(1, len(os.sched_getaffinity(0)))
+        assert torch.get_num_threads() == max(1, cores())
         idle.value = 0
         switch()
         assert torch.get_num_threads() == 1
