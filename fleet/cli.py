@@ -541,8 +541,13 @@ def cmd_train(args: argparse.Namespace) -> int:
             else:
                 from fleet.learner import ProcessLearner
 
-                # the updates in a child process beside the environments (no GIL shared), unless told otherwise
-                runner = ProcessLearner if cfg.overlap and not args.learner_thread else None
+                # the updates in a child process beside the environments (no GIL shared), unless told otherwise;
+                # this fresh process runs torch on torch_threads only (train() sets them before its first op),
+                # so with one a forked learner may use every core while the environments wait for it
+                def process_learner(t):
+                    return ProcessLearner(t, widen=cfg.torch_threads == 1)
+
+                runner = process_learner if cfg.overlap and not args.learner_thread else None
                 trainer = train(cfg, env, eval_env, out, resume=args.resume, progress=progress, runner=runner,
                                 run_map=run_map)
             episodes, transitions, updates = trainer.episode, trainer.env_steps, trainer.updates

@@ -9,7 +9,8 @@ while the parent steps the environments, with the results of the learner thread:
   transitions into the buffer, the child samples them and writes its actors' weights back after every batch of
   updates (the parent's acting actors then take them, as with the thread);
 - while the parent waits for the updates (its environments stepped), the child runs them on every core
-  (:class:`ThreadSwitch`), on one thread (``torch_threads``) while the environments step;
+  (:class:`ThreadSwitch`), on one thread (``torch_threads``) while the environments step (a forked child
+  only when its parent says it never ran torch on more threads: ``fleet train`` does);
 - control messages are small tuples over a pipe; the learner state (every network, optimizer and the sampling
   RNG) crosses it as ``torch.save`` bytes, read with ``weights_only``, at the start and at every checkpoint.
 
@@ -51,10 +52,12 @@ def from_bytes(data: bytes) -> dict:
     return torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
 
 
-def start_method(device: torch.device) -> str:
-    """fork on the CPU: the child starts at once, torch already imported (spawn takes seconds); spawn for a GPU,
-    which a forked child cannot use."""
-    return "fork" if device.type == "cpu" else "spawn"
+def start_method(device: torch.device, threads: int = 1) -> str:
+    """fork on the CPU with one torch thread: the child starts at once, torch already imported (spawn takes
+    seconds); spawn for a GPU, which a forked child cannot use, and for more threads: GNU OpenMP keeps the
+    worker threads of this process's parallel regions, and a forked child's own parallel regions wait forever
+    for workers that were not forked."""
+    return "fork" if device.type == "cpu" and threads == 1 else "spawn"
 
 
 def settle(device: torch.device) -> None:
@@ -66,15 +69,19 @@ def settle(device: torch.device) -> None:
 class ProcessLearner:
     """Runs one trainer's updates in a child process (an :class:`agents.maddpg.UpdateRunner`)."""
 
-    def __init__(self, trainer: Trainer) -> None:
+    def __init__(self, trainer: Trainer, widen: bool = False) -> None:
+        """``widen``: the caller's word that this process has run torch on one thread only (no OpenMP workers
+        for a forked child to wait for, see :func:`start_method`), so that a forked child may run on every
+        core while this process waits (:class:`ThreadSwitch`); a spawned child always may."""
         self.trainer = trainer
         buffer, actor = shared_tensors(trainer)
-        ctx = mp.get_context(start_method(trainer.device))
+        ctx = mp.get_context(start_method(trainer.device, trainer.cfg.torch_threads))
         self.conn, child_end = ctx.Pipe()
         self.idle = ctx.RawValue("b", 0)  # 1 while this process waits for the child (see ThreadSwitch)
+        self.widens = widen or ctx.get_start_method() == "spawn"
         self.process = ctx.Process(target=serve, name="learner", daemon=True,
                                    args=(child_end, self.conn, trainer.cfg, trainer.n, trainer.obs_dim,
-                                         trainer.state_dim, buffer, actor, self.idle))
+                                         trainer.state_dim, buffer, actor, self.idle if self.widens else None))
         self.process.start()
         child_end.close()  # the child holds the only copy: its death closes the pipe
         try:
@@ -162,16 +169,18 @@ def shared_tensors(trainer: Trainer) -> tuple[dict[str, torch.Tensor], list[torc
 
 
 def serve(conn: Connection, parent_end: Connection, cfg: Config, n: int, obs_dim: int, state_dim: int,
-          buffer: dict[str, torch.Tensor], actor: list[torch.Tensor], idle: ctypes.c_byte) -> None:
+          buffer: dict[str, torch.Tensor], actor: list[torch.Tensor], idle: ctypes.c_byte | None) -> None:
     """The child: a trainer of its own on the shared buffer, answering the parent until told to stop or the
-    parent is gone; ``idle`` (a shared byte) is 1 while the parent waits for its updates."""
+    parent is gone; ``idle`` (a shared byte) is 1 while the parent waits for its updates (``None``: the child
+    keeps ``torch_threads``)."""
     parent_end.close()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent stops us
     torch.set_num_threads(cfg.torch_threads)
     torch.set_flush_denormal(True)  # as the learner thread runs (agents.maddpg.flushed_denormals)
     try:
         trainer = Trainer(cfg, n, obs_dim, state_dim, buffer_data=buffer)
-        trainer.phase_hook = ThreadSwitch(idle, cfg.torch_threads)
+        if idle is not None:
+            trainer.phase_hook = ThreadSwitch(idle, cfg.torch_threads)
         while answer(conn, trainer, actor):
             pass
     except (EOFError, BrokenPipeError):

@@ -70,7 +70,7 @@ def test_process_learner_gives_the_learner_threads_results(tmp_path: Path) -> No
 
 def test_process_learner_spawned_gives_the_same_results(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """A spawned child (as for a GPU: the tensors cross by their shared-memory handles) learns the same."""
-    monkeypatch.setattr(learner, "start_method", lambda device: "spawn")
+    monkeypatch.setattr(learner, "start_method", lambda device, threads=1: "spawn")
     run(tmp_path / "thread", None, episodes=2)
     run(tmp_path / "spawn", ProcessLearner, episodes=2)
     assert_same_outputs(tmp_path / "thread", tmp_path / "spawn")
@@ -261,3 +261,30 @@ def test_thread_switch_widens_while_the_parent_waits() -> None:
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
+
+
+def test_more_torch_threads_spawn_the_learner_and_train() -> None:
+    """A forked child's OpenMP regions on more than one thread would wait forever for the parent's workers:
+    with --torch-threads 2 the learner is spawned, and training ends (it hung before)."""
+    assert learner.start_method(torch.device("cpu"), 1) == "fork"
+    assert learner.start_method(torch.device("cpu"), 2) == "spawn"
+    assert learner.start_method(torch.device("cuda"), 1) == "spawn"
+
+
+def test_fleet_train_with_two_torch_threads_finishes(tmp_path: Path) -> None:
+    p = subprocess.run([*FLEET, "train", "--map", "office", "--episodes", "2", "--envs", "2", "--max-steps", "6",
+                        "--batch-size", "8", "--eval-every", "2", "--eval-episodes", "1", "--quiet", "--torch-threads",
+                        "2", "--out", str(tmp_path)], capture_output=True, text=True, timeout=240)
+    assert p.returncode == 0, p.stderr
+    assert int(rows(tmp_path)[-1]["updates"]) > 0
+
+
+def test_a_forked_learner_widens_only_when_told() -> None:
+    """Library callers (a process that may hold OpenMP workers, like this test run) get a one-thread child."""
+    for widen in (False, True):
+        t = filled_trainer()
+        runner = learner.ProcessLearner(t, widen=widen)
+        try:
+            assert runner.widens is widen
+        finally:
+            runner.close()
