@@ -263,15 +263,16 @@ def test_thread_switch_widens_while_the_parent_waits() -> None:
         torch.set_num_threads(before)
 
 
-def test_more_torch_threads_spawn_the_learner_and_train() -> None:
+def test_more_torch_threads_spawn_the_learner() -> None:
     """A forked child's OpenMP regions on more than one thread would wait forever for the parent's workers:
-    with --torch-threads 2 the learner is spawned, and training ends (it hung before)."""
+    with more than one torch thread (or a GPU) the learner is spawned."""
     assert learner.start_method(torch.device("cpu"), 1) == "fork"
     assert learner.start_method(torch.device("cpu"), 2) == "spawn"
     assert learner.start_method(torch.device("cuda"), 1) == "spawn"
 
 
 def test_fleet_train_with_two_torch_threads_finishes(tmp_path: Path) -> None:
+    """It hung before the learner was spawned for more threads."""
     p = subprocess.run([*FLEET, "train", "--map", "office", "--episodes", "2", "--envs", "2", "--max-steps", "6",
                         "--batch-size", "8", "--eval-every", "2", "--eval-episodes", "1", "--quiet", "--torch-threads",
                         "2", "--out", str(tmp_path)], capture_output=True, text=True, timeout=240)
