@@ -305,7 +305,7 @@ class World:
             near = ((pos[:, None, :] - pos[None, :, :]) ** 2).sum(-1) <= cfg.comm_range**2
         near &= up[:, None] & up[None, :]
         np.fill_diagonal(near, True)
-        from scipy.sparse.csgraph import connected_components  # here: only degraded links need it (0.1 s to import)
+        from scipy.sparse.csgraph import connected_components  # here: only degraded links need it (0.2 s to import)
 
         _, groups = connected_components(near, directed=False)
         return groups.astype(np.int64)
