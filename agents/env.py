@@ -224,37 +224,10 @@ class ExplorationEnv(ParallelEnv):
         """
         w = self.world
         cfg = self.config
-        # Plain lists of cells: indexing them per move costs far less than numpy rows.
-        cells: list[list | None] = [None if p is None else np.asarray(p).tolist() for p in paths]
-        rejected = [0] * w.n
         known_before = w.metrics.known
-        gain = [0] * w.n
-        seen_again = [0] * w.n
         dist0 = w.metrics.distance.copy()
-        moves = 0
-        index = [1] * w.n
-        while moves < cfg.max_moves:
-            targets = [None if p is None or index[u] >= len(p) else p[index[u]] for u, p in enumerate(cells)]
-            moved = False
-            for u, sensed in enumerate(w.move_all(targets)):
-                if targets[u] is None:
-                    continue
-                if sensed is None:  # not a legal step: that robot's path ends here
-                    cells[u] = None
-                    rejected[u] += 1
-                    continue
-                index[u] += 1
-                moved = True
-                gain[u] += sensed.anyone
-                # Cells new to u's own observations that someone had already explored: the
-                # robot's share of the overlap S_o counts.
-                seen_again[u] += sensed.own - sensed.anyone
-            if not moved:
-                break
-            w.end_step()
-            moves += 1
-            if w.coverage >= cfg.target_coverage:
-                break
+        walk = w.walk(paths, cfg.max_moves, cfg.target_coverage)
+        gain, seen_again, rejected, moves = walk.gain, walk.seen_again, walk.rejected, walk.steps
         self.steps += 1
         d = np.maximum(w.metrics.distance - dist0, 1.0)
         rewards = np.array(gain, dtype=float) / d - cfg.penalty * np.array(seen_again, dtype=float) / d

@@ -302,3 +302,37 @@ def test_move_all_equals_moves_one_by_one() -> None:
         one.end_step()
         batch.end_step()
         assert_same_world(one, batch)
+
+
+def test_walk_kernel_equals_the_step_by_step_walk() -> None:
+    """``World.walk`` in one kernel call (fusion every step, perfect links) gives what ``move_all`` and
+    ``end_step`` one step at a time give: paths of every length, refused moves (a wall, a jump, a robot that
+    is not alive), robots without a path, the step limit and the coverage target."""
+    truth = GroundTruth(generate_indoor(100, 120, 13), 0.1, "generated13")
+    starts = random_starts(truth, 3, np.random.default_rng(7))
+    kernel, steps = World(truth, starts), World(truth, starts)
+    rng = np.random.default_rng(8)
+    refused = stopped_at_target = 0
+    for walk_no in range(80):
+        if walk_no == 30:
+            for w in (kernel, steps):
+                w.remove(2)
+        paths = []
+        for r, c in kernel.poses:
+            if rng.random() < 0.15:
+                paths.append(None)
+                continue
+            cells = [(r, c)]
+            for k in rng.integers(0, len(MOVES), int(rng.integers(0, 14))):
+                jump = 2 if rng.random() < 0.03 else 1
+                cells.append((cells[-1][0] + int(MOVES[k][0]) * jump, cells[-1][1] + int(MOVES[k][1]) * jump))
+            paths.append(np.array(cells, dtype=np.int64))
+        max_moves = int(rng.integers(1, 12))
+        target = 1.0 if walk_no < 60 else kernel.coverage + 0.002  # late walks stop at the coverage target
+        a = kernel.walk(paths, max_moves, target)
+        b = steps._walk_steps(paths, max_moves, target)
+        assert a == b, walk_no
+        assert_same_world(kernel, steps)
+        refused += sum(a.rejected)
+        stopped_at_target += target < 1.0 and a.steps < max_moves and kernel.coverage >= target
+    assert refused > 20 and stopped_at_target > 0

@@ -85,6 +85,7 @@ def test_reward_matches_eq3_on_a_hand_checked_step() -> None:
         return out
 
     w.move_all = move_all
+    w.walk = w._walk_steps  # the step-by-step walk, through the hook (the kernel walks in one call)
     _, rew, *_ = env.step({"robot_0": np.array([0.0], np.float32), "robot_1": np.array([math.pi], np.float32)})
     d = np.maximum(w.metrics.distance - dist0, 1.0)
     expected = gains / d - 2.0 * overlaps / d

@@ -41,6 +41,9 @@ lib.sc_fuse.argtypes = [_P, _I, _P, _P, _P, _I, _I, _U8, _P]
 lib.sc_fuse.restype = None
 lib.sc_move_all.argtypes = [ctypes.POINTER(ScanArgs), _P, _I, _I, _I, _P, _P, _P, _P, _P, _P, _P, _P, _P]
 lib.sc_move_all.restype = None
+lib.sc_walk.argtypes = [ctypes.POINTER(ScanArgs), _P, _I, _I, _I, _P, _P, _P, _I, _I, ctypes.c_double, ctypes.c_double,
+                        *[_P] * 20]
+lib.sc_walk.restype = _I
 
 
 def _check(dtype: type, *arrays: np.ndarray) -> None:

@@ -168,3 +168,67 @@ void sc_move_all(const sc_scan_args *a, const uint8_t *free, int64_t h, int64_t 
                             counts + 2 * u);
     }
 }
+
+/* Every robot walks its path, one cell a step, as World.move_all and World.end_step in a loop would with fusion
+ * every step over perfect links (the training environment's decision): at each step every robot u that has
+ * cells left on its path and has not been refused moves to the next one, in id order (refused, if it is not
+ * alive or the move is not one legal step: rejected[u] = 1 and its path ends there), senses there (its cells
+ * written at `fusing`, one robot after the other, for the step's fusion), and its distance, moves, observed
+ * cells, the known count, map version, gain (cells new to anyone) and seen_again (new to it, not to anyone)
+ * grow as World.move_all books them; then the step's new cells are fused (sc_fuse) and the step recorded:
+ * every robot's distance at step_distance[t * n + u], the known count, the observed cells' sum and robot 0's
+ * moves. The walk stops when no robot moved, after `max_moves` steps, or once known / n_explorable reaches
+ * `target`. `path` holds every robot's cells as (row, col) pairs, robot u's from offsets[u] to offsets[u + 1]
+ * (its first the cell it stands on); poses[u] is where robot u stands, walked[u] how many cells it went (both
+ * updated). Returns the number of steps. */
+int64_t sc_walk(const sc_scan_args *a, const uint8_t *free, int64_t h, int64_t w, int64_t n, const int64_t *path,
+                const int64_t *offsets, const uint8_t *alive, int64_t max_moves, int64_t n_explorable, double target,
+                double diagonal, uint8_t *local, uint8_t *mine, uint8_t *any, const uint8_t *truth, uint8_t *fused,
+                int64_t *fusing, int64_t *map_version, int64_t *poses, int64_t *walked, int64_t *rejected,
+                int64_t *gain, int64_t *seen_again, double *distance, int64_t *moves, int64_t *observed,
+                int64_t *known, double *step_distance, int64_t *step_known, int64_t *step_observed,
+                int64_t *step_moves0) {
+    int64_t hw = h * w, steps = 0;
+    while (steps < max_moves) {
+        int moved = 0;
+        int64_t k = 0;
+        for (int64_t u = 0; u < n; u++) {
+            int64_t i = offsets[u] + 1 + walked[u];
+            if (rejected[u] || i >= offsets[u + 1]) continue;
+            int64_t *from = poses + 2 * u;
+            int64_t r = path[2 * i], c = path[2 * i + 1];
+            if (!alive[u] || !valid_move(free, h, w, from[0], from[1], r, c)) {
+                rejected[u] = 1;
+                continue;
+            }
+            int64_t counts[2];
+            int64_t base = (r + a->range) * a->row_stride + c + a->range;
+            int64_t got = sc_sense(a, base, r * w + c, local + u * hw, mine + u * hw, any, fusing + k, counts);
+            k += got;
+            distance[u] += (from[0] != r && from[1] != c) ? diagonal : 1.0;
+            moves[u] += 1;
+            observed[u] += counts[0];
+            *known += counts[1];
+            map_version[u] += got > 0;
+            gain[u] += counts[1];
+            seen_again[u] += counts[0] - counts[1];
+            from[0] = r;
+            from[1] = c;
+            walked[u] += 1;
+            moved = 1;
+        }
+        if (!moved) break;
+        if (k) sc_fuse(fusing, k, truth, fused, local, n, hw, a->unknown_value, map_version);
+        int64_t seen = 0;
+        for (int64_t u = 0; u < n; u++) {
+            step_distance[steps * n + u] = distance[u];
+            seen += observed[u];
+        }
+        step_known[steps] = *known;
+        step_observed[steps] = seen;
+        step_moves0[steps] = moves[0];
+        steps++;
+        if ((double)*known / (double)n_explorable >= target) break;
+    }
+    return steps;
+}

@@ -77,12 +77,17 @@ class MetricsTracker:
 
     def record(self, step: int) -> None:
         """Append the curve point of ``step`` and note the first time each threshold is reached."""
-        cov, d = self.coverage, self.total_distance
-        self.curve.append((step, d, cov))
+        self.record_point(step, self.total_distance, self.known, int(self.cells_observed.sum()), int(self.moves[0]))
+
+    def record_point(self, step: int, distance: float, known: int, observed: int, robot0_moves: int) -> None:
+        """:meth:`record` from the counts as they were at ``step`` (the world's walk kernel keeps them per step):
+        the summed distance, the known cells, the cells observed summed over robots, robot 0's moves."""
+        cov = known / self.n_explorable
+        self.curve.append((step, distance, cov))
         for th in THRESHOLDS:
             if th not in self.reached and cov >= th:
-                self.reached[th] = {"distance": d, "step": step, "robot0_moves": int(self.moves[0]),
-                                    "overlap": self.overlap}
+                self.reached[th] = {"distance": distance, "step": step, "robot0_moves": robot0_moves,
+                                    "overlap": (observed - known) / known if known else 0.0}
 
     def state(self) -> dict[str, np.ndarray]:
         """Everything needed to continue counting, as plain arrays (see :meth:`restore`)."""

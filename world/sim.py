@@ -23,7 +23,7 @@ from typing import NamedTuple
 import numpy as np
 
 from world._native import address, lib
-from world.grid import UNKNOWN, Cell, step_length
+from world.grid import SQRT2, UNKNOWN, Cell, step_length
 from world.maps import GroundTruth, check_starts
 from world.metrics import MetricsTracker
 from world.sensor import DEFAULT_RANGE, Sensor
@@ -54,6 +54,21 @@ class Sensed(NamedTuple):
     gained: int
     own: int
     anyone: int
+
+
+@dataclass
+class Walk:
+    """What :meth:`World.walk` did: the steps taken, and per robot the cells it revealed first (``gain``), those
+    new to it that someone had already seen (``seen_again``), and whether its path was refused (``rejected``)."""
+
+    steps: int
+    gain: list[int]
+    seen_again: list[int]
+    rejected: list[int]
+
+    @staticmethod
+    def empty(n: int) -> Walk:
+        return Walk(0, [0] * n, [0] * n, [0] * n)
 
 
 class _Buffers:
@@ -215,6 +230,84 @@ class World:
         if period and self.steps % period == 0:
             self._fuse()
         self.metrics.record(self.steps)
+
+    def walk(self, paths: Sequence[np.ndarray | None], max_moves: int, target_coverage: float) -> Walk:
+        """Every robot follows its path (``path[0]`` is where it stands), one cell a step, all robots a step at a
+        time, as :meth:`move_all` and :meth:`end_step` in turn would; a move that is not one legal step (or a
+        robot not alive) ends that robot's path there. Stops when no robot moved, after ``max_moves`` steps, or
+        once the coverage reaches ``target_coverage``.
+
+        Fusing every step over perfect links (what training runs), the whole walk is one kernel call: the
+        environments' decisions walk about ten cells each, and a step's Python costs more than its sensing."""
+        if self.config.fusion_period == 1 and not self.config.degraded and not self.track_changes \
+                and not any(self._pending):
+            return self._walk_kernel(paths, max_moves, target_coverage)
+        return self._walk_steps(paths, max_moves, target_coverage)
+
+    def _walk_steps(self, paths: Sequence[np.ndarray | None], max_moves: int, target_coverage: float) -> Walk:
+        """:meth:`walk` one :meth:`move_all` and :meth:`end_step` at a time (any configuration)."""
+        cells: list[list | None] = [None if p is None else np.asarray(p).tolist() for p in paths]
+        walk = Walk.empty(self.n)
+        index = [1] * self.n
+        while walk.steps < max_moves:
+            targets = [None if p is None or index[u] >= len(p) else p[index[u]] for u, p in enumerate(cells)]
+            moved = False
+            for u, sensed in enumerate(self.move_all(targets)):
+                if targets[u] is None:
+                    continue
+                if sensed is None:
+                    cells[u] = None
+                    walk.rejected[u] += 1
+                    continue
+                index[u] += 1
+                moved = True
+                walk.gain[u] += sensed.anyone
+                walk.seen_again[u] += sensed.own - sensed.anyone
+            if not moved:
+                break
+            self.end_step()
+            walk.steps += 1
+            if self.coverage >= target_coverage:
+                break
+        return walk
+
+    def _walk_kernel(self, paths: Sequence[np.ndarray | None], max_moves: int, target_coverage: float) -> Walk:
+        """:meth:`walk` in one ``sc_walk`` call, then the poses, trails and coverage curve booked as
+        :meth:`move_all` and :meth:`end_step` book them."""
+        n, m, buf = self.n, self.metrics, self._kernel_buffers()
+        lengths = [0 if p is None else len(p) for p in paths]
+        flat = np.zeros((max(sum(lengths), 1), 2), dtype=np.int64)
+        offsets = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(lengths, out=offsets[1:])
+        for u, p in enumerate(paths):
+            if lengths[u]:
+                flat[offsets[u]: offsets[u + 1]] = p
+        poses = np.asarray(self.poses, dtype=np.int64)
+        walked, rejected, gain, seen_again = (np.zeros(n, dtype=np.int64) for _ in range(4))
+        known = np.array([m.known], dtype=np.int64)
+        alive = self.alive.astype(np.uint8)
+        rows = max(int(max_moves), 0)
+        step_distance = np.empty((rows, n))
+        step_known, step_observed, step_moves0 = (np.empty(rows, dtype=np.int64) for _ in range(3))
+        steps = lib.sc_walk(self.scanner._args, buf.move_args[0], *self.shape, n, flat.ctypes.data,
+                            offsets.ctypes.data, alive.ctypes.data, rows, int(m.n_explorable),
+                            float(target_coverage), SQRT2, buf.move_args[6], buf.move_args[7], buf.move_args[8],
+                            buf.fuse_args[0], buf.fuse_args[1], buf.fusing_at, buf.fuse_args[-1],
+                            poses.ctypes.data, walked.ctypes.data, rejected.ctypes.data, gain.ctypes.data,
+                            seen_again.ctypes.data, address(np.float64, m.distance), address(np.int64, m.moves),
+                            address(np.int64, m.cells_observed), known.ctypes.data, step_distance.ctypes.data,
+                            step_known.ctypes.data, step_observed.ctypes.data, step_moves0.ctypes.data)
+        m.known = int(known[0])
+        for u in range(n):
+            if walked[u]:
+                trail = flat[offsets[u] + 1: offsets[u] + 1 + walked[u]].tolist()
+                self.trails[u].extend(map(tuple, trail))
+                self.poses[u] = tuple(trail[-1])
+        totals = step_distance[:steps].sum(axis=1).tolist()
+        for t in range(steps):
+            self.steps += 1
+            m.record_point(self.steps, totals[t], int(step_known[t]), int(step_observed[t]), int(step_moves0[t]))
+        return Walk(steps, gain.tolist(), seen_again.tolist(), rejected.tolist())
 
     def state(self) -> dict[str, np.ndarray]:
         """The world's state as plain arrays (for :meth:`restore`): maps, poses, trails, metrics.
