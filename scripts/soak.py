@@ -42,6 +42,7 @@ def main() -> int:
     p.add_argument("--map", default="campus")
     p.add_argument("--speed", type=float, default=3.0, help="cells per second per robot")
     p.add_argument("--kill-every", type=float, default=60.0)
+    p.add_argument("--warmup", type=float, default=30.0, help="seconds before memory is first read and kills begin")
     p.add_argument("--max-growth-mb", type=float, default=30.0)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
@@ -59,7 +60,7 @@ def main() -> int:
                 print(fleet.stderr.read(), file=sys.stderr)
                 return 1
             time.sleep(0.2)
-        time.sleep(30.0)  # steady state: every robot has started and warmed up
+        time.sleep(args.warmup)  # steady state: every robot has started and warmed up
         info = json.loads((out / "fleet.json").read_text())
         start_mem = {name: rss_mb(pid) for name, pid in info["pids"].items()}
         t0, kills, joins, joiners = time.monotonic(), [], 0, []
@@ -92,7 +93,7 @@ def main() -> int:
     wall = m["wall_s"]
     print(f"soak: {args.map} {m['map_shape']}, {args.robots} robots at {args.speed} cells/s, free-running, "
           f"{wall / 60:.1f} min; {len(kills)} kills, {joins} rejoins; coverage {m['coverage']:.1%}")
-    print("| process | RSS after 30 s MB | RSS at end MB | growth MB |")
+    print(f"| process | RSS after {args.warmup:g} s MB | RSS at end MB | growth MB |")
     print("|---|---|---|---|")
     worst = 0.0
     for name, start in start_mem.items():

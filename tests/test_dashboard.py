@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import signal
 import socket
 import subprocess
 import time
@@ -209,6 +210,7 @@ def test_dashboard_in_a_headless_browser(tmp_path: Path) -> None:
         driver.save_screenshot(str(tmp_path / "dashboard.png"))
         driver.find_element(By.CSS_SELECTOR, 'button.kill[data-robot="2"]').click()
         wait.until(lambda d: len(d.find_elements(By.CSS_SELECTOR, "button.kill")) == 2)  # robot 2 shown dead
+        fleet.send_signal(signal.SIGINT)  # the page has shown all it must; Ctrl-C ends the run with its results
         out, err = fleet.communicate(timeout=120)
     finally:
         driver.quit()

@@ -209,12 +209,24 @@ def clean(tmp_path_factory: pytest.TempPathFactory, room_yaml: Path) -> tuple[di
     return run, (tmp / "clean" / "trajectories.csv").read_text()
 
 
+SHORT = ("--target-coverage", "0.5")  # the slow and lossy links delay every step: a third of room's run shows it
+
+
+@pytest.fixture(scope="module")
+def clean_short(tmp_path_factory: pytest.TempPathFactory, room_yaml: Path) -> tuple[dict, str]:
+    """A run of room to half its coverage with no link in between: the reference of the slow and lossy runs."""
+    tmp = tmp_path_factory.mktemp("clean_short")
+    run = up(tmp, room_yaml, "clean", *SHORT)
+    assert run["reason"] == "coverage" and 100 < run["steps"] < 250
+    return run, (tmp / "clean" / "trajectories.csv").read_text()
+
+
 @pytest.mark.slow
 @pytest.mark.e2e
 def test_lockstep_behind_a_slow_link_equals_the_clean_run(tmp_path: Path, room_yaml: Path,
-                                                          clean: tuple[dict, str]) -> None:
-    clean, clean_trajectories = clean
-    slow = up(tmp_path, room_yaml, "slow", "--link", "delay 10ms jitter 3ms")
+                                                          clean_short: tuple[dict, str]) -> None:
+    clean, clean_trajectories = clean_short
+    slow = up(tmp_path, room_yaml, "slow", "--link", "delay 10ms jitter 3ms", *SHORT)
     for k in COMPARED:
         assert clean[k] == slow[k], k
     assert clean_trajectories == (tmp_path / "slow" / "trajectories.csv").read_text()
@@ -266,9 +278,9 @@ def test_a_partition_past_the_lease_takes_the_robot_out_and_it_rejoins_as_itself
 @pytest.mark.slow
 @pytest.mark.e2e
 def test_lockstep_under_heavy_loss_equals_the_clean_run(tmp_path: Path, room_yaml: Path,
-                                                        clean: tuple[dict, str]) -> None:
-    clean, clean_trajectories = clean
-    lossy = up(tmp_path, room_yaml, "lossy", "--link", "loss 20%")
+                                                        clean_short: tuple[dict, str]) -> None:
+    clean, clean_trajectories = clean_short
+    lossy = up(tmp_path, room_yaml, "lossy", "--link", "loss 20%", *SHORT)
     for k in COMPARED:  # QUIC retransmits what the relay drops: every tick and action arrives, only later
         assert clean[k] == lossy[k], k
     assert clean_trajectories == (tmp_path / "lossy" / "trajectories.csv").read_text()

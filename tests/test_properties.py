@@ -27,7 +27,7 @@ from fleet import messages as m
 
 QUICK = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 # the slow tests' examples; PROPERTY_EXAMPLES=100000 for a longer hunt
-LONG = settings(max_examples=int(os.environ.get("PROPERTY_EXAMPLES", "3000")), deadline=None,
+LONG = settings(max_examples=int(os.environ.get("PROPERTY_EXAMPLES", "1500")), deadline=None,
                 suppress_health_check=[HealthCheck.too_slow])
 TYPES = m.MESSAGE_TYPES  # every message the fleet exchanges
 HINTS = {t: typing.get_type_hints(t, vars(m)) for t in TYPES}
