@@ -45,6 +45,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from agents.adam import FusedAdam
 from agents.candidates import FEATURES, N_FEATURES, Candidates, observe
 from agents.config import ScorerConfig
 from agents.env import ExplorationEnv
@@ -134,23 +135,37 @@ class ScorerNet(nn.Module):
 
 
 class ScorerCritics(nn.Module):
-    """Q_u(s, a_1..a_n) for every robot u: state (B, S), actions (B, n, F) -> (n, B)."""
+    """Q_u(s, a_1..a_n) for every robot u: state (B, S), actions (B, n, F) -> (n, B).
+
+    The first layer reads the state and the actions, in that order, as one input; :meth:`state_part` and
+    :meth:`judge` split it into its state rows and its action rows (the same layer), so that the actor
+    update, whose gradient reaches the actions only, computes no gradient through the state's rows.
+    """
 
     def __init__(self, n: int, state_dim: int, n_features: int, hidden: tuple[int, ...] = (128, 64)) -> None:
         super().__init__()
-        self.n = n
+        self.n, self.state_dim = n, state_dim
         sizes = [state_dim + n * n_features, *hidden, 1]
         self.layers = nn.ModuleList(Linears(n, a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
 
     def forward(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         x = torch.cat([state, actions.flatten(1)], dim=-1)
-        return self.judge(x.unsqueeze(0).expand(self.n, *x.shape))
+        return self._rest(self.layers[0](x.unsqueeze(0).expand(self.n, *x.shape)))
 
-    def judge(self, x: torch.Tensor) -> torch.Tensor:
-        """Q from per-robot inputs (n, B, S + n F) (each robot's own joint action)."""
-        for layer in self.layers[:-1]:
-            x = torch.relu(layer(x))
-        return self.layers[-1](x).squeeze(-1)
+    def state_part(self, state: torch.Tensor) -> torch.Tensor:
+        """The first layer's state rows and bias applied to the state (B, S): (n, B, hidden)."""
+        first = self.layers[0]
+        return torch.baddbmm(first.bias, state.unsqueeze(0).expand(self.n, *state.shape),
+                             first.weight[:, :self.state_dim])
+
+    def judge(self, state_part: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Q from :meth:`state_part` and per-robot joint actions (n, B, n F) (each robot's own joint action)."""
+        return self._rest(state_part + torch.bmm(actions, self.layers[0].weight[:, self.state_dim:]))
+
+    def _rest(self, x: torch.Tensor) -> torch.Tensor:
+        for layer in self.layers[1:]:
+            x = layer(torch.relu(x))
+        return x.squeeze(-1)
 
 
 def soft_choice(scores: torch.Tensor, features: torch.Tensor, temperature: float) -> torch.Tensor:
@@ -197,8 +212,8 @@ class ScorerTrainer:
         self.critic_target = ScorerCritics(n, state_dim, f, cfg.hidden).to(self.device)
         self.actor_target.load_state_dict(self.actor.state_dict())
         self.critic_target.load_state_dict(self.critic.state_dict())
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_actor)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr_critic)
+        self.actor_opt = FusedAdam(self.actor.parameters(), lr=cfg.lr_actor)
+        self.critic_opt = FusedAdam(self.critic.parameters(), lr=cfg.lr_critic)
         self.buffer = Buffer(cfg.buffer_size, {
             "state": (state_dim,), "feats": (n, k, f), "mask": (n, k), "action": (n, f), "rewards": (n,),
             "next_state": (state_dim,), "next_feats": (n, k, f), "next_mask": (n, k), "done": (),
@@ -236,11 +251,13 @@ class ScorerTrainer:
         mine = soft_choice(self.actor(b["feats"], mask), b["feats"], cfg.temperature)  # (B, n, F)
         eye = self._eye[:, None, :, None]  # robot u's critic: u's action relaxed, the others' executed
         joint = b["action"].unsqueeze(0) * (1.0 - eye) + mine.unsqueeze(0) * eye  # (n, B, n, F)
-        x = torch.cat([b["state"].unsqueeze(0).expand(self.n, *b["state"].shape), joint.flatten(2)], dim=-1)
         for p in self.critic.parameters():
             p.requires_grad_(False)
+        with torch.no_grad():
+            state_part = self.critic.state_part(b["state"])
         weight = b["decided"].T  # (n, B): robot u's actor learns where u chose (every state with decide="step")
-        actor_loss = -(self.critic.judge(x) * weight).sum(dim=1) / weight.sum(dim=1).clamp(min=1.0)
+        actor_loss = -(self.critic.judge(state_part, joint.flatten(2)) * weight).sum(dim=1) / \
+            weight.sum(dim=1).clamp(min=1.0)
         self.actor_opt.zero_grad()
         actor_loss.sum().backward()
         self.actor_opt.step()
