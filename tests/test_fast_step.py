@@ -336,3 +336,17 @@ def test_walk_kernel_equals_the_step_by_step_walk() -> None:
         refused += sum(a.rejected)
         stopped_at_target += target < 1.0 and a.steps < max_moves and kernel.coverage >= target
     assert refused > 20 and stopped_at_target > 0
+
+
+def test_bench_env_step_measures_real_steps() -> None:
+    """``scripts/bench_env_step.py`` steps real environments in a fresh process and prints its table."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "scripts" / "bench_env_step.py"
+    p = subprocess.run([sys.executable, str(script), "--map", "office", "--envs", "2", "--steps", "5", "--repeats",
+                        "1"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    row = p.stdout.strip().splitlines()[-1].split("|")
+    assert row[1].strip() == "this checkout" and float(row[2]) > 0 and float(row[3]) == float(row[2])
