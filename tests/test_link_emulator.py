@@ -204,8 +204,12 @@ def up(tmp: Path, room_yaml: Path, name: str, *args: str) -> dict:
 def clean(tmp_path_factory: pytest.TempPathFactory, room_yaml: Path) -> tuple[dict, str]:
     """One run of room with no link in between (its metrics and trajectories), the reference of the lossy,
     slow and partitioned runs: run once for all of them."""
-    tmp = tmp_path_factory.mktemp("clean")
-    run = up(tmp, room_yaml, "clean")
+    return reference_run(tmp_path_factory.mktemp("clean"), room_yaml)
+
+
+def reference_run(tmp: Path, room_yaml: Path, *args: str) -> tuple[dict, str]:
+    """A run of room with no link in between: its result and trajectories."""
+    run = up(tmp, room_yaml, "clean", *args)
     return run, (tmp / "clean" / "trajectories.csv").read_text()
 
 
@@ -215,10 +219,9 @@ SHORT = ("--target-coverage", "0.5")  # the slow and lossy links delay every ste
 @pytest.fixture(scope="module")
 def clean_short(tmp_path_factory: pytest.TempPathFactory, room_yaml: Path) -> tuple[dict, str]:
     """A run of room to half its coverage with no link in between: the reference of the slow and lossy runs."""
-    tmp = tmp_path_factory.mktemp("clean_short")
-    run = up(tmp, room_yaml, "clean", *SHORT)
+    run, trajectories = reference_run(tmp_path_factory.mktemp("clean_short"), room_yaml, *SHORT)
     assert run["reason"] == "coverage" and 100 < run["steps"] < 250
-    return run, (tmp / "clean" / "trajectories.csv").read_text()
+    return run, trajectories
 
 
 @pytest.mark.slow

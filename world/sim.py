@@ -94,12 +94,17 @@ class _Buffers:
         self.n_new = np.zeros(n, dtype=np.int64)
         self.counts = np.zeros((n, 2), dtype=np.int64)
         self.status = np.zeros(n, dtype=np.uint8)
-        self.move_args = (address(np.bool_, world._free), *world.shape, n, self.moves.ctypes.data, self.has.ctypes.data,
+        free_at, truth_at, fused_at = address(np.bool_, world._free), address(np.uint8, world._truth_flat), \
+            address(np.uint8, fused)
+        version_at = address(np.int64, version)
+        self.move_args = (free_at, *world.shape, n, self.moves.ctypes.data, self.has.ctypes.data,
                           local_at, mine_at, anyone_at, self.out.ctypes.data, self.n_new.ctypes.data,
                           self.counts.ctypes.data, self.status.ctypes.data)
         # sc_fuse's arguments after the cells: truth, fused, local maps, their count and size, UNKNOWN, versions.
-        self.fuse_args = (address(np.uint8, world._truth_flat), address(np.uint8, fused), local_at, n, cells, UNKNOWN,
-                          address(np.int64, version))
+        self.fuse_args = (truth_at, fused_at, local_at, n, cells, UNKNOWN, version_at)
+        # sc_walk's map arguments: free mask; local maps, own and anyone's flags; truth, fused map.
+        self.walk_maps = (free_at, local_at, mine_at, anyone_at, truth_at, fused_at)
+        self.version_at = version_at
         self.grow_fusing(n * world.scanner.n_cells)
 
     def grow_fusing(self, size: int) -> None:
@@ -289,10 +294,10 @@ class World:
         rows = max(int(max_moves), 0)
         step_distance = np.empty((rows, n))
         step_known, step_observed, step_moves0 = (np.empty(rows, dtype=np.int64) for _ in range(3))
-        steps = lib.sc_walk(self.scanner._args, buf.move_args[0], *self.shape, n, flat.ctypes.data,
+        free_at, *maps_at = buf.walk_maps
+        steps = lib.sc_walk(self.scanner._args, free_at, *self.shape, n, flat.ctypes.data,
                             offsets.ctypes.data, alive.ctypes.data, rows, int(m.n_explorable),
-                            float(target_coverage), SQRT2, buf.move_args[6], buf.move_args[7], buf.move_args[8],
-                            buf.fuse_args[0], buf.fuse_args[1], buf.fusing_at, buf.fuse_args[-1],
+                            float(target_coverage), SQRT2, *maps_at, buf.fusing_at, buf.version_at,
                             poses.ctypes.data, walked.ctypes.data, rejected.ctypes.data, gain.ctypes.data,
                             seen_again.ctypes.data, address(np.float64, m.distance), address(np.int64, m.moves),
                             address(np.int64, m.cells_observed), known.ctypes.data, step_distance.ctypes.data,
