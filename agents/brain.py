@@ -4,7 +4,8 @@ The same :class:`Brain` drives a robot in the in-process explorer and in a robot
 process of the fleet, so both make identical decisions from identical maps. A robot
 re-decides when it has reached its goal, when its goal is no longer a frontier in
 its own map, or after ``redecide_distance`` cells of travel; with no reachable
-frontier it idles until its map changes.
+frontier it idles until its map changes; a policy's *stay* decision keeps it still
+for one step, then it decides again.
 """
 
 from __future__ import annotations
@@ -31,12 +32,17 @@ class Brain:
 
     @property
     def goal(self) -> Cell | None:
-        return None if self.decision is None else self.decision.goal
+        """The goal teammates see (``None`` while idle or staying)."""
+        return None if self.decision is None or self.decision.stay else self.decision.goal
+
+    @property
+    def staying(self) -> bool:
+        return self.decision is not None and self.decision.stay
 
     def needs_decision(self, obs: Observation, map_version: int) -> bool:
         if self.decision is None:
             return self.idle_version != map_version
-        if self.next_index >= len(self.decision.path):
+        if self.decision.stay or self.next_index >= len(self.decision.path):
             return True
         if not is_frontier(obs.known, self.decision.goal):
             return True
@@ -52,7 +58,7 @@ class Brain:
             self.next_index, self.travelled = 1, 0.0
             if self.decision is None:
                 self.idle_version = map_version
-        if self.decision is None:
+        if self.decision is None or self.decision.stay:
             return None
         r, c = self.decision.path[self.next_index]
         return int(r), int(c)

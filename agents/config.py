@@ -131,6 +131,10 @@ class ScorerConfig(Config):
         "check": "positive"})
     rollout_steps: int = field(default=20, metadata={
         "help": "scorer, --teacher rollout: minibatch steps after each run (default 20)", "check": "positive"})
+    stay_cost: float = field(default=0.0, metadata={  # agents.candidates.stay_row
+        "help": "scorer: > 0 adds a stay option to the candidates, scored by the prior as a frontier this many "
+                "cells away that reveals nothing, offered while a teammate holds a goal (default 0: none)",
+        "check": "nonnegative"})
     select_on: str = field(default="train", metadata={
         "help": "scorer: pick out/best by evaluations on the training maps' draws, or on the validation maps of "
                 "world.splits (2 and 4 robots, --eval-episodes start seeds each; the test maps stay unseen) "

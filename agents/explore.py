@@ -83,8 +83,8 @@ class Explorer:
             cell = self.brains[u].plan(self.observation(u), int(w.map_version[u]))
             if cell is not None:
                 moves[int(u)] = cell
-        if not moves:
-            return False
+        if not moves and not any(self.brains[u].staying for u in np.flatnonzero(w.alive)):
+            return False  # (a robot that stayed decides again next step, when no teammate holds a goal)
         before = list(w.poses)
         sensed = w.move_all([moves.get(u) for u in range(w.n)])  # one kernel call, as moving them in turn
         for u, cell in moves.items():

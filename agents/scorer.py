@@ -203,7 +203,7 @@ class ScorerTrainer:
         self.device = resolve_device(cfg.device)
         self.rng = np.random.default_rng(cfg.seed)
         self.sample_rng = np.random.default_rng([cfg.seed, 1])
-        f, k = N_FEATURES, cfg.k_max
+        f, k = N_FEATURES, cfg.k_max + int(cfg.stay_cost > 0)
         prior = None if cfg.prior == "none" else cost_function_prior(sensor_range,
                                                                        untuned=cfg.prior.endswith("@untuned"))
         self.actor = ScorerNet(f, cfg.scorer_hidden, prior).to(self.device)
@@ -328,7 +328,7 @@ class Slot:
             mates = [w.poses[v] for v in range(w.n) if v != u]
             claimed = [g for v, g in enumerate(self.claimed) if v != u and g is not None]
             out.append(observe(w.local_map(u), w.poses[u], mates, claimed, cfg.min_frontier, self.k_max,
-                               cfg.sensor_range))
+                               cfg.sensor_range, self.cfg.stay_cost))
         return out
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
@@ -355,13 +355,19 @@ class Slot:
         state = env.state()
         decided = self.deciding()
         action = np.zeros((w.n, feats.shape[-1]), np.float32)
-        for u, c in enumerate(self.cands):
+        for u, c in enumerate(self.cands):  # in id order: each robot sees the goals of those before it
+            k = int(choice[u])
             if not decided[u]:
                 action[u] = self.kept_action(u)
-            elif c.mask[choice[u]]:
-                self.paths[u] = c.paths[choice[u]]
-                action[u] = c.features[choice[u]]
-                self.claimed[u] = (int(c.goals[choice[u], 0]), int(c.goals[choice[u], 1]))
+            elif c.mask[k] and c.is_stay(k) and not any(g is not None for v, g in enumerate(self.claimed) if v != u):
+                self.paths[u], action[u] = c.paths[0], c.features[0]  # no teammate holds a goal now: the nearest
+                self.claimed[u] = (int(c.goals[0, 0]), int(c.goals[0, 1]))
+            elif c.mask[k] and c.is_stay(k):
+                self.paths[u], self.claimed[u], action[u] = None, None, c.features[k]
+            elif c.mask[k]:
+                self.paths[u] = c.paths[k]
+                action[u] = c.features[k]
+                self.claimed[u] = (int(c.goals[k, 0]), int(c.goals[k, 1]))
             else:
                 self.paths[u] = None
         cov0, dist0 = w.coverage, w.metrics.distance.copy()
@@ -408,8 +414,11 @@ def step_slots(trainer: ScorerTrainer, slots: list[Slot], learn: bool) -> list[d
 
 def scorer_meta(env: ExplorationEnv, trainer: ScorerTrainer) -> dict:
     """What a robot running the exported scorer needs to know, and where it came from."""
-    return {"algo": "scorer", "k_max": trainer.cfg.k_max, "sensor_range": env.config.sensor_range,
+    meta = {"algo": "scorer", "k_max": trainer.cfg.k_max, "sensor_range": env.config.sensor_range,
             "min_frontier": env.config.min_frontier, "episode": trainer.episode}
+    if trainer.cfg.stay_cost > 0:
+        meta["stay_cost"] = trainer.cfg.stay_cost
+    return meta
 
 
 def team_cost(result: dict) -> float:

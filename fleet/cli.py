@@ -269,7 +269,7 @@ def training_arguments(args: argparse.Namespace) -> list[str]:
 # The learner's options (agents.config): the scorer's own, the schedule, and the hyperparameters whose default
 # depends on the algorithm and --paper (given as None: the config's own default).
 SCORER_OPTIONS = ("temperature", "prior", "decide", "reward", "progress_weight", "teacher", "rollout_candidates",
-                  "label_prob", "rollout_tau", "rollout_steps", "select_on")
+                  "label_prob", "rollout_tau", "rollout_steps", "select_on", "stay_cost")
 SCHEDULE_OPTIONS = ("episodes", "eval_every", "eval_episodes")
 HYPER_OPTIONS = ("gamma", "tau", "lr_actor", "lr_critic", "utd", "batch_size", "envs")
 RUNTIME_OPTIONS = ("device", "torch_threads", "overlap")
@@ -485,6 +485,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"fleet train: error: {exc}", file=sys.stderr)
         return 2
     rollout = scorer and cfg.teacher == "rollout"
+    if scorer and cfg.stay_cost > 0 and (getattr(args, "distributed", False) or rollout):
+        print("fleet train: error: --stay-cost trains in process with the critic teacher only (not --distributed, "
+              "not --teacher rollout)", file=sys.stderr)
+        return 2
     out = args.out or Path("runs") / f"train-{args.algo}-s{args.seed}"
     out.mkdir(parents=True, exist_ok=True)
     (out / "train_config.json").write_text(json.dumps(

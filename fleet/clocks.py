@@ -122,7 +122,8 @@ class LockstepClock:
                 a = actions.get(m.robot)
                 self.moved |= core.apply(m, a.move if a else None)
         self.stepping = False
-        if not self.moved:
+        staying = any(a.staying for r, a in actions.items() if r in core.members and w.alive[core.members[r].index])
+        if not self.moved and not staying:  # (one that stayed decides again next step, as agents.explore does)
             if core.joining:
                 self.begin()
             else:

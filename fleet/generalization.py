@@ -181,7 +181,8 @@ class RankChoice:
         self.meta = dict(like.meta, prior=None)
 
     def choose(self, features: np.ndarray, mask: np.ndarray) -> int | None:
-        count = int(np.sum(mask))
+        rows = len(mask) - int(float(self.meta.get("stay_cost", 0.0)) > 0)  # never the stay row (the last)
+        count = int(np.sum(mask[:rows]))
         return None if count == 0 else min(self.rank, count - 1)
 
 

@@ -359,6 +359,8 @@ class Action(Message, tag="action"):
     ``seq`` repeats the sequence number of the tick it answers (one action per tick).
     ``delta`` lists the cells its local map gained from its own sensing in that tick:
     the world checks them against what it served and counts any mismatch as rejected.
+    ``staying``: it keeps still by choice this tick (a policy's stay decision) and decides
+    again at the next, so a step in which nobody moves does not end the run.
     """
 
     seq: Count
@@ -367,6 +369,7 @@ class Action(Message, tag="action"):
     goal: GridCell | None
     delta: Cells
     decisions: Count = 0
+    staying: bool = False
 
     def _check(self, n_cells, shape) -> None:
         _inside(self.move, shape, "move")

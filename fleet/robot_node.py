@@ -186,7 +186,8 @@ class RobotNode:
         move = self.brain.plan(obs, self.version)
         self.requested = move
         delta = msg.Cells(sensed_new, self.local.reshape(-1)[sensed_new])
-        action = msg.Action(t.seq, self.robot, move, self.brain.goal, delta, self.brain.decisions)
+        action = msg.Action(t.seq, self.robot, move, self.brain.goal, delta, self.brain.decisions,
+                            self.brain.staying)
         self.node.put(self.action_key, action, must_arrive=True)
         self.sent_at = time.perf_counter()
 

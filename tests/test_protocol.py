@@ -318,6 +318,10 @@ def test_scorer_ablation_choosers(tmp_path: Path) -> None:
     mask = np.array([True, True, True, False, False, False])
     assert gen.RankChoice(1, like).choose(feats, mask) == 1 and gen.RankChoice(5, like).choose(feats, mask) == 2
     assert gen.RankChoice(0, like).choose(feats, np.zeros(6, bool)) is None
+    stays = NumpyScorer(like.p, dict(like.meta, stay_cost=50.0))  # the last row is the stay option: never a rank
+    seven, with_stay = np.vstack([feats, feats[:1]]), np.array([True, True, True, False, False, False, True])
+    assert gen.RankChoice(5, stays).choose(seven, with_stay) == 2
+    assert gen.prior_only(stays).meta["stay_cost"] == 50.0  # rule-only keeps the stay option
     rule = gen.prior_only(like)  # the prior alone: scores are features @ prior
     np.testing.assert_allclose(rule(feats, mask)[:3], (feats @ like.prior)[:3], atol=1e-9)
     r = gen.random_scorer(like, (3,))

@@ -257,10 +257,14 @@ def test_train_exports_a_scorer_that_runs_as_a_policy(tmp_path: Path) -> None:
     assert d is not None and tuple(d.path[0]) == (10, 2) and d.goal in ((2, 2), (10, 14))
 
 
-@pytest.fixture
-def weights(tmp_path: Path) -> Path:
+@pytest.fixture(params=["plain", "stay"])
+def weights(tmp_path: Path, request: pytest.FixtureRequest) -> Path:
+    """An untrained scorer; ``stay``: the cost function's prior alone with a stay option (robots do stay)."""
     torch.manual_seed(0)
-    ScorerNet(N_FEATURES, 16).to_numpy({"k_max": 12}).save(tmp_path / "w" / "scorer.npz")
+    if request.param == "plain":
+        ScorerNet(N_FEATURES, 16).to_numpy({"k_max": 12}).save(tmp_path / "w" / "scorer.npz")
+    else:
+        stay_scorer(40.0).save(tmp_path / "w" / "scorer.npz")  # on room, 2 robots: about 500 stays
     return tmp_path / "w"
 
 
@@ -344,3 +348,92 @@ def test_held_out_episodes_select_the_best_checkpoint(tmp_path: Path) -> None:
     assert "2 held-out episodes" in NumpyScorer.load(tmp_path / "best" / "scorer.npz").meta["selected_by"]
     with pytest.raises(ValueError, match="select_on"):
         ScorerConfig(select_on="test")
+
+
+def stay_scorer(stay_cost: float, path_cost_only: bool = False) -> NumpyScorer:
+    """A prior alone (network head zero) with the stay option at ``stay_cost`` cells: the cost function's, or
+    ``path_cost_only`` (minus the path cost: it stays exactly when every frontier is farther than ``stay_cost``)."""
+    from agents.scorer import cost_function_prior
+
+    prior = cost_function_prior()
+    if path_cost_only:
+        prior = np.eye(N_FEATURES)[0] * -1.0
+    return ScorerNet(N_FEATURES, 16, prior).to_numpy({"k_max": 12, "stay_cost": stay_cost})
+
+
+def test_the_stay_row_is_the_last_and_offered_only_while_a_teammate_holds_a_goal() -> None:
+    r = 6
+    c = observe(hand_map(), (10, 2), [(10, 8)], [(7, 14)], min_frontier=5, k_max=4, sensor_range=r, stay_cost=30)
+    assert c.features.shape == (5, N_FEATURES) and c.mask.tolist() == [True, True, False, False, True]
+    assert c.count == 2 and c.is_stay(4) and not c.is_stay(1) and c.goals[4].tolist() == [10, 2]
+    np.testing.assert_allclose(c.features[4], [30 / r, 0, 0, 0, 0, 6 / r, math.hypot(3, 12) / r, 0, 0], atol=1e-6)
+    plain = observe(hand_map(), (10, 2), [(10, 8)], [(7, 14)], min_frontier=5, k_max=4, sensor_range=r)
+    np.testing.assert_array_equal(c.features[:4], plain.features)  # the frontier rows are unchanged
+    alone = observe(hand_map(), (10, 2), [(10, 8)], [], min_frontier=5, k_max=4, sensor_range=r, stay_cost=30)
+    assert not alone.mask[4] and alone.count == 2
+
+
+def test_a_scorer_stays_when_every_frontier_costs_more_than_the_stay_cost() -> None:
+    from agents.brain import Brain
+    from agents.policies.scorer import Scorer
+
+    obs = Observation(0, (10, 2), hand_map(), {1: (10, 8)}, {1: (7, 14)})  # frontiers 8 and 12 cells away
+    d = Scorer(5, stay_scorer(7.5, path_cost_only=True)).decide(obs)
+    assert d is not None and d.stay and d.goal == (10, 2)
+    go = Scorer(5, stay_scorer(8.5, path_cost_only=True)).decide(obs)
+    assert go is not None and not go.stay and go.goal == (2, 2)
+    alone = Scorer(5, stay_scorer(7.5, path_cost_only=True)).decide(Observation(0, (10, 2), hand_map(), {1: (10, 8)},
+                                                                               {}))
+    assert alone is not None and not alone.stay  # nobody else explores: never stays
+    brain = Brain(Scorer(5, stay_scorer(7.5, path_cost_only=True)))
+    assert brain.plan(obs, 0) is None and brain.staying and brain.goal is None  # teammates see no goal
+    assert brain.needs_decision(obs, 0)  # it decides again at the next step
+
+
+def test_a_step_where_only_stayers_are_left_goes_on_and_they_explore() -> None:
+    """Robot 0 stays while robot 1 holds a goal; robot 1 then finds nothing: the run must not end there."""
+    from agents.explore import Explorer
+    from agents.policies.base import Decision, Policy
+    from agents.policies.scorer import Scorer
+    from world.maps import GroundTruth
+    from world.sim import World
+
+    class Nothing(Policy):
+        def decide(self, obs):
+            return None
+
+    cells = np.zeros((20, 150), np.uint8)
+    cells[0, :] = cells[-1, :] = cells[:, 0] = cells[:, -1] = 1
+    world = World(GroundTruth(cells, 0.1, "box"), [(10, 3), (10, 145)])
+    ex = Explorer(world, [Scorer(5, stay_scorer(1e-3, path_cost_only=True)), Nothing()])
+    d = make_policy("greedy").decide(ex.observation(1))
+    ex.brains[1].decision = Decision(d.goal, d.path[:2], 1.0)  # robot 1 holds a frontier goal, one move left
+    assert ex.step() and world.poses[0] == (10, 3) and ex.brains[0].staying  # 0 stays, 1 moves
+    assert ex.step() and world.poses[0] == (10, 3)  # 1 has nothing now; 0 stayed: still a step
+    assert ex.step() and world.poses[0] != (10, 3) and not ex.brains[0].staying  # nobody holds a goal: 0 goes
+
+
+def test_training_with_stay_never_leaves_every_robot_still() -> None:
+    env = small_env()
+    cfg = ScorerConfig(stay_cost=50.0)
+    slot = Slot(env, 12, seed=0, cfg=cfg)
+    assert not any(c.mask[-1] for c in slot.cands)  # no goal is claimed before the first step
+    slot.step(np.zeros(2, int))
+    assert all(c.mask[-1] and c.is_stay(12) for c in slot.cands)
+    row, _ = slot.step(np.full(2, 12))  # both choose to stay: robot 0 may (1 holds a goal), then 1 may not
+    assert slot.paths[0] is None and slot.claimed[0] is None and row["action"][0, 0] == np.float32(50.0 / 6)
+    assert slot.claimed[1] is not None and row["action"][1, 0] != np.float32(50.0 / 6)
+    t = ScorerTrainer(ScorerConfig(envs=1, batch_size=4, utd=1.0, scorer_hidden=16, hidden=(32, 16), stay_cost=50.0,
+                                   prior="cost_function"), 2, env.state_dim)
+    for _ in range(6):
+        step_slots(t, [slot], learn=True)
+    assert t.buffer.data["feats"].shape[2] == 13 and t.updates > 0
+    from agents.scorer import scorer_meta
+
+    assert scorer_meta(env, t)["stay_cost"] == 50.0
+
+
+def test_stay_trains_in_process_only(tmp_path: Path) -> None:
+    p = run_fleet("train", "--algo", "scorer", "--stay-cost", "50", "--distributed", "--map", "office",
+                  "--episodes", "1", "--out", str(tmp_path / "t"), "--quiet")
+    assert p.returncode == 2 and "--stay-cost trains in process" in p.stderr

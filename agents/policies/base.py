@@ -30,11 +30,19 @@ class Observation:
 
 @dataclass(frozen=True)
 class Decision:
-    """A goal cell, the path to it (first row = current pose) and its cost in cells."""
+    """A goal cell, the path to it (first row = current pose) and its cost in cells; ``stay``: keep still
+    this step and decide again at the next (goal = pose; teammates see no claimed goal)."""
 
     goal: Cell
     path: np.ndarray
     cost: float
+    stay: bool = False
+
+    @staticmethod
+    def stay_at(pose: Cell) -> Decision:
+        """The decision to stay at ``pose`` for one step."""
+        cell = (int(pose[0]), int(pose[1]))
+        return Decision(cell, np.asarray([cell], dtype=np.int64), 0.0, stay=True)
 
 
 class Policy(ABC):

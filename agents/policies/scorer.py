@@ -42,11 +42,16 @@ class Scorer(Policy):
                                  f"this version builds {N_FEATURES}")
         self.k_max = int(self.actor.meta.get("k_max", K_MAX))
         self.sensor_range = int(self.actor.meta.get("sensor_range", DEFAULT_RANGE))
+        self.stay_cost = float(self.actor.meta.get("stay_cost", 0.0))  # > 0: the stay row (agents.candidates)
 
     def decide(self, obs: Observation) -> Decision | None:
         mates = [obs.teammates[v] for v in sorted(obs.teammates)]
         claimed = [obs.claimed[v] for v in sorted(obs.claimed)]
         with Surveyor(obs.known, obs.pose, self.min_frontier_size) as sv:
-            c = candidate_set(sv, mates, claimed, self.k_max, self.sensor_range)
+            c = candidate_set(sv, mates, claimed, self.k_max, self.sensor_range, self.stay_cost)
             best = self.actor.choose(c.features, c.mask)
-            return None if best is None else self.go_along(sv, (int(c.goals[best, 0]), int(c.goals[best, 1])))
+            if best is None:
+                return None
+            if c.is_stay(best):
+                return Decision.stay_at(obs.pose)
+            return self.go_along(sv, (int(c.goals[best, 0]), int(c.goals[best, 1])))
