@@ -65,7 +65,7 @@ from agents.maddpg import (
 )
 from agents.networks import Linears
 from agents.policies.scorer import Scorer
-from agents.scorer_act import kept_choice, needs_decision, rest_of_path, sample_choice, team_reward
+from agents.scorer_act import kept_choice, needs_decision, rest_of_path, sample_choice, settle_stays, team_reward
 from agents.scorer_numpy import MASKED, PARAMS, NumpyScorer, param_shapes
 from agents.vector_env import episode_summary
 from world.sensor import DEFAULT_RANGE
@@ -355,14 +355,16 @@ class Slot:
         state = env.state()
         decided = self.deciding()
         action = np.zeros((w.n, feats.shape[-1]), np.float32)
-        for u, c in enumerate(self.cands):  # in id order: each robot sees the goals of those before it
-            k = int(choice[u])
+        choice = np.asarray(choice, int)
+        chose = [bool(decided[u] and c.mask[choice[u]]) for u, c in enumerate(self.cands)]
+        stay = [chose[u] and c.is_stay(int(choice[u])) for u, c in enumerate(self.cands)]
+        stands = settle_stays(stay, [chose[u] or self.claimed[u] is not None for u in range(w.n)],
+                              [g is not None for g in self.claimed])
+        for u, c in enumerate(self.cands):
+            k = 0 if stay[u] and not stands[u] else int(choice[u])  # a stay that does not stand: the nearest
             if not decided[u]:
                 action[u] = self.kept_action(u)
-            elif c.mask[k] and c.is_stay(k) and not any(g is not None for v, g in enumerate(self.claimed) if v != u):
-                self.paths[u], action[u] = c.paths[0], c.features[0]  # no teammate holds a goal now: the nearest
-                self.claimed[u] = (int(c.goals[0, 0]), int(c.goals[0, 1]))
-            elif c.mask[k] and c.is_stay(k):
+            elif stay[u] and stands[u]:
                 self.paths[u], self.claimed[u], action[u] = None, None, c.features[k]
             elif c.mask[k]:
                 self.paths[u] = c.paths[k]

@@ -38,6 +38,20 @@ def kept_choice(c: Candidates, goal: Cell) -> int:
     return int(np.argmin(np.abs(c.goals[: c.count] - np.asarray(goal)).sum(axis=1)))
 
 
+def settle_stays(stay: list[bool], holds_after: list[bool], holds_before: list[bool]) -> list[bool]:
+    """Which robots' chosen stays stand, taken in id order: robot u may stay only while another robot holds a
+    goal at its turn, those before it as they chose this step (``holds_after``, for the robots that did not
+    stay), those after it as at the last step (``holds_before``). A stay that does not stand becomes the nearest
+    frontier (a goal held), so some robot always explores (see :func:`agents.candidates.stay_row`)."""
+    holds = list(holds_before)
+    stands = []
+    for u, s in enumerate(stay):
+        ok = bool(s) and any(h for v, h in enumerate(holds) if v != u)
+        stands.append(ok)
+        holds[u] = not ok if s else bool(holds_after[u])
+    return stands
+
+
 def team_reward(distance_gained: float, n: int, max_moves: int, coverage_before: float, coverage_after: float,
                 gamma: float, progress_weight: float) -> float:
     """``reward="team"``: minus the team's travel this step (in robot-steps of ``max_moves`` cells) plus the

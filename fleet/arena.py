@@ -37,7 +37,7 @@ import numpy as np
 from agents.candidates import N_FEATURES, Candidates, observe
 from agents.config import Config, ScorerConfig
 from agents.env import EnvConfig, ExplorationEnv
-from agents.scorer_act import team_reward
+from agents.scorer_act import settle_stays, team_reward
 from fleet import messages as msg
 from fleet.options import (
     add_endpoints_argument,
@@ -110,6 +110,7 @@ class ArenaSettings(TrainingSettings):
     progress_weight: float = like(ScorerConfig, "progress_weight")
     gamma: float = like(ScorerConfig, "gamma", help="scorer, --reward team: the discount of the coverage shaping")
     k_max: int = like(ScorerConfig, "k_max", help="scorer: candidate frontiers per decision", type=positive_int)
+    stay_cost: float = like(ScorerConfig, "stay_cost")
     trainer_timeout_s: float = field(default=120.0, metadata=opt(
         "seconds to wait for a vanished trainer before stopping", flag="--trainer-timeout", type=positive_float))
     startup_timeout_s: float = 60.0
@@ -123,11 +124,16 @@ class ArenaSettings(TrainingSettings):
         return self.algo == "scorer"
 
     @property
+    def rows(self) -> int:
+        """Candidate rows of a scorer's decision: ``k_max``, and the stay row with a stay cost."""
+        return self.k_max + int(self.stay_cost > 0)
+
+    @property
     def arena_run(self) -> str:
         return msg.check_run_name(f"{self.run}-a{self.arena}")
 
 
-SCORER_OPTIONS = ("algo", "temperature", "decide", "reward", "progress_weight", "gamma", "k_max")
+SCORER_OPTIONS = ("algo", "temperature", "decide", "reward", "progress_weight", "gamma", "k_max", "stay_cost")
 """The learner's settings an arena applies itself (how its robots sample, what reward it computes)."""
 
 
@@ -206,8 +212,8 @@ class Arena:
                 if (p.robot != msg.key_id(item.key, "robot/plan") or p.seq != self.decide_seq
                         or p.episode != self.episode):
                     raise msg.MessageError("forged, stale or replayed plan", msg.ErrorCode.STALE)
-                if self.s.scorer and (p.scored is None or (p.scored.k, p.scored.f) != (self.s.k_max, N_FEATURES)):
-                    raise msg.MessageError(f"a scorer plan needs {self.s.k_max} candidates of {N_FEATURES} features",
+                if self.s.scorer and (p.scored is None or (p.scored.k, p.scored.f) != (self.s.rows, N_FEATURES)):
+                    raise msg.MessageError(f"a scorer plan needs {self.s.rows} candidates of {N_FEATURES} features",
                                            msg.ErrorCode.BAD_FIELD)
                 self.plans[p.robot] = p
         except (msg.MessageError, ValueError):
@@ -274,7 +280,8 @@ class Arena:
         """What robot ``u`` builds its candidates from: its teammates' poses and claimed goals, in robot order."""
         w, s = self.env.world, self.s
         return msg.ScorerAsk(k_max=s.k_max, sensor_range=self.env.config.sensor_range, temperature=s.temperature,
-                             on_goal=s.decide == "goal", mates=[w.poses[v] for v in range(w.n) if v != u],
+                             on_goal=s.decide == "goal", stay_cost=s.stay_cost,
+                             mates=[w.poses[v] for v in range(w.n) if v != u],
                              claimed=[g for v, g in enumerate(self.claimed) if v != u and g is not None])
 
     def run_episode(self) -> msg.EpisodeEnd:
@@ -339,11 +346,11 @@ class Arena:
                 block.append({**last, "next_feats": feats, "next_mask": mask})
                 if len(block) >= s.block:
                     self.send_block(block)
-            self.claimed = [c.goal for c in chosen]
-            state, cov0, dist0 = env.state(), w.coverage, w.metrics.distance.copy()
             cols = w.shape[1]
-            _, rew, term, trunc, _ = env.advance(
-                [np.stack(np.divmod(p.path, cols), axis=1) if p.path.size else None for p in plans])
+            paths = [np.stack(np.divmod(p.path, cols), axis=1) if p.path.size else None for p in plans]
+            acted = self.settle_stays(chosen, paths)
+            state, cov0, dist0 = env.state(), w.coverage, w.metrics.distance.copy()
+            _, rew, term, trunc, _ = env.advance(paths)
             if s.reward == "team":
                 r = np.full(w.n, team_reward(float((w.metrics.distance - dist0).sum()), w.n, env.config.max_moves,
                                              cov0, w.coverage, s.gamma, s.progress_weight), np.float32)
@@ -352,8 +359,8 @@ class Arena:
             total += r
             done = any(term.values())
             last = {"state": state, "feats": feats, "mask": mask,
-                    "action": np.stack([c.features[c.choice] if c.choice >= 0 else np.zeros(N_FEATURES, np.float32)
-                                        for c in chosen]),
+                    "action": np.stack([c.features[k] if k >= 0 else np.zeros(N_FEATURES, np.float32)
+                                        for c, k in zip(chosen, acted, strict=True)]),
                     "rewards": r, "next_state": env.state(), "done": np.float32(done),
                     "decided": np.array([c.decided for c in chosen], np.float32),
                     "versions": [p.weights_version for p in plans]}
@@ -364,19 +371,34 @@ class Arena:
                 self.send_block(block)
                 return total
 
+    def settle_stays(self, chosen: list[msg.ScorerChoice], paths: list[np.ndarray | None]) -> list[int]:
+        """Take the robots' choices in id order as in-process training does (:meth:`agents.scorer.Slot.step`):
+        a stay stands only while another robot holds a goal, else the robot drives to its nearest candidate
+        (its path set in ``paths``). Sets the claimed goals; returns each robot's acted-on candidate row."""
+        stay = [c.decided and c.choice >= 0 and c.choice == c.k - 1 and self.s.stay_cost > 0 for c in chosen]
+        stands = settle_stays(stay, [c.goal is not None for c in chosen], [g is not None for g in self.claimed])
+        acted = [c.choice for c in chosen]
+        goals = [c.goal for c in chosen]
+        for u, (s, ok) in enumerate(zip(stay, stands, strict=True)):
+            if s and not ok:  # the robot's own candidates (the ask it answered), rebuilt here: the nearest
+                nearest = self.candidates(u)
+                paths[u], goals[u], acted[u] = nearest.paths[0], (int(nearest.goals[0, 0]), int(nearest.goals[0, 1])), 0
+        self.claimed = goals
+        return acted
+
     def candidates(self, u: int) -> Candidates:
         """Robot ``u``'s candidate frontiers as the world sees its map (the episode's last state only)."""
         w, cfg = self.env.world, self.env.config
         ask = self.scorer_ask(u)
         return observe(w.local_map(u), w.poses[u], ask.mates, ask.claimed, cfg.min_frontier, self.s.k_max,
-                       cfg.sensor_range)
+                       cfg.sensor_range, self.s.stay_cost)
 
     def send_block(self, block: list[dict]) -> None:
         """Send ``block``'s transitions as one :class:`~fleet.messages.ScorerTransitions` and empty it."""
         n, sd = block[0]["feats"].shape[0], block[0]["state"].shape[0]
         arrays = {k: np.stack([row[k] for row in block]) for k in msg.SCORER_ARRAYS}
         self.node.put(msg.key(self.s.run, "train", "transition", self.s.arena), msg.ScorerTransitions(
-            arena=self.s.arena, seq=self.seq, episode=self.episode, m=len(block), n=n, k=self.s.k_max, f=N_FEATURES,
+            arena=self.s.arena, seq=self.seq, episode=self.episode, m=len(block), n=n, k=self.s.rows, f=N_FEATURES,
             state_dim=sd, versions=[row["versions"] for row in block], **arrays))
         self.seq += len(block)
         block.clear()

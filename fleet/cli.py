@@ -485,9 +485,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"fleet train: error: {exc}", file=sys.stderr)
         return 2
     rollout = scorer and cfg.teacher == "rollout"
-    if scorer and cfg.stay_cost > 0 and (getattr(args, "distributed", False) or rollout):
-        print("fleet train: error: --stay-cost trains in process with the critic teacher only (not --distributed, "
-              "not --teacher rollout)", file=sys.stderr)
+    if scorer and cfg.stay_cost > 0 and (rollout or (getattr(args, "distributed", False) and cfg.decide == "goal")):
+        print("fleet train: error: --stay-cost trains with the critic teacher only, and --distributed with --decide "
+              "step only", file=sys.stderr)
         return 2
     out = args.out or Path("runs") / f"train-{args.algo}-s{args.seed}"
     out.mkdir(parents=True, exist_ok=True)

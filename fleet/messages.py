@@ -511,13 +511,15 @@ class ScorerAsk(msgspec.Struct, frozen=True, kw_only=True):
     """What a robot training the frontier scorer needs besides its map: the candidates to build and how to sample.
 
     ``mates`` are the teammates' poses and ``claimed`` their goals, in robot order (the robot's own left out);
-    ``on_goal``: keep the goal until it is reached or no longer a frontier (``ScorerConfig.decide == "goal"``).
+    ``on_goal``: keep the goal until it is reached or no longer a frontier (``ScorerConfig.decide == "goal"``);
+    ``stay_cost``: the stay option's cost (``ScorerConfig.stay_cost``; 0: none).
     """
 
     k_max: Candidates
     sensor_range: Bound
     temperature: Annotated[float, Meta(gt=0.0, le=1e6)]
     on_goal: bool = False
+    stay_cost: Annotated[float, Meta(ge=0.0, le=1e6)] = 0.0  # > 0: the candidates end with the stay row
     mates: Annotated[list[GridCell], Meta(max_length=MAX_ROBOTS)] = field(default_factory=list)
     claimed: Annotated[list[GridCell], Meta(max_length=MAX_ROBOTS)] = field(default_factory=list)
 

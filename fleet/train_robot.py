@@ -131,13 +131,17 @@ class TrainingRobot:
             raise ValueError("the arena asks for a scorer's choice, the weights are a direction actor's")
         if self.path is not None:
             self.path = rest_of_path(self.path, d.pose)
-        c = observe(self.local, d.pose, ask.mates, ask.claimed, d.min_frontier, ask.k_max, ask.sensor_range)
+        c = observe(self.local, d.pose, ask.mates, ask.claimed, d.min_frontier, ask.k_max, ask.sensor_range,
+                    ask.stay_cost)
         decided = not ask.on_goal or needs_decision(self.path, self.local, self.goal)
         if not decided:
             choice = kept_choice(c, self.goal)
         elif c.count:
             choice = int(sample_choice(self.actor(c.features, c.mask), c.mask, ask.temperature, self.rng))
-            self.path, self.goal = c.paths[choice], (int(c.goals[choice, 0]), int(c.goals[choice, 1]))
+            if c.is_stay(choice):  # the arena may overrule it (agents.scorer_act.settle_stays)
+                self.path, self.goal = None, None
+            else:
+                self.path, self.goal = c.paths[choice], (int(c.goals[choice, 0]), int(c.goals[choice, 1]))
         else:
             choice, self.path = -1, None
         return msg.ScorerChoice(choice=choice, decided=decided, goal=self.goal, features=c.features, mask=c.mask)

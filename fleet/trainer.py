@@ -134,7 +134,8 @@ class ScorerLearner(Learner):
         return [msg.scorer_weights_message(version, u, actor.p, prior, self.cfg.k_max) for u in range(self.n)]
 
     def check(self, t: msg.ScorerTransitions) -> int:
-        want = (self.n, self.cfg.k_max, scorer_learning.N_FEATURES, self.trainer.state_dim)
+        want = (self.n, self.cfg.k_max + int(self.cfg.stay_cost > 0), scorer_learning.N_FEATURES,
+                self.trainer.state_dim)
         if (t.n, t.k, t.f, t.state_dim) != want:
             raise msg.MessageError(f"scorer transitions of shape {(t.n, t.k, t.f, t.state_dim)} do not fit this "
                                    f"trainer's {want}", msg.ErrorCode.OUT_OF_BOUNDS)

@@ -293,11 +293,12 @@ def test_training_survives_malformed_traffic_on_every_key(tmp_path: Path, room_y
 
 @pytest.mark.slow
 @pytest.mark.e2e
-def test_distributed_scorer_training_end_to_end(tmp_path: Path, room_yaml: Path) -> None:
+@pytest.mark.parametrize("stay", [[], ["--stay-cost", "40"]], ids=["plain", "stay"])
+def test_distributed_scorer_training_end_to_end(tmp_path: Path, room_yaml: Path, stay: list[str]) -> None:
     out = tmp_path / "scorer"
     p = subprocess.run([*FLEET, "train", "--algo", "scorer", "--distributed", "--arenas", "2",
                         *env_args(room_yaml, "sc"), "--episodes", "8", "--eval-every", "4", "--eval-episodes", "1",
-                        "--batch-size", "16", "--out", str(out), "--quiet"],
+                        "--batch-size", "16", "--out", str(out), "--quiet", *stay],
                        capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     log = rows(out)
@@ -333,27 +334,29 @@ class RecordingNode:
         self.sent.append(message)
 
 
-@pytest.mark.parametrize("decide", ["step", "goal"])
-def test_training_robot_chooses_as_in_process_training(decide: str) -> None:
-    """A scorer robot process sees the candidates, keeps goals and acts as :class:`agents.scorer.Slot` does."""
+@pytest.mark.parametrize(("decide", "stay_cost"), [("step", 0.0), ("goal", 0.0), ("step", 40.0)])
+def test_training_robot_chooses_as_in_process_training(decide: str, stay_cost: float) -> None:
+    """A scorer robot process sees the candidates, keeps goals and acts as :class:`agents.scorer.Slot` does
+    (a stay that in-process training overrules, the arena overrules the same way: the test above)."""
     from agents.env import parallel_env
     from agents.scorer import ScorerConfig, ScorerNet, Slot
 
     env = parallel_env(map="office", n_robots=2)
     env.track_changes = True
-    slot = Slot(env, 12, seed=0, cfg=ScorerConfig(decide=decide))
+    slot = Slot(env, 12, seed=0, cfg=ScorerConfig(decide=decide, stay_cost=stay_cost))
     w = env.world
     truth = w.truth.cells.ravel()
     actor = ScorerNet().to_numpy()
     robots = [TrainingRobot(RecordingNode(), "t", "t-a0", u, seed=3) for u in range(2)]
     weights = m.scorer_weights_message(1, 0, actor.p, None, 12)
-    kept = 0
+    kept = stays = 0
     for step in range(25):
         choice = np.zeros(2, int)
         for u, robot in enumerate(robots):
             robot.next_weights = weights
             ask = m.ScorerAsk(k_max=12, sensor_range=env.config.sensor_range, temperature=0.5, on_goal=decide == "goal",
-                              mates=[w.poses[1 - u]], claimed=[g for g in [slot.claimed[1 - u]] if g is not None])
+                              stay_cost=stay_cost, mates=[w.poses[1 - u]],
+                              claimed=[g for g in [slot.claimed[1 - u]] if g is not None])
             gained = np.concatenate(w.drain_changes(u))
             robot.decide(m.Decide(0, step, step, u, w.shape, w.poses[u], m.Cells(gained, truth[gained]), 8,
                                   env.config.min_frontier, env.config.max_moves, 0.0, scorer=ask))
@@ -365,11 +368,14 @@ def test_training_robot_chooses_as_in_process_training(decide: str) -> None:
         row, summary = slot.step(choice)
         for u, robot in enumerate(robots):
             c = robot.node.sent[-1].scored
-            want = c.features[c.choice] if c.choice >= 0 else np.zeros(N_FEATURES, np.float32)
-            assert np.array_equal(row["action"][u], want) and c.goal == slot.claimed[u]
+            overruled = stay_cost > 0 and c.choice == 12 and slot.claimed[u] is not None
+            stays += stay_cost > 0 and c.choice == 12 and not overruled
+            want = c.features[0 if overruled else c.choice] if c.choice >= 0 else np.zeros(N_FEATURES, np.float32)
+            assert np.array_equal(row["action"][u], want) and (overruled or c.goal == slot.claimed[u])
         if summary is not None:
             break
     assert kept > 0 if decide == "goal" else kept == 0
+    assert stays > 0 if stay_cost else stays == 0
 
 
 @pytest.mark.parametrize("scorer_arena", [False, True])
@@ -388,3 +394,35 @@ def test_training_robot_names_an_algorithm_mismatch(scorer_arena: bool) -> None:
     with pytest.raises(AlgoMismatch, match="start the arena with the trainer's --algo"):
         robot.decide(m.Decide(0, 0, 0, 0, known.shape, (5, 5), m.Cells(np.zeros(0, np.int64), np.zeros(0, np.uint8)),
                               8, 5, 10, 0.0, scorer=ask))
+
+
+def test_settle_stays_takes_robots_in_id_order() -> None:
+    from agents.scorer_act import settle_stays
+
+    assert settle_stays([True, True], [False, False], [True, True]) == [True, False]  # 1 would leave nobody
+    assert settle_stays([True, True], [False, False], [False, False]) == [False, True]  # 0 goes, then 1 may stay
+    assert settle_stays([False, True, True], [True, False, False], [False, False, False]) == [False, True, True]
+    assert settle_stays([True, False], [False, False], [False, False]) == [False, False]
+
+
+def test_an_arena_settles_stays_as_in_process_training() -> None:
+    """Both robots choose to stay: robot 0 may (robot 1 held a goal), robot 1 may not and drives to its nearest."""
+    from agents.scorer import ScorerConfig, Slot
+    from fleet.arena import Arena, ArenaSettings
+
+    arena = Arena(ArenaSettings(maps=["office"], algo="scorer", stay_cost=40.0, run="t", arena=0), RecordingNode())
+    slot = Slot(arena.env, 12, cfg=ScorerConfig(stay_cost=40.0), seed=0)  # the arena's environment, reset
+    slot.step(np.zeros(2, int))  # both now hold a goal
+    arena.claimed = list(slot.claimed)
+    chosen = []
+    for u in range(2):
+        c = arena.candidates(u)
+        assert np.array_equal(c.features, slot.cands[u].features) and c.mask[12]
+        chosen.append(m.ScorerChoice(choice=12, decided=True, goal=None, features=c.features, mask=c.mask))
+    paths: list = [None, None]
+    acted = arena.settle_stays(chosen, paths)
+    row, _ = slot.step(np.array([12, 12]))
+    assert acted == [12, 0] and paths[0] is None and arena.claimed[0] is None
+    assert arena.claimed == slot.claimed and slot.paths[0] is None and tuple(paths[1][-1]) == slot.claimed[1]
+    assert np.array_equal(row["action"][0], chosen[0].features[12])
+    assert np.array_equal(row["action"][1], chosen[1].features[0])

@@ -433,7 +433,8 @@ def test_training_with_stay_never_leaves_every_robot_still() -> None:
     assert scorer_meta(env, t)["stay_cost"] == 50.0
 
 
-def test_stay_trains_in_process_only(tmp_path: Path) -> None:
-    p = run_fleet("train", "--algo", "scorer", "--stay-cost", "50", "--distributed", "--map", "office",
-                  "--episodes", "1", "--out", str(tmp_path / "t"), "--quiet")
-    assert p.returncode == 2 and "--stay-cost trains in process" in p.stderr
+def test_stay_trains_with_the_critic_and_distributed_decides_every_step(tmp_path: Path) -> None:
+    for extra in (["--teacher", "rollout"], ["--distributed", "--decide", "goal"]):
+        p = run_fleet("train", "--algo", "scorer", "--stay-cost", "50", *extra, "--map", "office",
+                      "--episodes", "1", "--out", str(tmp_path / "t"), "--quiet")
+        assert p.returncode == 2 and "--stay-cost trains with the critic teacher only" in p.stderr
