@@ -28,6 +28,7 @@ class Brain:
         self.travelled = 0.0
         self.idle_version = -1
         self.decisions = 0
+        self.stays = 0  # steps it stayed still by its policy's choice
         self.decision_s = 0.0
 
     @property
@@ -58,6 +59,8 @@ class Brain:
             self.next_index, self.travelled = 1, 0.0
             if self.decision is None:
                 self.idle_version = map_version
+            elif self.decision.stay:
+                self.stays += 1
         if self.decision is None or self.decision.stay:
             return None
         r, c = self.decision.path[self.next_index]

@@ -42,15 +42,16 @@ class ExplorationResult:
     trails: list[list[Cell]]
     curve: list[tuple[int, float, float]]
     decisions: list[int] = field(default_factory=list)
+    stays: list[int] = field(default_factory=list)
     decision_s: float = 0.0
 
     def to_dict(self) -> dict:
         out = dict(self.metrics)
         out.update({"reason": self.reason, "completed": self.reason == "coverage", "steps": self.steps,
-                    "wall_s": self.wall_s, "decisions": int(sum(self.decisions)),
+                    "wall_s": self.wall_s, "decisions": int(sum(self.decisions)), "stays": int(sum(self.stays)),
                     "decision_s": self.decision_s})
-        for r, n in zip(out["robots"], self.decisions, strict=True):
-            r["decisions"] = n
+        for r, n, k in zip(out["robots"], self.decisions, self.stays or [0] * len(self.decisions), strict=True):
+            r["decisions"], r["stays"] = n, k
         return out
 
 
@@ -126,7 +127,8 @@ class Explorer:
         return ExplorationResult(
             reason=reason, steps=w.steps, wall_s=time.perf_counter() - t0, metrics=w.metrics.summary(),
             trails=[list(t) for t in w.trails], curve=list(w.metrics.curve),
-            decisions=[b.decisions for b in self.brains], decision_s=sum(b.decision_s for b in self.brains))
+            decisions=[b.decisions for b in self.brains], stays=[b.stays for b in self.brains],
+            decision_s=sum(b.decision_s for b in self.brains))
 
 
 def default_max_steps(world: World) -> int:

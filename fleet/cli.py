@@ -794,7 +794,7 @@ def _summary(m: dict, out: Path, to) -> None:
         return
     print(f"{m['reason']}: coverage {m['coverage']:.1%} after {m['steps']} steps, {m['wall_s']:.2f} s", file=to)
     print(f"D90 {_fmt(m['d90'])}  D98 {_fmt(m['d98'])} cells  overlap S_o {m['overlap']:.1%}  "
-          f"decisions {m['decisions']}", file=to)
+          f"decisions {m['decisions']}" + (f"  stayed {m['stays']} robot-steps" if m.get("stays") else ""), file=to)
     for r in m["robots"]:
         print(f"  robot {r['id']}: path {r['path_length']:.1f} cells, observed {r['cells_observed']} cells",
               file=to)

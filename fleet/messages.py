@@ -360,7 +360,8 @@ class Action(Message, tag="action"):
     ``delta`` lists the cells its local map gained from its own sensing in that tick:
     the world checks them against what it served and counts any mismatch as rejected.
     ``staying``: it keeps still by choice this tick (a policy's stay decision) and decides
-    again at the next, so a step in which nobody moves does not end the run.
+    again at the next, so a step in which nobody moves does not end the run; ``stays``
+    counts such ticks so far, as ``decisions`` counts its decisions.
     """
 
     seq: Count
@@ -370,6 +371,7 @@ class Action(Message, tag="action"):
     delta: Cells
     decisions: Count = 0
     staying: bool = False
+    stays: Count = 0
 
     def _check(self, n_cells, shape) -> None:
         _inside(self.move, shape, "move")

@@ -187,7 +187,7 @@ class RobotNode:
         self.requested = move
         delta = msg.Cells(sensed_new, self.local.reshape(-1)[sensed_new])
         action = msg.Action(t.seq, self.robot, move, self.brain.goal, delta, self.brain.decisions,
-                            self.brain.staying)
+                            self.brain.staying, self.brain.stays)
         self.node.put(self.action_key, action, must_arrive=True)
         self.sent_at = time.perf_counter()
 

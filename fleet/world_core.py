@@ -550,13 +550,15 @@ class WorldCore:
                         "messages_sent": self.sent, "messages_received": self.received, "views": self.views})
         if self.bag:
             metrics["rosbag"] = dict(self.bag)
-        decisions = 0
+        decisions = stays = 0
         for r in metrics["robots"]:
             m = self.roster.by_index[r["id"]]
             r.update({"robot": m.robot, "pid": m.pid, "policy": m.policy, "alive": bool(w.alive[m.index]),
-                      "decisions": m.last_action.decisions if m.last_action else 0})
+                      "decisions": m.last_action.decisions if m.last_action else 0,
+                      "stays": m.last_action.stays if m.last_action else 0})
             decisions += r["decisions"]
-        metrics["decisions"] = decisions
+            stays += r["stays"]
+        metrics["decisions"], metrics["stays"] = decisions, stays
         return metrics
 
     def write(self, metrics: dict) -> None:

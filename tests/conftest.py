@@ -22,7 +22,8 @@ PAPER_STARTS = [(60, 60), (150, 150)]
 STARTS = [f"{r},{c}" for r, c in PAPER_STARTS]  # the paper's starts as ``--starts`` arguments
 FLEET = [sys.executable, "-m", "fleet.cli"]
 # The metrics a fleet run must share with the in-process run of the same setting.
-COMPARED = ("coverage", "d90", "d98", "overlap", "steps", "distance", "explore_bench_robot0_moves_98", "decisions")
+COMPARED = ("coverage", "d90", "d98", "overlap", "steps", "distance", "explore_bench_robot0_moves_98", "decisions",
+            "stays")
 
 
 def explore_bench_maps() -> list[Path]:

@@ -283,6 +283,8 @@ def test_fleet_up_equals_fleet_explore(tmp_path: Path, room_yaml: Path, weights:
         assert a[k] == b[k], k
     assert trajectories(tmp_path / "explore") == trajectories(tmp_path / "up")
     assert b["clock"] == "lockstep" and b["rejected_total"] == 0
+    assert [r["stays"] for r in a["robots"]] == [r["stays"] for r in b["robots"]]
+    assert (a["stays"] > 0) == ("stay_cost" in NumpyScorer.load(weights / "scorer.npz").meta)
 
 
 @pytest.mark.slow
