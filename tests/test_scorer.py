@@ -440,3 +440,29 @@ def test_stay_trains_with_the_critic_and_distributed_decides_every_step(tmp_path
         p = run_fleet("train", "--algo", "scorer", "--stay-cost", "50", *extra, "--map", "office",
                       "--episodes", "1", "--out", str(tmp_path / "t"), "--quiet")
         assert p.returncode == 2 and "--stay-cost trains with the critic teacher only" in p.stderr
+
+
+def test_settle_stays_never_leaves_a_stayer_without_a_holder_and_never_all() -> None:
+    """Every stay that stands had another robot holding a goal at its turn; if all chose to stay, one goes."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from agents.scorer_act import settle_stays
+
+    flags = st.lists(st.booleans(), min_size=1, max_size=8)
+
+    @settings(max_examples=300, deadline=None)
+    @given(flags, st.data())
+    def check(stay: list[bool], data) -> None:
+        n = len(stay)
+        after = data.draw(st.lists(st.booleans(), min_size=n, max_size=n))
+        before = data.draw(st.lists(st.booleans(), min_size=n, max_size=n))
+        stands = settle_stays(stay, after, before)
+        holds = list(before)
+        for u in range(n):
+            assert not stands[u] or (stay[u] and any(h for v, h in enumerate(holds) if v != u))
+            holds[u] = (stay[u] and not stands[u]) or (not stay[u] and after[u])
+        if all(stay):
+            assert not all(stands)
+
+    check()
