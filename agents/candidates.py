@@ -53,6 +53,11 @@ class Candidates:
         return self.stay and k == len(self.mask) - 1
 
 
+def candidate_rows(k_max: int, stay_cost: float) -> int:
+    """Rows of a candidate set: ``k_max`` frontier rows, and the stay row when ``stay_cost`` > 0."""
+    return k_max + int(stay_cost > 0)
+
+
 def candidate_set(sv: Surveyor, teammates: list[Cell], claimed: list[Cell], k_max: int = K_MAX,
                   sensor_range: int = DEFAULT_RANGE, stay_cost: float = 0.0) -> Candidates:
     """The ``k_max`` nearest reachable clusters of ``sv`` (ties: lowest cluster id) and their features.
@@ -67,7 +72,7 @@ def candidate_set(sv: Surveyor, teammates: list[Cell], claimed: list[Cell], k_ma
     """
     s = sv.nearest(k_max)
     stay = stay_cost > 0
-    rows = k_max + int(stay)
+    rows = candidate_rows(k_max, stay_cost)
     feats = np.zeros((rows, N_FEATURES), np.float32)
     mask = np.zeros(rows, bool)
     goals = np.full((rows, 2), -1, np.int64)

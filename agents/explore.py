@@ -50,7 +50,7 @@ class ExplorationResult:
         out.update({"reason": self.reason, "completed": self.reason == "coverage", "steps": self.steps,
                     "wall_s": self.wall_s, "decisions": int(sum(self.decisions)), "stays": int(sum(self.stays)),
                     "decision_s": self.decision_s})
-        for r, n, k in zip(out["robots"], self.decisions, self.stays or [0] * len(self.decisions), strict=True):
+        for r, n, k in zip(out["robots"], self.decisions, self.stays, strict=True):
             r["decisions"], r["stays"] = n, k
         return out
 

@@ -46,7 +46,7 @@ import torch
 from torch import nn
 
 from agents.adam import FusedAdam
-from agents.candidates import FEATURES, N_FEATURES, Candidates, observe
+from agents.candidates import FEATURES, N_FEATURES, Candidates, candidate_rows, observe
 from agents.config import ScorerConfig
 from agents.env import ExplorationEnv
 from agents.explore import ExploreConfig, Explorer, RunMap, run_in_turn
@@ -203,7 +203,7 @@ class ScorerTrainer:
         self.device = resolve_device(cfg.device)
         self.rng = np.random.default_rng(cfg.seed)
         self.sample_rng = np.random.default_rng([cfg.seed, 1])
-        f, k = N_FEATURES, cfg.k_max + int(cfg.stay_cost > 0)
+        f, k = N_FEATURES, candidate_rows(cfg.k_max, cfg.stay_cost)
         prior = None if cfg.prior == "none" else cost_function_prior(sensor_range,
                                                                        untuned=cfg.prior.endswith("@untuned"))
         self.actor = ScorerNet(f, cfg.scorer_hidden, prior).to(self.device)

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.candidates import N_FEATURES, Candidates, observe
+from agents.candidates import N_FEATURES, Candidates, candidate_rows, observe
 from agents.config import Config, ScorerConfig
 from agents.env import EnvConfig, ExplorationEnv
 from agents.scorer_act import settle_stays, team_reward
@@ -126,7 +126,7 @@ class ArenaSettings(TrainingSettings):
     @property
     def rows(self) -> int:
         """Candidate rows of a scorer's decision: ``k_max``, and the stay row with a stay cost."""
-        return self.k_max + int(self.stay_cost > 0)
+        return candidate_rows(self.k_max, self.stay_cost)
 
     @property
     def arena_run(self) -> str:

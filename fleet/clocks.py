@@ -122,8 +122,10 @@ class LockstepClock:
                 a = actions.get(m.robot)
                 self.moved |= core.apply(m, a.move if a else None)
         self.stepping = False
-        staying = any(a.staying for r, a in actions.items() if r in core.members and w.alive[core.members[r].index])
-        if not self.moved and not staying:  # (one that stayed decides again next step, as agents.explore does)
+        # A robot that stayed by choice decides again next step (as agents.explore does): the run goes on.
+        staying = not self.moved and any(a.staying for r, a in actions.items()
+                                         if r in core.members and w.alive[core.members[r].index])
+        if not self.moved and not staying:
             if core.joining:
                 self.begin()
             else:

@@ -40,6 +40,7 @@ import numpy as np
 import torch
 
 from agents import scorer as scorer_learning
+from agents.candidates import candidate_rows
 from agents.env import ExplorationEnv
 from agents.maddpg import (
     FIELDS,
@@ -134,7 +135,7 @@ class ScorerLearner(Learner):
         return [msg.scorer_weights_message(version, u, actor.p, prior, self.cfg.k_max) for u in range(self.n)]
 
     def check(self, t: msg.ScorerTransitions) -> int:
-        want = (self.n, self.cfg.k_max + int(self.cfg.stay_cost > 0), scorer_learning.N_FEATURES,
+        want = (self.n, candidate_rows(self.cfg.k_max, self.cfg.stay_cost), scorer_learning.N_FEATURES,
                 self.trainer.state_dim)
         if (t.n, t.k, t.f, t.state_dim) != want:
             raise msg.MessageError(f"scorer transitions of shape {(t.n, t.k, t.f, t.state_dim)} do not fit this "
