@@ -290,6 +290,42 @@ def summarize(m: Method, runs: list[dict], reps: int, seed: int) -> dict:
             "units_median": float(np.median(vals)), "units_iqm": iqm(vals)}
 
 
+def by_robots(result: dict) -> dict[str, dict[int, dict]]:
+    """Per row and robot count: mean D98 and S_o of its runs, and (several units) the units' median D98.
+
+    What the targets for 2 and for 4 robots read: a learned row's units' median against a baseline's mean.
+    """
+    out: dict[str, dict[int, dict]] = {}
+    for name in result["summary"]:
+        mine = [r for r in result["runs"] if r["method"] == name]
+        out[name] = {}
+        for n in sorted({r["robots"] for r in mine}):
+            runs = [r for r in mine if r["robots"] == n]
+            units = [float(np.mean([r["d98"] for r in runs if r["unit"] == u])) for u in dict.fromkeys(
+                r["unit"] for r in runs)]
+            out[name][n] = {"d98": float(np.mean([r["d98"] for r in runs])),
+                            "overlap": float(np.mean([r["overlap"] for r in runs])),
+                            "units_median": float(np.median(units)), "units": len(units)}
+    return out
+
+
+def against_best_baseline(result: dict) -> list[dict]:
+    """Each learned row's units' median D98 per robot count over the least baseline mean D98 at that count."""
+    per = by_robots(result)
+    kinds = {n: result["methods"][n]["kind"] for n in per}
+    out = []
+    for name in (n for n in per if kinds[n] == "learned"):
+        for n, row in per[name].items():
+            rivals = {b: per[b][n] for b in per if kinds[b] == "baseline" and n in per[b]}
+            if not rivals:
+                continue
+            best = min(rivals, key=lambda b: rivals[b]["d98"])
+            out.append({"method": name, "robots": n, "baseline": best,
+                        "ratio": row["units_median"] / rivals[best]["d98"],
+                        "overlap": row["overlap"], "baseline_overlap": rivals[best]["overlap"]})
+    return out
+
+
 def compare(m: Method, ablation: Method, runs: list[dict], reps: int, seed: int) -> dict:
     """Paired D98 difference (method - ablation) per episode, each side averaged over its units."""
     def per_episode(name: str) -> dict[tuple, float]:
@@ -340,6 +376,7 @@ def markdown(result: dict, title: str) -> str:
             ok = all(v["beats"] for v in result["verdicts"] if v["method"] == name)
             lines += ["", f"**{name}: learning {'counts' if ok else 'does not count'}** "
                       f"({'beats' if ok else 'does not beat'} all of random-init, constant and rule-only)."]
+    lines += robot_lines(result)
     maps = list(dict.fromkeys(e["map"] for e in result["episodes"]))
     lines += ["", "Mean D98 per map (all units, robot counts and seeds):", "",
               "| method | " + " | ".join(maps) + " |", "|---" * (len(maps) + 1) + "|"]
@@ -347,6 +384,29 @@ def markdown(result: dict, title: str) -> str:
         per = [np.mean([r["d98"] for r in result["runs"] if r["method"] == name and r["map"] == mp]) for mp in maps]
         lines.append(f"| {name} | " + " | ".join(f"{v:.0f}" for v in per) + " |")
     return "\n".join(lines)
+
+
+def robot_lines(result: dict) -> list[str]:
+    """The per-robot-count table and each learned row's ratio to the best baseline at every count."""
+    per = by_robots(result)
+    counts = sorted({n for rows in per.values() for n in rows})
+    lines = ["", "Per robot count: mean D98 (rows of several units: the units' median in brackets) and S_o:", "",
+             "| method | " + " | ".join(f"{n} robots: D98 | S_o" for n in counts) + " |",
+             "|---" * (1 + 2 * len(counts)) + "|"]
+    for name, rows in per.items():
+        cells = []
+        for n in counts:
+            r = rows.get(n)
+            med = f" ({r['units_median']:.1f})" if r and r["units"] > 1 else ""
+            cells += [f"{r['d98']:.1f}{med}", f"{100 * r['overlap']:.1f}%"] if r else ["-", "-"]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    ratios = against_best_baseline(result)
+    if ratios:
+        lines += ["", "Learned (units' median D98) against the best baseline at each robot count:", "",
+                  "| learned | robots | best baseline | D98 ratio | S_o learned / baseline |", "|---|---|---|---|---|"]
+        lines += [f"| {r['method']} | {r['robots']} | {r['baseline']} | {r['ratio']:.3f}x | "
+                  f"{100 * r['overlap']:.1f}% / {100 * r['baseline_overlap']:.1f}% |" for r in ratios]
+    return lines
 
 
 def plot(path: Path, summary: dict) -> Path:
@@ -376,7 +436,8 @@ def write(out: Path, result: dict, title: str, extra: dict) -> str:
     def plain(x):
         return x.__dict__ if isinstance(x, Estimate) else x
 
-    data = json.loads(json.dumps({**extra, **result}, default=plain))
+    data = json.loads(json.dumps({**extra, **result, "by_robots": by_robots(result),
+                                  "against_best_baseline": against_best_baseline(result)}, default=plain))
     (out / "generalization.json").write_text(json.dumps(report._jsonable(data), indent=1))
     plot(out / "generalization.png", result["summary"])
     return text

@@ -189,6 +189,28 @@ def test_markdown_and_files(protocol, tmp_path: Path) -> None:
     assert (tmp_path / "generalization.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_per_robot_count_rows_and_ratio() -> None:
+    """Units' medians and means per robot count, and the ratio to the least baseline at each count."""
+    def run(method: str, unit: str, robots: int, d98: float, overlap: float) -> dict:
+        return {"method": method, "unit": unit, "robots": robots, "d98": d98, "overlap": overlap}
+
+    runs = [run("a", "-", 2, 100.0, 0.4), run("a", "-", 4, 80.0, 0.6), run("b", "-", 2, 120.0, 0.2),
+            run("b", "-", 4, 60.0, 0.5)]
+    runs += [run("l", u, n, d, 0.1) for u, d2, d4 in (("s0", 90.0, 50.0), ("s1", 70.0, 70.0), ("s2", 10.0, 30.0))
+             for n, d in ((2, d2), (4, d4))]
+    result = {"summary": dict.fromkeys("abl"), "runs": runs,
+              "methods": {"a": {"kind": "baseline"}, "b": {"kind": "baseline"}, "l": {"kind": "learned"}}}
+    per = gen.by_robots(result)
+    assert per["l"][2] == {"d98": pytest.approx(170 / 3), "overlap": pytest.approx(0.1), "units_median": 70.0,
+                           "units": 3}
+    assert per["b"][4]["d98"] == 60.0 and per["b"][4]["units"] == 1
+    ratios = {r["robots"]: r for r in gen.against_best_baseline(result)}
+    assert ratios[2]["baseline"] == "a" and ratios[2]["ratio"] == pytest.approx(0.7)
+    assert ratios[4]["baseline"] == "b" and ratios[4]["ratio"] == pytest.approx(50 / 60)
+    text = "\n".join(gen.robot_lines(result))
+    assert "| l | 56.7 (70.0) | 10.0% | 50.0 (50.0) | 10.0% |" in text and "| l | 4 | b | 0.833x |" in text
+
+
 def test_parse_learned_expands_globs(tmp_path: Path) -> None:
     for s in (2, 1):
         (tmp_path / f"run-s{s}").mkdir()
