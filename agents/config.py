@@ -90,6 +90,7 @@ class ScorerConfig(Config):
     TEACHERS = ("critic", "rollout")
     SELECT_ON = ("train", "validation")
     REWARDS = ("gain", "team")
+    GRADIENTS = ("relaxed", "expected")
 
     algo: str = "scorer"
     lr_actor: float = 3e-4
@@ -135,6 +136,11 @@ class ScorerConfig(Config):
         "help": "scorer: > 0 adds a stay option to the candidates, scored by the prior as a frontier this many "
                 "cells away that reveals nothing, offered while a teammate holds a goal (default 0: none)",
         "check": "nonnegative"})
+    choice_gradient: str = field(default="relaxed", metadata={  # ScorerTrainer.update
+        "help": "scorer: relaxed: the critic judges the softmax-weighted features of the candidates (a mixture no "
+                "robot executes); expected: the actor maximises the softmax-weighted critic values of its real "
+                "candidates, and targets take the target actor's best candidate (default relaxed)",
+        "choices": list(GRADIENTS)})
     select_on: str = field(default="train", metadata={
         "help": "scorer: pick out/best by evaluations on the training maps' draws, or on the validation maps of "
                 "world.splits (2 and 4 robots, --eval-episodes start seeds each; the test maps stay unseen) "
@@ -151,6 +157,9 @@ class ScorerConfig(Config):
                              f"{', '.join(self.REWARDS)}, got {self.decide!r}, {self.reward!r}")
         if not self.progress_weight >= 0:
             raise ValueError("progress_weight must be >= 0")
+        if self.choice_gradient not in self.GRADIENTS:
+            raise ValueError(f"choice_gradient must be one of {', '.join(self.GRADIENTS)}, "
+                             f"got {self.choice_gradient!r}")
         if self.select_on not in self.SELECT_ON:
             raise ValueError(f"select_on must be one of {', '.join(self.SELECT_ON)}, got {self.select_on!r}")
         if self.teacher not in self.TEACHERS:

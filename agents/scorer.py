@@ -162,6 +162,21 @@ class ScorerCritics(nn.Module):
         """Q from :meth:`state_part` and per-robot joint actions (n, B, n F) (each robot's own joint action)."""
         return self._rest(state_part + torch.bmm(actions, self.layers[0].weight[:, self.state_dim:]))
 
+    def judge_candidates(self, state_part: torch.Tensor, actions: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
+        """Q_u with robot u's action each of its candidates, the others' the executed ones: (n, B, K).
+
+        ``actions`` (B, n, F) executed, ``feats`` (B, n, K, F) every robot's candidate features. One first-layer
+        product for the executed joint action; robot u's own rows of it swapped for each candidate's.
+        """
+        n, (b, _, k, f) = self.n, feats.shape
+        w = self.layers[0].weight[:, self.state_dim:]  # (n, n F, H): critic u's action rows
+        own = w.view(n, n, f, -1)[torch.arange(n), torch.arange(n)]  # (n, F, H): critic u's rows for robot u
+        executed = torch.bmm(actions.flatten(1).unsqueeze(0).expand(n, b, n * f), w)  # (n, B, H)
+        executed = executed - torch.bmm(actions.transpose(0, 1), own)  # without u's own action
+        cand = torch.bmm(feats.transpose(0, 1).reshape(n, b * k, f), own).view(n, b, k, -1)
+        x = (state_part + executed).unsqueeze(2) + cand
+        return self._rest(x.view(n, b * k, -1)).view(n, b, k)
+
     def _rest(self, x: torch.Tensor) -> torch.Tensor:
         for layer in self.layers[1:]:
             x = layer(torch.relu(x))
@@ -171,6 +186,12 @@ class ScorerCritics(nn.Module):
 def soft_choice(scores: torch.Tensor, features: torch.Tensor, temperature: float) -> torch.Tensor:
     """The relaxed action: softmax(scores / T)-weighted candidate features (..., K, F) -> (..., F)."""
     return (torch.softmax(scores / temperature, dim=-1).unsqueeze(-1) * features).sum(-2)
+
+
+def best_choice(scores: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+    """The features of each highest-scoring candidate (..., K, F) -> (..., F) (a set without any: row 0, zeros)."""
+    idx = scores.argmax(dim=-1)[..., None, None].expand(*scores.shape[:-1], 1, features.shape[-1])
+    return features.gather(-2, idx).squeeze(-2)
 
 
 class Buffer:
@@ -239,8 +260,11 @@ class ScorerTrainer:
         """One step of every robot's critic and of the shared actor, then soft target updates."""
         cfg, b = self.cfg, self.buffer.sample(self.cfg.batch_size, self.sample_rng)
         mask, next_mask = b["mask"] > 0.5, b["next_mask"] > 0.5
+        expected = cfg.choice_gradient == "expected"
         with torch.no_grad():
-            nxt = soft_choice(self.actor_target(b["next_feats"], next_mask), b["next_feats"], cfg.temperature)
+            nxt_scores = self.actor_target(b["next_feats"], next_mask)
+            nxt = best_choice(nxt_scores, b["next_feats"]) if expected else soft_choice(
+                nxt_scores, b["next_feats"], cfg.temperature)
             y = cfg.reward_scale * b["rewards"].T + cfg.gamma * (1.0 - b["done"]) * self.critic_target(
                 b["next_state"], nxt)
         critic_loss = ((self.critic(b["state"], b["action"]) - y) ** 2).mean(dim=1)
@@ -248,16 +272,23 @@ class ScorerTrainer:
         critic_loss.sum().backward()
         self.critic_opt.step()
 
-        mine = soft_choice(self.actor(b["feats"], mask), b["feats"], cfg.temperature)  # (B, n, F)
-        eye = self._eye[:, None, :, None]  # robot u's critic: u's action relaxed, the others' executed
-        joint = b["action"].unsqueeze(0) * (1.0 - eye) + mine.unsqueeze(0) * eye  # (n, B, n, F)
+        scores = self.actor(b["feats"], mask)  # (B, n, K)
         for p in self.critic.parameters():
             p.requires_grad_(False)
         with torch.no_grad():
             state_part = self.critic.state_part(b["state"])
+        if expected:  # sum_k pi_u(k) Q_u(s, candidate k, the others' executed actions): real actions only
+            probs = torch.softmax(scores / cfg.temperature, dim=-1).transpose(0, 1)  # (n, B, K)
+            with torch.no_grad():
+                q = self.critic.judge_candidates(state_part, b["action"], b["feats"])
+            value = (probs * q).sum(-1)
+        else:
+            mine = soft_choice(scores, b["feats"], cfg.temperature)  # (B, n, F)
+            eye = self._eye[:, None, :, None]  # robot u's critic: u's action relaxed, the others' executed
+            joint = b["action"].unsqueeze(0) * (1.0 - eye) + mine.unsqueeze(0) * eye  # (n, B, n, F)
+            value = self.critic.judge(state_part, joint.flatten(2))
         weight = b["decided"].T  # (n, B): robot u's actor learns where u chose (every state with decide="step")
-        actor_loss = -(self.critic.judge(state_part, joint.flatten(2)) * weight).sum(dim=1) / \
-            weight.sum(dim=1).clamp(min=1.0)
+        actor_loss = -(value * weight).sum(dim=1) / weight.sum(dim=1).clamp(min=1.0)
         self.actor_opt.zero_grad()
         actor_loss.sum().backward()
         self.actor_opt.step()

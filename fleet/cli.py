@@ -269,7 +269,7 @@ def training_arguments(args: argparse.Namespace) -> list[str]:
 # The learner's options (agents.config): the scorer's own, the schedule, and the hyperparameters whose default
 # depends on the algorithm and --paper (given as None: the config's own default).
 SCORER_OPTIONS = ("temperature", "prior", "decide", "reward", "progress_weight", "teacher", "rollout_candidates",
-                  "label_prob", "rollout_tau", "rollout_steps", "select_on", "stay_cost")
+                  "label_prob", "rollout_tau", "rollout_steps", "select_on", "stay_cost", "choice_gradient")
 SCHEDULE_OPTIONS = ("episodes", "eval_every", "eval_episodes")
 HYPER_OPTIONS = ("gamma", "tau", "lr_actor", "lr_critic", "utd", "batch_size", "envs")
 RUNTIME_OPTIONS = ("device", "torch_threads", "overlap")

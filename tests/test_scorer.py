@@ -13,7 +13,7 @@ from agents.actor_numpy import ActorFileError
 from agents.candidates import FAR, N_FEATURES, observe
 from agents.policies import make_policy
 from agents.policies.base import Observation
-from agents.scorer import ScorerConfig, ScorerNet, ScorerTrainer, Slot, step_slots, train
+from agents.scorer import ScorerConfig, ScorerCritics, ScorerNet, ScorerTrainer, Slot, best_choice, step_slots, train
 from agents.scorer_numpy import MASKED, NumpyScorer
 from world.grid import FREE, UNKNOWN
 
@@ -228,6 +228,45 @@ def test_the_actor_learns_only_where_its_robot_decided() -> None:
     t.update()
     assert all(torch.equal(x, y) for x, y in zip(before, t.actor.parameters(), strict=True))
     assert any(not torch.equal(x, y) for x, y in zip(critic, t.critic.parameters(), strict=True))
+
+
+def test_judge_candidates_is_the_critic_at_each_real_candidate() -> None:
+    """Q_u with robot u's action each candidate (the others' executed) equals the critic on that joint action."""
+    torch.manual_seed(0)
+    n, b, k, f, state_dim = 3, 5, 4, N_FEATURES, 7
+    critic = ScorerCritics(n, state_dim, f, (16, 8))
+    state, actions, feats = torch.randn(b, state_dim), torch.randn(b, n, f), torch.randn(b, n, k, f)
+    got = critic.judge_candidates(critic.state_part(state), actions, feats)
+    assert got.shape == (n, b, k)
+    for u in range(n):
+        for j in range(k):
+            joint = actions.clone()
+            joint[:, u] = feats[:, u, j]
+            assert torch.allclose(got[u, :, j], critic(state, joint)[u], atol=1e-5)
+
+
+def test_best_choice_takes_the_highest_scoring_candidates_features() -> None:
+    feats = torch.arange(2 * 3 * 4 * 2, dtype=torch.float32).view(2, 3, 4, 2)
+    scores = torch.tensor([[[0.0, 5.0, 1.0, -1.0]] * 3, [[9.0, 0.0, 1.0, 2.0]] * 3])
+    got = best_choice(scores, feats)
+    assert torch.equal(got[0], feats[0, :, 1]) and torch.equal(got[1], feats[1, :, 0])
+
+
+@pytest.mark.parametrize("gradient", ["relaxed", "expected"])
+def test_training_fits_the_critic_and_moves_the_actor_either_gradient(gradient: str) -> None:
+    env = small_env()
+    cfg = ScorerConfig(envs=1, batch_size=16, utd=0.0001, scorer_hidden=16, hidden=(32, 16), seed=1,
+                       choice_gradient=gradient, stay_cost=100.0)
+    t = ScorerTrainer(cfg, 2, env.state_dim)
+    slots = [Slot(env, cfg.k_max, seed=0, cfg=cfg)]
+    for _ in range(20):
+        step_slots(t, slots, learn=True)
+    before = [p.detach().clone() for p in t.actor.parameters()]
+    losses = [t.update()["critic_loss"] for _ in range(60)]
+    assert np.mean(losses[-5:]) < np.mean(losses[:5])
+    assert any(not torch.equal(x, y) for x, y in zip(before, t.actor.parameters(), strict=True))
+    with pytest.raises(ValueError, match="choice_gradient"):
+        ScorerConfig(choice_gradient="sampled")
 
 
 @pytest.mark.slow
