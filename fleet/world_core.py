@@ -306,8 +306,9 @@ class WorldCore:
         """Robots that said hello after the start join here, between steps; gone members that came back rejoin.
 
         A rejoining robot (its liveliness token vanished, e.g. its link was partitioned past the Zenoh lease,
-        and came back) takes its old place: same id, world index, pose and map. Its next tick carries every
-        cell the fused map gained while it was away, which its process merges into the map it kept.
+        and came back) takes its old place: same id, world index, pose and map. Its next tick carries its whole
+        local map (what the fused map gained while it was away, and what ticks lost in the partition carried),
+        which its process merges into the map it kept.
         """
         w = self.world
         for m in self.roster.take_rejoins():

@@ -350,3 +350,15 @@ def test_bench_env_step_measures_real_steps() -> None:
     assert p.returncode == 0, p.stderr
     row = p.stdout.strip().splitlines()[-1].split("|")
     assert row[1].strip() == "this checkout" and float(row[2]) > 0 and float(row[3]) == float(row[2])
+
+
+def test_a_revived_robot_is_served_its_whole_local_map() -> None:
+    """Ticks lost in a partition took their drained changes with them: a rejoin serves the whole map again."""
+    truth = GroundTruth(generate_indoor(100, 100, 3), 0.1, "revive")
+    w = World(truth, random_starts(truth, 2, np.random.default_rng(0)), track_changes=True)
+    assert w.drain_changes(1)[0].size  # its first scan, delivered in a tick that never arrives
+    w.remove(1)
+    w.revive(1)
+    sensed, fused = w.drain_changes(1)
+    known = np.flatnonzero(w.local[1].ravel() != UNKNOWN)
+    assert np.array_equal(np.union1d(sensed, fused), known)

@@ -363,8 +363,14 @@ class World:
         self.alive[u] = False
 
     def revive(self, u: int) -> None:
-        """Bring robot ``u`` back where it was (a rejoin after a partition); its map kept gaining from fusion."""
+        """Bring robot ``u`` back where it was (a rejoin after a partition); its map kept gaining from fusion.
+
+        With ``track_changes`` its next changes are its whole local map: the changes drained into ticks that
+        the partition lost never reached its process, whose map would otherwise keep frontiers here known.
+        """
         self.alive[u] = True
+        if self.track_changes:
+            self._fused_out[u] = [np.flatnonzero(self.local[u].ravel() != UNKNOWN)]
 
     def add_robot(self, start: Cell) -> int:
         """A robot joining the run at ``start``: it starts from the fused map, senses, and gets the next id."""
