@@ -309,9 +309,10 @@ def by_robots(result: dict) -> dict[str, dict[int, dict]]:
     return out
 
 
-def against_best_baseline(result: dict) -> list[dict]:
-    """Each learned row's units' median D98 per robot count over the least baseline mean D98 at that count."""
-    per = by_robots(result)
+def against_best_baseline(result: dict, per: dict[str, dict[int, dict]] | None = None) -> list[dict]:
+    """Each learned row's units' median D98 per robot count over the least baseline mean D98 at that count
+    (``per``: :func:`by_robots` of ``result``, when the caller has it already)."""
+    per = by_robots(result) if per is None else per
     kinds = {n: result["methods"][n]["kind"] for n in per}
     out = []
     for name in (n for n in per if kinds[n] == "learned"):
@@ -400,7 +401,7 @@ def robot_lines(result: dict) -> list[str]:
             med = f" ({r['units_median']:.1f})" if r and r["units"] > 1 else ""
             cells += [f"{r['d98']:.1f}{med}", f"{100 * r['overlap']:.1f}%"] if r else ["-", "-"]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    ratios = against_best_baseline(result)
+    ratios = against_best_baseline(result, per)
     if ratios:
         lines += ["", "Learned (units' median D98) against the best baseline at each robot count:", "",
                   "| learned | robots | best baseline | D98 ratio | S_o learned / baseline |", "|---|---|---|---|---|"]
@@ -436,8 +437,9 @@ def write(out: Path, result: dict, title: str, extra: dict) -> str:
     def plain(x):
         return x.__dict__ if isinstance(x, Estimate) else x
 
-    data = json.loads(json.dumps({**extra, **result, "by_robots": by_robots(result),
-                                  "against_best_baseline": against_best_baseline(result)}, default=plain))
+    per = by_robots(result)
+    data = json.loads(json.dumps({**extra, **result, "by_robots": per,
+                                  "against_best_baseline": against_best_baseline(result, per)}, default=plain))
     (out / "generalization.json").write_text(json.dumps(report._jsonable(data), indent=1))
     plot(out / "generalization.png", result["summary"])
     return text
