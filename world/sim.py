@@ -349,8 +349,7 @@ class World:
         w._pending = [[p] for p in np.split(a["pending"], np.cumsum(a["pending_lengths"])[:-1])]
         w.metrics.restore(a)
         w._sensed_out = [[] for _ in range(w.n)]
-        w._fused_out = [[np.flatnonzero(w.local[u].ravel() != UNKNOWN)] if track_changes else []
-                        for u in range(w.n)]
+        w._fused_out = [[w._known_cells(u)] if track_changes else [] for u in range(w.n)]
         return w
 
     def flush(self) -> None:
@@ -370,7 +369,12 @@ class World:
         """
         self.alive[u] = True
         if self.track_changes:
-            self._fused_out[u] = [np.flatnonzero(self.local[u].ravel() != UNKNOWN)]
+            self._fused_out[u] = [self._known_cells(u)]
+
+    def _known_cells(self, u: int) -> np.ndarray:
+        """Flat indices of every known cell of robot ``u``'s map: its whole map as changes, for a process
+        whose copy may lack any of it (a restored world, a rejoin)."""
+        return np.flatnonzero(self.local[u].ravel() != UNKNOWN)
 
     def add_robot(self, start: Cell) -> int:
         """A robot joining the run at ``start``: it starts from the fused map, senses, and gets the next id."""
