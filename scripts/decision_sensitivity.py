@@ -24,9 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.candidates import candidate_set
-from agents.navigation import Surveyor
-from agents.policies.base import Decision, Observation
+from agents.candidates import Candidates
 from agents.policies.scorer import Scorer
 from agents.scorer_numpy import NumpyScorer
 from fleet.generalization import run_episode
@@ -46,28 +44,20 @@ class Probe:
 
 
 class ProbingScorer(Scorer):
-    """The scorer, forking at sampled decisions (see the module docstring); otherwise its own choices."""
+    """The scorer, forking at sampled decisions (see the module docstring); otherwise its own picks."""
 
     def __init__(self, probe: Probe, weights: NumpyScorer, robot: int) -> None:
         super().__init__(5, weights, robot=robot)
         self.probe, self.robot = probe, robot
 
-    def decide(self, obs: Observation) -> Decision | None:
-        mates = [obs.teammates[v] for v in sorted(obs.teammates)]
-        claimed = [obs.claimed[v] for v in sorted(obs.claimed)]
-        with Surveyor(obs.known, obs.pose, self.min_frontier_size) as sv:
-            c = candidate_set(sv, mates, claimed, self.k_max, self.sensor_range, self.stay_cost)
-            if not c.mask.any():
-                return None
-            scores = self.actor(c.features, c.mask)
-            pick = int(np.argmax(scores))
-            p = self.probe
-            if p.report is None and int(c.mask.sum()) >= 2 and p.rng.random() < p.prob:
-                order = [int(j) for j in np.argsort(-scores, kind="stable")[: p.top] if c.mask[j]]
-                pick = self._fork(order, c.stay and pick == len(c.mask) - 1)
-            if c.is_stay(pick):
-                return Decision.stay_at(obs.pose)
-            return self.go_along(sv, (int(c.goals[pick, 0]), int(c.goals[pick, 1])))
+    def choose(self, c: Candidates) -> int | None:
+        pick = super().choose(c)
+        p = self.probe
+        if pick is None or p.report is not None or int(c.mask.sum()) < 2 or p.rng.random() >= p.prob:
+            return pick
+        scores = self.actor(c.features, c.mask)
+        order = [int(j) for j in np.argsort(-scores, kind="stable")[: p.top] if c.mask[j]]
+        return self._fork(order, c.is_stay(pick))
 
     def _fork(self, order: list[int], base_is_stay: bool) -> int:
         """One child per candidate of ``order`` (its first is the scorer's pick, rerun only if asked), at most

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from agents.actor_numpy import ActorFileError
-from agents.candidates import K_MAX, N_FEATURES, candidate_set
+from agents.candidates import K_MAX, N_FEATURES, Candidates, candidate_set
 from agents.navigation import Surveyor
 from agents.policies.base import Decision, Observation, Policy
 from agents.scorer_numpy import NumpyScorer
@@ -49,9 +49,13 @@ class Scorer(Policy):
         claimed = [obs.claimed[v] for v in sorted(obs.claimed)]
         with Surveyor(obs.known, obs.pose, self.min_frontier_size) as sv:
             c = candidate_set(sv, mates, claimed, self.k_max, self.sensor_range, self.stay_cost)
-            best = self.actor.choose(c.features, c.mask)
+            best = self.choose(c)
             if best is None:
                 return None
             if c.is_stay(best):
                 return Decision.stay_at(obs.pose)
             return self.go_along(sv, (int(c.goals[best, 0]), int(c.goals[best, 1])))
+
+    def choose(self, c: Candidates) -> int | None:
+        """The row of ``c`` to act on (``None`` without candidates): the actor's pick."""
+        return self.actor.choose(c.features, c.mask)
