@@ -197,6 +197,7 @@ class Fleet:
         self.stopping = False  # the launcher asked the world to end the run
         self.next_stop = 0.0  # when that stop is sent again (the world may not have subscribed yet)
         self.relays: dict[int, Child] = {}  # robot id -> its link relay
+        self.dashboard: Child | None = None  # serves until stopped: it has no reason to end with the run
         self.started: float | None = None  # when the world's first status arrived: the run is on
         self.ended_after_world: list[int] = []  # robots still running when the world ended, then exited 0
         self.partitions: list[dict] = [{"robot": p.robot, "start_s": p.start_s, "seconds": p.seconds,
@@ -225,6 +226,7 @@ class Fleet:
             dash = self.spawn("dashboard", python_module("fleet.dashboard", *settings_argv(WatchSettings(
                 run=self.run, connect=self.endpoints, port=la.dashboard_port))), env={TOKEN_ENV: token})
             self.await_dashboard(dash, la.dashboard_port)
+            self.dashboard = dash
             print(f"fleet: dashboard on http://127.0.0.1:{la.dashboard_port}/?token={quote(token, safe='')} "
                   f"(the token guards kill and add)", file=sys.stderr, flush=True)
         # The Foxglove bridge starts next, and the world and robots while it imports: they take longer to
@@ -552,14 +554,14 @@ class Fleet:
         self.node.put(msg.key(self.run, "control"), msg.Control("stop"), must_arrive=True)
 
     def reap(self, grace_s: float = END_GRACE_S, ended: bool = False) -> None:
-        """Wait for every child; SIGTERM, then SIGKILL, whatever is still running; link relays last, at once
-        (they never end by themselves, and the robots need them until they have gone). ``ended``: the world
-        ended the run, so robots still running are told so first (:meth:`linger`)."""
-        links = {id(c) for c in self.relays.values()}
+        """Wait for every child; SIGTERM, then SIGKILL, whatever is still running; the dashboard and the link
+        relays last, at once (they never end by themselves, and the robots need the relays until they have
+        gone). ``ended``: the world ended the run, so robots still running are told so first (:meth:`linger`)."""
+        servers = [*([self.dashboard] if self.dashboard else []), *self.relays.values()]
         if ended and grace_s > 0 and self.linger(grace_s):
             grace_s = 0.0  # the robots had their grace
-        reap([c.proc for c in self.children if id(c) not in links], grace_s)
-        reap([c.proc for c in self.relays.values()], 0.0)
+        reap([c.proc for c in self.children if all(c is not x for x in servers)], grace_s)
+        reap([c.proc for c in servers], 0.0)
 
     def close(self) -> None:
         self.node.close()

@@ -53,7 +53,7 @@ def test_same_seed_same_result(tmp_path: Path) -> None:
     def once(tag: str, seed: int) -> tuple[dict, str]:
         out = tmp_path / tag
         p = run_fleet("explore", "--map", "office_cluttered", "--seed", str(seed), "--out", str(out), "--json",
-                      "--no-plot")
+                      "--no-plot", "--target-coverage", "0.7")  # some 1300 steps and 1000 decisions: a third of the run
         assert p.returncode == 0, p.stderr
         m = json.loads(p.stdout.strip().splitlines()[-1])
         for volatile in ("wall_s", "decision_s"):

@@ -16,6 +16,7 @@ from pathlib import Path
 import aiohttp
 import pytest
 
+from fleet.launcher import END_GRACE_S
 from fleet.options import TOKEN_ENV
 from fleet.transport import free_port
 
@@ -65,6 +66,7 @@ def test_dashboard_shows_a_live_fleet_and_kills_a_robot(tmp_path: Path) -> None:
                              token], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         seen = asyncio.run(asyncio.wait_for(watch(port, token), timeout=120))
+        fleet.send_signal(signal.SIGINT)  # the dashboard has shown all it must; Ctrl-C ends the run with its results
         out, err = fleet.communicate(timeout=120)
         assert dash.poll() is None  # still serving after the run ended
     finally:
@@ -126,7 +128,12 @@ def test_token_and_run_name_that_start_with_a_dash_reach_the_dashboard_and_robot
         assert request("POST", f"{base}/api/kill/0", "t0ken")[0] == 403
         dash_cmdline = Path(f"/proc/{health['pid']}/cmdline").read_bytes().split(b"\0")
         assert f"--run={run}".encode() in dash_cmdline and token.encode() not in b" ".join(dash_cmdline)
+        fleet.send_signal(signal.SIGINT)  # all is checked but the results: Ctrl-C ends the run with them
+        interrupted = time.monotonic()
         stdout, stderr = fleet.communicate(timeout=120)
+        # The dashboard never ends by itself: the launcher stops it once the world and robots have ended,
+        # instead of waiting its grace for it as for a robot (which once added 10 s to every such run).
+        assert time.monotonic() - interrupted < END_GRACE_S
     finally:
         if fleet.poll() is None:
             fleet.kill()

@@ -152,7 +152,7 @@ def test_only_subscribed_topics_are_built() -> None:
 def test_fleet_up_with_foxglove(tmp_path: Path, room_yaml: Path) -> None:
     port = free_port()
     fleet = subprocess.Popen([*FLEET, "up", "--map", str(room_yaml), "--starts", "60,60", "150,150", "--clock",
-                              "realtime", "--speeds", "30", "--foxglove", str(port), "--out", str(tmp_path / "run"),
+                              "realtime", "--speeds", "100", "--foxglove", str(port), "--out", str(tmp_path / "run"),
                               "--quiet", "--no-plot", "--timeout", "60"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -74,7 +74,7 @@ def test_only_credentialed_sessions_publish_and_read(security: Security, tmp_pat
 def test_secured_fleet_completes_and_keeps_outsiders_out(security: Security, tmp_path: Path) -> None:
     out = tmp_path / "secured"
     p = subprocess.Popen([*FLEET, "--security", str(security.source), "up", "--map", "office", "--clock", "realtime",
-                          "--speeds", "80", "--out", str(out), "--quiet", "--json"],
+                          "--speeds", "160", "--out", str(out), "--quiet", "--json"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 60
