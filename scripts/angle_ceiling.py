@@ -10,8 +10,8 @@ off (weight 0). This script runs, on the same episodes of one split:
 - ``oracle``: the same rule steered by the best learned pick the project has: at each decision the
   angle is the bearing of the shipped scorer's choice (held while the scorer stays). It is not the best
   possible angle, but a strong one: how far the rule lets a good direction reach;
-- ``constant``: the constant-angle ablation's grid (8 base angles x all robots one way or fanned out),
-  its best entry reported;
+- ``constant``: the constant-angle ablation's search (:func:`fleet.generalization.search_constant`: 8
+  base angles x all robots one way or fanned out), its best entry run once more for its figures;
 - ``rule-only``: the rule with its angle off (nearest frontier and the information term).
 
 If the oracle beats the best constant by less than an ablation margin (the protocol asks 5%), no actor of
@@ -27,20 +27,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 from pathlib import Path
 
 import numpy as np
 
 from agents.actor_numpy import NumpyActor
-from agents.navigation import Surveyor
-from agents.observation import bearing, frontier_for
-from agents.policies.base import Decision, Observation
+from agents.observation import bearing
+from agents.policies.base import Observation
 from agents.policies.learned import TRAINED, Learned
 from agents.policies.scorer import Scorer
 from agents.scorer_numpy import NumpyScorer
-from fleet.generalization import constant_angles, constant_like, rule_only, run_episode
+from fleet.generalization import rule_only, run_episode, search_constant
 from fleet.workers import fork_map
 from world.splits import EXPLORE_BENCH_DIR, Episode, episodes, refs
 
@@ -58,15 +56,13 @@ class ScorerSteered(Learned):
     def __init__(self, actor: NumpyActor, scorer: NumpyScorer, robot: int) -> None:
         super().__init__(5, weights=actor, robot=robot)
         self.scorer = Scorer(5, scorer, robot=robot)
-        self.angle = 0.0
+        self.steer = 0.0  # the bearing of the scorer's last pick that was not a stay
 
-    def decide(self, obs: Observation) -> Decision | None:
+    def angle(self, obs: Observation) -> float:
         pick = self.scorer.decide(obs)
         if pick is not None and not pick.stay:
-            self.angle = float(bearing(obs.pose, np.asarray([pick.goal]))[0])
-        with Surveyor(obs.known, obs.pose, self.min_frontier_size) as sv:
-            goal = frontier_for(sv, obs.pose, self.angle, self.direction_weight, self.info_weight)
-            return None if goal is None else self.go_along(sv, goal)
+            self.steer = float(bearing(obs.pose, np.asarray([pick.goal]))[0])
+        return self.steer
 
 
 def mean_d98(eps: list[Episode], make) -> dict:
@@ -94,16 +90,9 @@ def one_weight(eps: list[Episode], own: list[NumpyActor], scorer: NumpyScorer, w
     t0 = time.monotonic()
     actor = emit("actor", mean_d98(eps, lambda u, n: Learned(5, weights=actor_of(u), robot=u)))
     oracle = emit("oracle", mean_d98(eps, lambda u, n: ScorerSteered(actor_of(u), scorer, u)))
-    consts = []
-    for k in range(grid):
-        theta = -math.pi + (k + 0.5) * 2 * math.pi / grid
-        for spread in (0, 1):
-            fig = mean_d98(eps, lambda u, n, th=theta, sp=spread: Learned(
-                5, weights=constant_like(actor_of(u), constant_angles(th, sp, n)[u]), robot=u))
-            consts.append({"theta": round(theta, 3), "spread": spread, **fig})
-    best = min(consts, key=lambda c: c["d98"])
-    const = emit("constant", {k: v for k, v in best.items() if k.startswith("d98")},
-                 theta=best["theta"], spread=best["spread"])
+    best, _ = search_constant("actor", own, eps, grid)  # the protocol's own search, run here on ``eps``
+    const = emit("constant", mean_d98(eps, best.units["-"]), theta=round(best.info["theta"], 3),
+                 spread=best.info["spread"])
     rule = emit("rule-only", mean_d98(eps, lambda u, n: Learned(5, weights=rule_only(actor_of(u)), robot=u)))
     floor = min(const["d98"], rule["d98"])
     return {"weight": weight, "oracle_vs_best_ablation": round(oracle["d98"] / floor, 4),

@@ -49,10 +49,14 @@ class Learned(Policy):
     default_folder = "maddpg"
 
     def decide(self, obs: Observation) -> Decision | None:
-        action = float(self.actor(self.obs.encode(obs.known, obs.pose))[0])
+        action = self.angle(obs)
         with Surveyor(obs.known, obs.pose, self.min_frontier_size) as sv:
             goal = frontier_for(sv, obs.pose, action, self.direction_weight, self.info_weight)
             return None if goal is None else self.go_along(sv, goal)
+
+    def angle(self, obs: Observation) -> float:
+        """The direction the rule steers by: the actor's output for the encoded observation."""
+        return float(self.actor(self.obs.encode(obs.known, obs.pose))[0])
 
 
 class MADDPGPolicy(Learned):
